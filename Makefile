@@ -1,0 +1,36 @@
+# HAMRL Swarm: `make run` (main job) and `make test` work on a fresh clone.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: run test lint bench venv clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	# torch first and pinned: an unpinned torch would pull a multi-GB CUDA build
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/hamrl run
+
+test: $(STAMP)
+	$(PY) -m pytest -q tests
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check sim bus learner agents replay bench tests
+	$(VENV)/bin/ruff format --check sim bus learner agents replay bench tests
+	$(VENV)/bin/mypy
+
+bench: $(STAMP)
+	$(PY) bench/sim_throughput.py
+	$(PY) bench/bus_throughput.py
+	$(PY) bench/recorder_throughput.py
+
+clean:
+	rm -rf $(VENV) results runs .pytest_cache

@@ -1,0 +1,72 @@
+"""The run configuration: every component's section in one frozen object, loaded from TOML."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from bus.config import BudgetConfig, BusConfig
+from learner.config import TrainConfig
+from replay.config import RecordConfig
+from sim.config import (
+    EnvConfig,
+    RiskConfig,
+    apply_overrides,
+    doc,
+    from_mapping,
+    read_toml,
+    require,
+)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SwarmConfig:
+    """The process swarm: lock-step deadlines, episodes, supervision."""
+
+    episodes: int = doc("Episodes the world runs before the swarm stops.", 3)
+    seed: int = doc("Seed of the first episode (episode e uses seed + e).", 0)
+    phase_deadline_ms: float = doc("Deadline of each lock-step phase in ms.", 100.0)
+    learn: bool = doc("Run the learner process (false = act on fixed weights).", True)
+    weights_every: int = doc("Learner publishes weights every this many updates.", 50)
+    restart: str = doc("Supervisor restart policy for crashed UAVs/learner: always | never.", "always")
+    max_restarts: int = doc("Restarts per process before the supervisor gives up on it.", 5)
+
+    def __post_init__(self) -> None:
+        require(self.episodes >= 1, "swarm.episodes", self.episodes, ">= 1")
+        require(self.phase_deadline_ms > 0, "swarm.phase_deadline_ms", self.phase_deadline_ms, "> 0")
+        require(self.weights_every >= 1, "swarm.weights_every", self.weights_every, ">= 1")
+        require(self.restart in ("always", "never"), "swarm.restart", self.restart, "always | never")
+        require(self.max_restarts >= 0, "swarm.max_restarts", self.max_restarts, ">= 0")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """Everything a run needs; each section is one component's config."""
+
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    risk: RiskConfig = dataclasses.field(default_factory=RiskConfig)
+    bus: BusConfig = dataclasses.field(default_factory=BusConfig)
+    budget: BudgetConfig = dataclasses.field(default_factory=BudgetConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    swarm: SwarmConfig = dataclasses.field(default_factory=SwarmConfig)
+    record: RecordConfig = dataclasses.field(default_factory=RecordConfig)
+
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "demo.toml"
+
+
+def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> RunConfig:
+    """Read a TOML file (None = built-in defaults), apply ``--set`` overrides, validate."""
+    data: dict[str, Any] = read_toml(path) if path is not None else {}
+    data = apply_overrides(data, overrides)
+    return from_mapping(RunConfig, data)
+
+
+def replace(cfg: RunConfig, **sections: Any) -> RunConfig:
+    """A copy of ``cfg`` with fields of sections changed: ``replace(cfg, env={"n_tasks": 200})``."""
+    changed = {
+        name: dataclasses.replace(getattr(cfg, name), **values) for name, values in sections.items()
+    }
+    return dataclasses.replace(cfg, **changed)

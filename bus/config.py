@@ -1,0 +1,58 @@
+"""Config sections of the bus: Zenoh sessions and the bandwidth budget."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from sim.config import doc, require
+
+MODES = ("peer", "client", "router")
+BUDGET_POLICIES = ("skip", "degrade")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BusConfig:
+    """How a process reaches the Zenoh bus (shared by every `hamrl` sub-command on the bus)."""
+
+    mode: str = doc("Zenoh mode of this process: peer | client | router.", "client")
+    connect: tuple[str, ...] = doc("Endpoints to connect to, e.g. tcp/127.0.0.1:7447.", ())
+    listen: tuple[str, ...] = doc("Endpoints to listen on (routers, or peers that accept).", ())
+    router_port: int = doc("Loopback port of the router the launcher hosts (0 = pick a free one).", 0)
+    multicast_scouting: bool = doc("Zenoh multicast scouting (off: the launcher's router is known).", False)
+    timestamping: bool = doc("Enable Zenoh timestamps in peer/client mode.", True)
+    lease_ms: int = doc("Transport lease in ms (how fast a dead peer is noticed).", 3000)
+    run: str = doc("Run id: isolates runs under hamrl/@v1/<run>/...", "demo")
+
+    def __post_init__(self) -> None:
+        require(self.mode in MODES, "bus.mode", self.mode, " | ".join(MODES))
+        require(0 <= self.router_port <= 65535, "bus.router_port", self.router_port, "0..65535")
+        require(self.lease_ms >= 100, "bus.lease_ms", self.lease_ms, ">= 100")
+        require(
+            bool(self.run) and all(c.isalnum() or c in "-_" for c in self.run),
+            "bus.run", self.run, "letters, digits, '-' and '_'",
+        )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BudgetConfig:
+    """The bandwidth budget on group messages and reports, and the message compression it controls."""
+
+    intra_bytes_per_s: float = doc("Budget per sender for intra-group reports, bytes/s (0 = unlimited).", 0.0)
+    inter_bytes_per_s: float = doc("Budget per leader for inter-group messages, bytes/s (0 = unlimited).", 0.0)
+    burst_s: float = doc("Bucket depth in seconds of budget.", 1.0)
+    step_s: float = doc("Seconds per lock-step (the per-step view of the budget).", 0.1)
+    policy: str = doc("Over budget: skip (keep last message, age counted) | degrade (fewer bits).", "skip")
+    d_msg: int = doc("Values in a group message after projection.", 8)
+    bits: int = doc("Quantisation bits per message value (1..32; 32 = float32).", 8)
+    min_bits: int = doc("Fewest bits the degrade policy goes down to.", 1)
+    no_messages: bool = doc("Drop inter-group messages entirely (the no-message end of ablations).", False)
+
+    def __post_init__(self) -> None:
+        require(self.intra_bytes_per_s >= 0, "budget.intra_bytes_per_s", self.intra_bytes_per_s, ">= 0")
+        require(self.inter_bytes_per_s >= 0, "budget.inter_bytes_per_s", self.inter_bytes_per_s, ">= 0")
+        require(self.burst_s > 0, "budget.burst_s", self.burst_s, "> 0")
+        require(self.step_s > 0, "budget.step_s", self.step_s, "> 0")
+        require(self.policy in BUDGET_POLICIES, "budget.policy", self.policy, " | ".join(BUDGET_POLICIES))
+        require(1 <= self.d_msg <= 1024, "budget.d_msg", self.d_msg, "1..1024")
+        require(1 <= self.bits <= 32, "budget.bits", self.bits, "1..32")
+        require(1 <= self.min_bits <= self.bits, "budget.min_bits", self.min_bits, f"1..bits ({self.bits})")
