@@ -1,0 +1,401 @@
+"""The batch simulator of MODEL.md: B independent episodes stepped at once, pure numpy in the step.
+
+Layout: UAVs are numbered 0..N-1 and grouped in contiguous blocks (group sizes from the config);
+tasks are numbered 0..W-1 per episode. Actions are integers in 0..N: 0 standby, ``i + 1`` (own
+index plus one) execute the head task, ``j + 1`` for another UAV ``j`` migrate the head task to
+``j``. Every per-episode random draw comes from that episode's own seed, so an episode is the same
+whatever the batch size (reset draws per episode; the step uses a counter-based hash).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from sim.config import EnvConfig, RiskConfig
+from sim.errors import SimError
+from sim.obs import Observation, ObsLayout, build_observation, static_parts
+from sim.risk import risk_series
+
+METRIC_NAMES = (
+    "completion_rate",
+    "total_cost",
+    "cost_exec",
+    "cost_intra",
+    "cost_inter",
+    "reward",
+    "migrations",
+    "migrations_intra",
+    "migrations_inter",
+    "migrations_failed",
+    "illegal_actions",
+    "mean_exec_risk",
+    "damaged",
+    "steps",
+    "work_done",
+)
+
+
+def _hash_uniform(seed: np.ndarray, t: np.ndarray, agent: np.ndarray) -> np.ndarray:
+    """Counter-based uniform(0, 1) from (episode seed, step, agent): splitmix64 finaliser."""
+    with np.errstate(over="ignore"):
+        z = (
+            seed.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+            + t.astype(np.uint64) * np.uint64(0xBF58476D1CE4E5B9)
+            + agent.astype(np.uint64) * np.uint64(0x94D049BB133111EB)
+            + np.uint64(0x2545F4914F6CDD1D)
+        )
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
+@dataclasses.dataclass
+class EpisodeState:
+    """Everything about the B episodes; policies and the planner read it (full information)."""
+
+    seed: np.ndarray  # [B] int64 episode seeds
+    t: np.ndarray  # [B] int steps taken
+    done: np.ndarray  # [B] bool
+    speed: np.ndarray  # [B, N] float execution speeds s_i
+    pos: np.ndarray  # [B, N, 2] metres
+    centres: np.ndarray  # [B, M, 2] metres
+    cost: np.ndarray  # [B, N, N] migration cost l_ij (0 on the diagonal)
+    group_cost: np.ndarray  # [B, M, M] inter-group migration cost between groups (0 on the diagonal)
+    alive: np.ndarray  # [B, N] bool
+    remaining: np.ndarray  # [B, W] float remaining workload (0 = completed)
+    owner: np.ndarray  # [B, W] int owner UAV, -1 once completed
+    initial_work: np.ndarray  # [B] float total workload at reset
+    risk: np.ndarray  # [B, M, L + T] risk window: column L - 1 + t is v_t of group m at step t
+    counters: dict[str, np.ndarray]  # per-episode running sums of the metrics
+
+
+@dataclasses.dataclass(frozen=True)
+class Derived:
+    """Quantities of the current state that the step, observations and policies all use."""
+
+    load: np.ndarray  # [B, N] H_i, total remaining workload
+    qlen: np.ndarray  # [B, N] queue length
+    head: np.ndarray  # [B, N] task index of the head (-1 if empty)
+    head_work: np.ndarray  # [B, N] remaining workload of the head (0 if empty)
+    queue_top: np.ndarray  # [B, N, K] K smallest remaining workloads (0 padded)
+    leader: np.ndarray  # [B, M] leader UAV index (-1 if the whole group is damaged)
+    risk_now: np.ndarray  # [B, N] v_t of each UAV's region
+
+
+class BatchEnv:
+    """B episodes of the task-migration problem, vectorised over episodes, agents and tasks."""
+
+    def __init__(
+        self,
+        env: EnvConfig,
+        risk: RiskConfig | None = None,
+        batch: int = 1,
+        auto_reset: bool = False,
+        series: np.ndarray | None = None,
+    ) -> None:
+        if batch < 1:
+            raise SimError(f"batch={batch} is not allowed: expected an integer >= 1")
+        self.cfg = env
+        self.risk_cfg = risk or RiskConfig()
+        self.B, self.N, self.M, self.W = batch, env.n_uavs, env.n_groups, env.n_tasks
+        self.T, self.L, self.K = env.horizon, env.risk_history, env.queue_obs
+        self.auto_reset = auto_reset
+        self.sizes = np.asarray(env.sizes)
+        self.group_of = np.repeat(np.arange(self.M), self.sizes)  # [N]
+        self.group_start = np.r_[0, np.cumsum(self.sizes)[:-1]]  # [M]
+        self.layout = ObsLayout.from_config(env)
+        self.static_obs = static_parts(self.sizes, self.group_of)
+        self._mask: np.ndarray | None = None
+        self.series = risk_series(self.risk_cfg) if series is None else np.asarray(series, float)
+        stride, lag = self.risk_cfg.stride, self.risk_cfg.group_lag
+        need = (self.L + self.T + (self.M - 1) * lag + 1) * stride
+        if len(self.series) < need:
+            raise SimError(
+                f"risk series has {len(self.series)} samples; this config needs at least {need} "
+                f"(horizon + risk_history + group lags, times stride {stride})"
+            )
+        self._keyspan = np.int64((env.workload_max + 1) * self.W)
+        self.state: EpisodeState | None = None
+        self.derived: Derived | None = None
+        self._next_seed: np.ndarray | None = None
+
+    # ----------------------------------------------------------------------------- reset
+    def _draw_episode(self, seed: int) -> dict[str, np.ndarray]:
+        """One episode's initial draws from its own generator (same episode whatever B is)."""
+        c, N, M, W = self.cfg, self.N, self.M, self.W
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFFFFFF, 0x4A4D]))
+        speed = rng.integers(c.speed_min, c.speed_max + 1, size=N).astype(np.float64)
+        phase = rng.uniform(0, 2 * np.pi)
+        angles = phase + 2 * np.pi * np.arange(M) / M
+        mid = c.area_m / 2
+        radius = c.centre_radius_m if M > 1 else 0.0
+        centres = mid + radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        pos = centres[self.group_of] + rng.normal(0.0, c.member_std_m, size=(N, 2))
+        pos = np.clip(pos, 0.0, c.area_m)
+        work = rng.integers(c.workload_min, c.workload_max + 1, size=W).astype(np.float64)
+        share = rng.dirichlet(np.full(N, c.dirichlet_alpha))
+        owner = rng.choice(N, size=W, p=share)
+        stride, lag = self.risk_cfg.stride, self.risk_cfg.group_lag
+        span = self.L + self.T
+        lo = (self.L + (M - 1) * lag) * stride
+        hi = len(self.series) - (self.T + 1) * stride
+        offset = int(rng.integers(lo, max(hi, lo + 1)))
+        k = np.arange(span) - (self.L - 1)  # step index of each column, history first
+        idx = offset + (k[None, :] - (np.arange(M) * lag)[:, None]) * stride
+        risk = self.series[np.clip(idx, 0, len(self.series) - 1)]
+        return {"speed": speed, "pos": pos, "centres": centres, "work": work, "owner": owner,
+                "risk": risk}
+
+    def _group_cost(self, centres: np.ndarray) -> np.ndarray:
+        cd = np.linalg.norm(centres[:, :, None, :] - centres[:, None, :, :], axis=-1)
+        gcost = self.cfg.c_inter * (1.0 + cd / 400.0)
+        gcost[:, np.arange(self.M), np.arange(self.M)] = 0.0
+        return gcost
+
+    def _cost_matrix(self, pos: np.ndarray, centres: np.ndarray) -> np.ndarray:
+        c = self.cfg
+        d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
+        g = self.group_of
+        inter = self._group_cost(centres)[:, g][:, :, g]
+        intra = c.c_intra * d / 50.0
+        same = g[:, None] == g[None, :]
+        cost = np.where(same[None], intra, inter)
+        cost[:, np.arange(self.N), np.arange(self.N)] = 0.0
+        return cost
+
+    def reset(self, seed: int | Sequence[int] = 0) -> Observation:
+        """Start B episodes; an int seeds episode b with ``seed + b``."""
+        seeds = (
+            np.arange(self.B, dtype=np.int64) + int(seed)
+            if np.isscalar(seed)
+            else np.asarray(seed, dtype=np.int64)
+        )
+        if seeds.shape != (self.B,):
+            raise SimError(f"reset got {seeds.size} seeds for a batch of {self.B}")
+        draws = [self._draw_episode(int(s)) for s in seeds]
+        stack = {k: np.stack([d[k] for d in draws]) for k in draws[0]}
+        self.state = EpisodeState(
+            seed=seeds.copy(),
+            t=np.zeros(self.B, dtype=np.int64),
+            done=np.zeros(self.B, dtype=bool),
+            speed=stack["speed"],
+            pos=stack["pos"],
+            centres=stack["centres"],
+            cost=self._cost_matrix(stack["pos"], stack["centres"]),
+            group_cost=self._group_cost(stack["centres"]),
+            alive=np.ones((self.B, self.N), dtype=bool),
+            remaining=stack["work"],
+            owner=stack["owner"].astype(np.int64),
+            initial_work=stack["work"].sum(axis=1),
+            risk=stack["risk"],
+            counters={name: np.zeros(self.B) for name in METRIC_NAMES},
+        )
+        self._next_seed = seeds + self.B
+        self.derived = self._derive()
+        return self.observe()
+
+    def _reset_some(self, which: np.ndarray) -> None:
+        """Auto-reset the finished episodes ``which`` with fresh seeds (seed + B, + 2B, ...)."""
+        assert self.state is not None and self._next_seed is not None
+        st = self.state
+        for b in np.flatnonzero(which):  # only at episode ends, not per step
+            seed = int(self._next_seed[b])
+            self._next_seed[b] += self.B
+            d = self._draw_episode(seed)
+            st.seed[b], st.t[b], st.done[b] = seed, 0, False
+            st.speed[b], st.pos[b], st.centres[b] = d["speed"], d["pos"], d["centres"]
+            st.cost[b] = self._cost_matrix(d["pos"][None], d["centres"][None])[0]
+            st.group_cost[b] = self._group_cost(d["centres"][None])[0]
+            st.alive[b] = True
+            st.remaining[b], st.owner[b] = d["work"], d["owner"]
+            st.initial_work[b] = d["work"].sum()
+            st.risk[b] = d["risk"]
+            for arr in st.counters.values():
+                arr[b] = 0.0
+
+    # ----------------------------------------------------------------------------- derived state
+    def _derive(self) -> Derived:
+        """Loads, queue lengths, heads and the K smallest workloads with one sort over all tasks."""
+        st = self.state
+        assert st is not None
+        B, N, W, K = self.B, self.N, self.W, self.K
+        live = st.owner >= 0
+        seg = np.where(live, np.arange(B)[:, None] * N + st.owner, B * N).ravel()
+        rem = st.remaining.ravel()
+        key = seg * self._keyspan + rem.astype(np.int64) * W + np.tile(np.arange(W), B)
+        order = np.sort(key)
+        seg_sorted = order // self._keyspan
+        counts = np.bincount(seg_sorted, minlength=B * N + 1)
+        first = np.r_[0, np.cumsum(counts)[:-1]]
+        rank = np.arange(order.size) - first[seg_sorted]
+        load = np.bincount(seg, weights=rem, minlength=B * N + 1)[: B * N].reshape(B, N)
+        qlen = counts[: B * N].reshape(B, N)
+        top = np.zeros((B * N + 1, K))
+        pick = rank < K
+        top[seg_sorted[pick], rank[pick]] = ((order[pick] % self._keyspan) // W).astype(float)
+        queue_top = top[: B * N].reshape(B, N, K)
+        has = qlen > 0
+        head_key = order[np.minimum(first[: B * N], order.size - 1)] % self._keyspan
+        head = np.where(has.ravel(), head_key % W, -1).reshape(B, N)
+        head_work = queue_top[:, :, 0]
+        # leader: fastest alive member, ties to the lower index
+        score = np.where(st.alive, st.speed * (N + 1) - np.arange(N), -np.inf)  # [B, N]
+        for_groups = np.maximum.reduceat(score, self.group_start, axis=1)  # [B, M]
+        best = score == for_groups[:, self.group_of]
+        idx = np.where(best & np.isfinite(score), np.arange(N), N)
+        leader = np.minimum.reduceat(idx, self.group_start, axis=1)
+        leader = np.where(leader >= N, -1, leader)
+        col = self.L - 1 + np.minimum(st.t, self.T - 1)
+        risk_now = st.risk[np.arange(B), :, col][:, self.group_of]  # [B, N]
+        return Derived(load, qlen, head, head_work, queue_top, leader, risk_now)
+
+    # ----------------------------------------------------------------------------- masks
+    def action_mask(self) -> np.ndarray:
+        """[B, N, N+1] legal actions: standby always; execute/migrate need a task; alive target."""
+        st, dv = self.state, self.derived
+        assert st is not None and dv is not None
+        has = (dv.qlen > 0) & st.alive & ~st.done[:, None]
+        mask = np.empty((self.B, self.N, self.N + 1), dtype=bool)
+        mask[:, :, 0] = True
+        mask[:, :, 1:] = has[:, :, None] & st.alive[:, None, :]
+        return mask
+
+    def observe(self) -> Observation:
+        """Observations of every agent in every episode, structured and flat, with the mask."""
+        assert self.state is not None and self.derived is not None
+        self._mask = self.action_mask()
+        return build_observation(self, self._mask)
+
+    # ----------------------------------------------------------------------------- step
+    def step(self, actions: np.ndarray) -> tuple[Observation, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Apply ``actions`` [B, N]; return (observation, team reward [B], done [B], info)."""
+        st, dv = self.state, self.derived
+        if st is None or dv is None:
+            raise SimError("step() before reset(): call reset(seed) first")
+        B, N, c = self.B, self.N, self.cfg
+        a = np.asarray(actions)
+        if a.shape != (B, N):
+            raise SimError(f"actions have shape {a.shape}; expected (B, N) = ({B}, {N})")
+        if not np.issubdtype(a.dtype, np.integer):
+            raise SimError(f"actions have dtype {a.dtype}; expected integers in 0..{N}")
+        active = ~st.done  # [B]
+        b_idx = np.arange(B)[:, None]
+        me = np.arange(N)[None, :]
+        in_range = (a >= 0) & (a <= N)
+        target = np.clip(a, 1, N) - 1
+        mask = self._mask if self._mask is not None else self.action_mask()
+        legal = in_range & np.take_along_axis(mask, np.clip(a, 0, N)[:, :, None], 2)[:, :, 0]
+        illegal = ~legal & active[:, None]
+        a = np.where(legal, a, 0)
+        act = (a > 0) & active[:, None]
+        execute = act & (target == me)
+        migrate = act & (target != me)
+
+        # 1. execute the head
+        v = dv.risk_now
+        over = np.maximum(0.0, dv.load - c.h_cap) / c.h_cap
+        work = np.where(execute, np.minimum(st.speed, dv.head_work), 0.0)
+        exec_cost = np.where(execute, st.speed * v * (1.0 + c.kappa * over), 0.0)
+        head_flat = np.where(dv.head >= 0, dv.head, 0) + np.arange(B)[:, None] * self.W
+        rem = st.remaining.ravel()
+        owner = st.owner.ravel()
+        ex_tasks = head_flat[execute]
+        rem[ex_tasks] -= work[execute]
+        finished = ex_tasks[rem[ex_tasks] <= 0]
+        rem[finished] = 0.0
+        owner[finished] = -1
+
+        # 2. damage (optional): counter-based draw per (episode seed, step, agent)
+        if c.p_damage > 0:
+            u = _hash_uniform(st.seed[:, None], st.t[:, None], me)
+            hit = execute & (u < c.p_damage * v * (1.0 + over))
+            st.alive &= ~hit
+
+        # 3. migrate the head: accepted in sender order while the target's queue has room
+        mig_cost = np.where(migrate, st.cost[b_idx, me, target], 0.0)
+        inter = migrate & (self.group_of[target] != self.group_of[me])
+        sb, si = np.nonzero(migrate)
+        tj = target[sb, si]
+        if sb.size:
+            seg = sb * N + tj
+            order = np.argsort(seg * N + si, kind="stable")
+            seg_o = seg[order]
+            starts = np.r_[0, np.flatnonzero(seg_o[1:] != seg_o[:-1]) + 1]
+            run_id = np.cumsum(np.r_[0, (seg_o[1:] != seg_o[:-1]).astype(int)])
+            rank = np.empty_like(order)
+            rank[order] = np.arange(order.size) - starts[run_id]
+            outgoing = migrate[sb, tj].astype(int)  # the target sends its own head away too
+            room = c.q_max - (dv.qlen[sb, tj] - outgoing)
+            ok = st.alive[sb, tj] & (rank < room)
+            moved = head_flat[sb[ok], si[ok]]
+            owner[moved] = tj[ok]
+            failed = np.zeros((B, N), dtype=bool)
+            failed[sb[~ok], si[~ok]] = True
+        else:
+            failed = np.zeros((B, N), dtype=bool)
+
+        # 4. reward and counters
+        reward_agent = c.eta * work - exec_cost - mig_cost
+        reward = np.where(active, reward_agent.sum(axis=1), 0.0)
+        cnt = st.counters
+        cnt["cost_exec"] += exec_cost.sum(1)
+        cnt["cost_intra"] += np.where(inter, 0.0, mig_cost).sum(1)
+        cnt["cost_inter"] += np.where(inter, mig_cost, 0.0).sum(1)
+        cnt["reward"] += reward
+        cnt["migrations"] += migrate.sum(1)
+        cnt["migrations_inter"] += inter.sum(1)
+        cnt["migrations_intra"] += (migrate & ~inter).sum(1)
+        cnt["migrations_failed"] += failed.sum(1)
+        cnt["illegal_actions"] += illegal.sum(1)
+        cnt["work_done"] += work.sum(1)
+        cnt["mean_exec_risk"] += (work * v).sum(1)  # divided by work_done at the end
+        st.t += active
+        self.derived = self._derive()
+        all_done = self.derived.qlen.sum(1) == 0
+        newly_done = active & ((st.t >= self.T) | all_done)
+        st.done |= newly_done
+        info: dict[str, Any] = {
+            "illegal": illegal,
+            "executed": execute,
+            "migrated": migrate,
+            "failed": failed,
+            "work": work,
+            "episode_done": newly_done,
+        }
+        if newly_done.any():
+            info["final"] = self._final_metrics(newly_done)
+            if self.auto_reset:
+                self._reset_some(newly_done)
+                self.derived = self._derive()
+        return self.observe(), reward, newly_done, info
+
+    def _final_metrics(self, which: np.ndarray) -> dict[str, np.ndarray]:
+        """Per-episode metrics (NaN for episodes that did not just end)."""
+        st = self.state
+        assert st is not None
+        cnt = st.counters
+        out = {name: np.where(which, cnt[name], np.nan) for name in METRIC_NAMES}
+        completed = st.initial_work - st.remaining.sum(1)
+        n_done = (st.owner < 0).sum(1)
+        out["completion_rate"] = np.where(which, n_done / self.W, np.nan)
+        out["work_done"] = np.where(which, completed, np.nan)
+        out["total_cost"] = np.where(
+            which, cnt["cost_exec"] + cnt["cost_intra"] + cnt["cost_inter"], np.nan
+        )
+        out["mean_exec_risk"] = np.where(
+            which, cnt["mean_exec_risk"] / np.maximum(cnt["work_done"], 1e-12), np.nan
+        )
+        out["damaged"] = np.where(which, (~st.alive).sum(1), np.nan)
+        out["steps"] = np.where(which, st.t, np.nan)
+        out["seed"] = np.where(which, st.seed, -1)
+        return out
+
+    @property
+    def n_actions(self) -> int:
+        """Size of the discrete action space, N + 1."""
+        return self.N + 1
