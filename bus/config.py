@@ -8,6 +8,7 @@ from sim.config import doc, require
 
 MODES = ("peer", "client", "router")
 BUDGET_POLICIES = ("skip", "degrade")
+BUDGET_CLOCKS = ("step", "wall")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -17,11 +18,25 @@ class BusConfig:
     mode: str = doc("Zenoh mode of this process: peer | client | router.", "client")
     connect: tuple[str, ...] = doc("Endpoints to connect to, e.g. tcp/127.0.0.1:7447.", ())
     listen: tuple[str, ...] = doc("Endpoints to listen on (routers, or peers that accept).", ())
-    router_port: int = doc("Loopback port of the router the launcher hosts (0 = pick a free one).", 0)
-    multicast_scouting: bool = doc("Zenoh multicast scouting (off: the launcher's router is known).", False)
+    router_port: int = doc(
+        "Loopback port of the router the launcher hosts (0 = pick a free one).", 0
+    )
+    multicast_scouting: bool = doc(
+        "Zenoh multicast scouting (off: the launcher's router is known).", False
+    )
     timestamping: bool = doc("Enable Zenoh timestamps in peer/client mode.", True)
     lease_ms: int = doc("Transport lease in ms (how fast a dead peer is noticed).", 3000)
     run: str = doc("Run id: isolates runs under hamrl/@v1/<run>/...", "demo")
+    user: str = doc("User name for the router's user/password authentication ('' = none).", "")
+    password_env: str = doc(
+        "Environment variable holding the password of `user` (never put it in a file).",
+        "HAMRL_BUS_PASSWORD",
+    )
+    hmac_key_env: str = doc(
+        "Environment variable holding the weights HMAC key (unset = weights are not signed).",
+        "HAMRL_WEIGHTS_KEY",
+    )
+    stats_period_s: float = doc("Seconds between two published stats messages (0 = never).", 1.0)
 
     def __post_init__(self) -> None:
         require(self.mode in MODES, "bus.mode", self.mode, " | ".join(MODES))
@@ -29,30 +44,61 @@ class BusConfig:
         require(self.lease_ms >= 100, "bus.lease_ms", self.lease_ms, ">= 100")
         require(
             bool(self.run) and all(c.isalnum() or c in "-_" for c in self.run),
-            "bus.run", self.run, "letters, digits, '-' and '_'",
+            "bus.run",
+            self.run,
+            "letters, digits, '-' and '_'",
         )
+        for name in ("connect", "listen"):
+            for endpoint in getattr(self, name):
+                require(
+                    "/" in endpoint and endpoint.split("/", 1)[0] in ("tcp", "udp", "tls", "quic"),
+                    f"bus.{name}",
+                    endpoint,
+                    "endpoints like tcp/127.0.0.1:7447 (tcp, udp, tls or quic)",
+                )
+        require(self.stats_period_s >= 0, "bus.stats_period_s", self.stats_period_s, ">= 0")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class BudgetConfig:
-    """The bandwidth budget on group messages and reports, and the message compression it controls."""
+    """The bandwidth budget on group messages and reports, and the compression it controls."""
 
-    intra_bytes_per_s: float = doc("Budget per sender for intra-group reports, bytes/s (0 = unlimited).", 0.0)
-    inter_bytes_per_s: float = doc("Budget per leader for inter-group messages, bytes/s (0 = unlimited).", 0.0)
+    intra_bytes_per_s: float = doc(
+        "Budget per sender for intra-group reports, bytes/s (0 = unlimited).", 0.0
+    )
+    inter_bytes_per_s: float = doc(
+        "Budget per leader for inter-group messages, bytes/s (0 = unlimited).", 0.0
+    )
     burst_s: float = doc("Bucket depth in seconds of budget.", 1.0)
     step_s: float = doc("Seconds per lock-step (the per-step view of the budget).", 0.1)
-    policy: str = doc("Over budget: skip (keep last message, age counted) | degrade (fewer bits).", "skip")
+    clock: str = doc(
+        "Refill the buckets per lock step of step_s (step) or by the monotonic clock (wall).",
+        "step",
+    )
+    policy: str = doc(
+        "Over budget: skip (keep last message, age counted) | degrade (fewer bits).", "skip"
+    )
     d_msg: int = doc("Values in a group message after projection.", 8)
     bits: int = doc("Quantisation bits per message value (1..32; 32 = float32).", 8)
     min_bits: int = doc("Fewest bits the degrade policy goes down to.", 1)
-    no_messages: bool = doc("Drop inter-group messages entirely (the no-message end of ablations).", False)
+    no_messages: bool = doc(
+        "Drop inter-group messages entirely (the no-message end of ablations).", False
+    )
 
     def __post_init__(self) -> None:
-        require(self.intra_bytes_per_s >= 0, "budget.intra_bytes_per_s", self.intra_bytes_per_s, ">= 0")
-        require(self.inter_bytes_per_s >= 0, "budget.inter_bytes_per_s", self.inter_bytes_per_s, ">= 0")
+        for name in ("intra_bytes_per_s", "inter_bytes_per_s"):
+            require(getattr(self, name) >= 0, f"budget.{name}", getattr(self, name), ">= 0")
         require(self.burst_s > 0, "budget.burst_s", self.burst_s, "> 0")
         require(self.step_s > 0, "budget.step_s", self.step_s, "> 0")
-        require(self.policy in BUDGET_POLICIES, "budget.policy", self.policy, " | ".join(BUDGET_POLICIES))
+        require(self.clock in BUDGET_CLOCKS, "budget.clock", self.clock, " | ".join(BUDGET_CLOCKS))
+        require(
+            self.policy in BUDGET_POLICIES,
+            "budget.policy",
+            self.policy,
+            " | ".join(BUDGET_POLICIES),
+        )
         require(1 <= self.d_msg <= 1024, "budget.d_msg", self.d_msg, "1..1024")
         require(1 <= self.bits <= 32, "budget.bits", self.bits, "1..32")
-        require(1 <= self.min_bits <= self.bits, "budget.min_bits", self.min_bits, f"1..bits ({self.bits})")
+        require(
+            1 <= self.min_bits <= self.bits, "budget.min_bits", self.min_bits, f"1..{self.bits}"
+        )
