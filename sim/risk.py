@@ -1,18 +1,24 @@
-"""The environment risk series v_t: wave data loaders, normalisation, and the synthetic default."""
+"""The environment risk series v_t: normalisation, the calibrated synthetic default, statistics."""
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
 from sim.config import RiskConfig
 
-# Calibration of the synthetic series (see docs/model.md): log(Hs) follows an AR(1) process at
-# 30-minute resolution with the real series' lag-1 autocorrelation, on top of a slow seasonal swing.
-SYNTH_LOG_MEAN = 0.05
-SYNTH_LOG_STD = 0.38
-SYNTH_RHO = 0.995
+# Calibration of the synthetic series against the Mooloolaba buoy (docs/model.md, "Synthetic
+# waves"): log(Hs) = mean + AR(1) + white measurement noise + a yearly swing, at 30-minute samples.
+# SYNTH_RHO matches the real autocorrelation at lags 6 (one env step) and 48 (one day); the noise
+# share brings the lag-1 value down to the real 0.990; mean and std are those of the real log(Hs).
+SYNTH_LOG_MEAN = 0.127
+SYNTH_LOG_STD = 0.420
+SYNTH_RHO = 0.9942
+SYNTH_NOISE_SHARE = 0.003  # share of the non-seasonal variance that is white noise
 SYNTH_SEASON_SAMPLES = 17_520  # one year of 30-minute samples
 SYNTH_SEASON_AMPLITUDE = 0.15
+STAT_LAGS = (1, 6, 48)
 
 
 def normalise(hs: np.ndarray) -> np.ndarray:
@@ -27,23 +33,51 @@ def synthetic_hs(length: int, seed: int) -> np.ndarray:
     from scipy.signal import lfilter
 
     rng = np.random.default_rng(seed)
-    innovations = rng.standard_normal(length) * SYNTH_LOG_STD * np.sqrt(1.0 - SYNTH_RHO**2)
-    innovations[0] = rng.standard_normal() * SYNTH_LOG_STD  # start in the stationary law
+    season_var = SYNTH_SEASON_AMPLITUDE**2 / 2
+    std = np.sqrt(max(SYNTH_LOG_STD**2 - season_var, 1e-12))
+    ar_std = std * np.sqrt(1.0 - SYNTH_NOISE_SHARE)
+    innovations = rng.standard_normal(length) * ar_std * np.sqrt(1.0 - SYNTH_RHO**2)
+    innovations[0] = rng.standard_normal() * ar_std  # start in the stationary law
     x = lfilter([1.0], [1.0, -SYNTH_RHO], innovations)  # x_t = rho * x_{t-1} + e_t
+    noise = rng.standard_normal(length) * std * np.sqrt(SYNTH_NOISE_SHARE)
     season = SYNTH_SEASON_AMPLITUDE * np.sin(2 * np.pi * np.arange(length) / SYNTH_SEASON_SAMPLES)
-    return np.exp(SYNTH_LOG_MEAN + x + season)
+    return np.asarray(np.exp(SYNTH_LOG_MEAN + x + noise + season))
 
 
-def risk_series(cfg: RiskConfig) -> np.ndarray:
-    """The normalised risk series in [0, 1] at the data's own resolution (before the stride)."""
+def autocorrelation(x: np.ndarray, lag: int) -> float:
+    """Sample autocorrelation of ``x`` at ``lag``."""
+    d = np.asarray(x, float) - np.mean(x)
+    var = float(np.mean(d * d))
+    return float(np.mean(d[:-lag] * d[lag:]) / var) if var > 0 and lag < len(d) else float("nan")
+
+
+def series_stats(v: np.ndarray, stride: int = 6) -> dict[str, float]:
+    """Mean, std, share below 0.5 and autocorrelations of a risk series (and at the step scale)."""
+    v = np.asarray(v, float)
+    out = {"mean": float(v.mean()), "std": float(v.std()), "below_half": float((v < 0.5).mean())}
+    for lag in STAT_LAGS:
+        out[f"ac{lag}"] = autocorrelation(v, lag)
+    out["step_ac1"] = autocorrelation(v[::stride], 1)
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _series(cfg: RiskConfig) -> np.ndarray:
     match cfg.source:
         case "synthetic":
-            return normalise(synthetic_hs(cfg.synthetic_length, cfg.synthetic_seed))
+            v = normalise(synthetic_hs(cfg.synthetic_length, cfg.synthetic_seed))
         case "constant":
-            return np.full(cfg.synthetic_length, cfg.constant)
+            v = np.full(cfg.synthetic_length, cfg.constant)
         case "mooloolaba" | "ndbc":
             from sim.waves import load_hs
 
-            return normalise(load_hs(cfg.source, cfg.path))
+            v = normalise(load_hs(cfg.source, cfg.path))
         case _:
             raise ValueError(f"unknown {cfg.source=}")
+    v.setflags(write=False)
+    return v
+
+
+def risk_series(cfg: RiskConfig) -> np.ndarray:
+    """The normalised risk series in [0, 1] at the data's own resolution (read-only, cached)."""
+    return _series(cfg)
