@@ -1,0 +1,255 @@
+"""What a recording holds: duration, per-topic counts, bytes, rates, ages, bandwidth and losses."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+from array import array
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from bus import keys
+from replay.errors import ReplayError
+from replay.reader import McapLog
+from replay.sink import STATS_TOPIC
+
+RECORDER_META = "hamrl.recorder"
+
+
+def _quantiles_ms(ages_ns: array) -> dict[str, float]:
+    if not ages_ns:
+        return {}
+    a = np.frombuffer(ages_ns, dtype=np.int64).astype(np.float64) / 1e6
+    return {
+        "mean": round(float(a.mean()), 3),
+        "p50": round(float(np.percentile(a, 50)), 3),
+        "p99": round(float(np.percentile(a, 99)), 3),
+        "max": round(float(a.max()), 3),
+    }
+
+
+def _gaps(seqs: array) -> int:
+    """Sequence numbers missing between a topic's first and last (per topic, one sender)."""
+    if len(seqs) < 2:
+        return 0
+    s = np.unique(np.frombuffer(seqs, dtype=np.int64))
+    return int(s[-1] - s[0] + 1 - len(s))
+
+
+def _step_ages(data: bytes, topic: str, sink: array) -> bool:
+    from bus import codec
+
+    try:
+        step = codec.decode(data, key=topic)
+    except Exception:  # a bad step record is counted as undecodable, never a crash
+        return False
+    ages = getattr(step, "msg_age", None)
+    if ages is not None:
+        sink.extend(int(x) for x in np.asarray(ages).reshape(-1))
+    return True
+
+
+def summarise(path: str | Path, *, bin_s: float = 1.0, progress: bool = False) -> dict[str, Any]:
+    """The ``replay info`` report of one file as plain data (the ``--json`` output)."""
+    if not bin_s > 0:
+        raise ReplayError(f"--bin {bin_s!r} is not allowed: expected seconds > 0")
+    log = McapLog(path)
+    per_topic: dict[str, dict[str, Any]] = {}
+    ages: dict[str, array] = defaultdict(lambda: array("q"))
+    seqs: dict[str, array] = defaultdict(lambda: array("q"))
+    link_bins: dict[str, dict[int, int]] = defaultdict(lambda: defaultdict(int))
+    step_ages = array("q")
+    bad_steps = 0
+    last_stats: dict[str, Any] | None = None
+    first = last = None
+    bar = tqdm(total=log.size, unit="B", unit_scale=True, disable=not progress, desc="reading")
+    log.on_progress = lambda offset: bar.update(offset - bar.n)
+    for m in log.messages():
+        if m.topic == STATS_TOPIC:
+            with contextlib.suppress(ValueError):
+                last_stats = json.loads(m.data)
+            continue
+        if first is None:
+            first = m.log_time
+        last = m.log_time
+        row = per_topic.get(m.topic)
+        if row is None:
+            row = per_topic[m.topic] = {"count": 0, "bytes": 0, "first_ns": m.log_time}
+        row["count"] += 1
+        row["bytes"] += len(m.data)
+        row["last_ns"] = m.log_time
+        ages[m.topic].append(m.log_time - m.publish_time)
+        seqs[m.topic].append(m.sequence)
+        link_bins[keys.link_class(m.topic)][int((m.log_time - first) // (bin_s * 1e9))] += len(
+            m.data
+        )
+        if m.topic.endswith("/world/step") and not _step_ages(m.data, m.topic, step_ages):
+            bad_steps += 1
+    bar.close()
+    duration_s = (last - first) / 1e9 if first is not None and last is not None else 0.0
+    topics = {}
+    for topic, row in sorted(per_topic.items()):
+        span = max(duration_s, 1e-9)
+        topics[topic] = {
+            "count": row["count"],
+            "bytes": row["bytes"],
+            "rate_hz": round(row["count"] / span, 3) if duration_s else 0.0,
+            "bytes_per_s": round(row["bytes"] / span, 1) if duration_s else 0.0,
+            "sequence_gaps": _gaps(seqs[topic]),
+            "age_ms": _quantiles_ms(ages[topic]),
+        }
+    n_bins = int(duration_s // bin_s) + 1 if first is not None else 0
+    bandwidth = {
+        cls: [round(bins.get(i, 0) / bin_s, 1) for i in range(n_bins)]
+        for cls, bins in sorted(link_bins.items())
+    }
+    final = log.metadata_dict(RECORDER_META)
+    recorder = _recorder_counts(final, last_stats)
+    messages = sum(t["count"] for t in topics.values())
+    report: dict[str, Any] = {
+        "file": str(log.path),
+        "bytes": log.size,
+        "complete": not log.truncated,
+        "damage": None
+        if log.damage is None
+        else {
+            "offset": log.damage.offset,
+            "reason": log.damage.reason,
+            "data_complete": log.damage.data_complete,
+            "unread_bytes": log.size - log.bytes_read,
+        },
+        "library": log.library,
+        "profile": log.profile,
+        "start_ns": first,
+        "end_ns": last,
+        "duration_s": round(duration_s, 6),
+        "messages": messages,
+        "chunks": log.chunks,
+        "topics": topics,
+        "bandwidth_bytes_per_s": {"bin_s": bin_s, **bandwidth},
+        "step_msg_age": _step_age_summary(step_ages),
+        "undecodable_steps": bad_steps,
+        "sequence_gaps": sum(t["sequence_gaps"] for t in topics.values()),
+        "recorder": recorder,
+        "loss": _loss(log, recorder, messages),
+        "metadata": {name: data for name, data in log.metadata if name != RECORDER_META},
+    }
+    return report
+
+
+def _step_age_summary(step_ages: array) -> dict[str, float]:
+    if not step_ages:
+        return {}
+    a = np.frombuffer(step_ages, dtype=np.int64)
+    return {"mean": round(float(a.mean()), 3), "max": int(a.max()), "count": int(a.size)}
+
+
+def _recorder_counts(
+    final: dict[str, str] | None, last_stats: dict[str, Any] | None
+) -> dict[str, Any] | None:
+    if final is not None:
+        try:
+            return {"source": "final", **{k: int(v) for k, v in final.items()}}
+        except ValueError:
+            return {"source": "final", **final}
+    if last_stats is not None:
+        return {"source": "last flush", **last_stats}
+    return None
+
+
+def _loss(log: McapLog, recorder: dict[str, Any] | None, messages: int) -> dict[str, Any]:
+    """What is known to be lost, and how: queue drops, a cut tail, sequence gaps upstream."""
+    dropped = int(recorder.get("dropped", 0)) if recorder else 0
+    out: dict[str, Any] = {"dropped_by_recorder": dropped}
+    if log.damage is None:
+        out["tail"] = "none: the file is complete"
+    elif log.damage.data_complete:
+        out["tail"] = "none: all data was read, only the summary or footer is missing"
+    else:
+        written = int(recorder.get("written", 0)) if recorder else None
+        received = int(recorder.get("received", 0)) if recorder else None
+        out["messages_written_at_last_flush"] = written
+        out["messages_received_at_last_flush"] = received
+        if recorder is None:
+            out["tail"] = "unknown: the file ends early and holds no recorder counts"
+        elif written is not None and messages >= written:
+            interval = log.metadata_dict("hamrl.recording") or {}
+            bound = interval.get("flush_interval_s", "?")
+            out["tail"] = (
+                "every message written up to the last flush is here; what arrived after it "
+                f"is lost (at most flush_interval_s={bound} s of traffic plus the queue)"
+            )
+        else:
+            out["tail"] = (
+                f"{written - messages} message(s) written before the last flush are missing"
+                if written is not None
+                else "unknown"
+            )
+    return out
+
+
+def _fmt_bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if abs(n) < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} GiB"
+
+
+def render(report: dict[str, Any]) -> str:
+    """The human-readable ``replay info`` text of a ``summarise`` report."""
+    lines = [f"file:        {report['file']} ({_fmt_bytes(report['bytes'])})"]
+    if report["complete"]:
+        lines.append("state:       complete (summary and footer present)")
+    else:
+        dmg = report["damage"]
+        lines.append(f"state:       TRUNCATED at byte {dmg['offset']}: {dmg['reason']}")
+        lines.append(f"             read what precedes it; {dmg['unread_bytes']} bytes unreadable")
+    lines.append(
+        f"duration:    {report['duration_s']:.3f} s   messages: {report['messages']}   "
+        f"chunks: {report['chunks']}"
+    )
+    rec = report["recorder"]
+    if rec:
+        lines.append(
+            f"recorder:    received {rec.get('received')}, written {rec.get('written')}, "
+            f"dropped {rec.get('dropped')} ({rec['source']} counts)"
+        )
+    loss = report["loss"]
+    lines.append(
+        f"loss:        queue drops {loss['dropped_by_recorder']}; tail: {loss['tail']}; "
+        f"sequence gaps {report['sequence_gaps']}"
+    )
+    width = max((len(t) for t in report["topics"]), default=5)
+    lines.append("")
+    lines.append(
+        f"{'topic':<{width}}  {'count':>8} {'bytes':>10} {'Hz':>9} {'B/s':>10} "
+        f"{'gaps':>5} {'age p50 ms':>10} {'p99':>8}"
+    )
+    for topic, t in report["topics"].items():
+        age = t["age_ms"]
+        lines.append(
+            f"{topic:<{width}}  {t['count']:>8} {_fmt_bytes(t['bytes']):>10} {t['rate_hz']:>9.2f} "
+            f"{_fmt_bytes(t['bytes_per_s']):>10} {t['sequence_gaps']:>5} "
+            f"{age.get('p50', math.nan):>10.3f} {age.get('p99', math.nan):>8.3f}"
+        )
+    bw = report["bandwidth_bytes_per_s"]
+    lines.append("")
+    lines.append(f"bandwidth per link class (bytes/s, {bw['bin_s']} s bins):")
+    for cls, series in bw.items():
+        if cls == "bin_s" or not series:
+            continue
+        mean = sum(series) / len(series)
+        lines.append(
+            f"  {cls:<6} mean {_fmt_bytes(mean)}/s, peak {_fmt_bytes(max(series))}/s, "
+            f"bins {len(series)}"
+        )
+    if report["step_msg_age"]:
+        sa = report["step_msg_age"]
+        lines.append(f"group message age in steps: mean {sa['mean']}, max {sa['max']}")
+    return "\n".join(lines)

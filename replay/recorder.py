@@ -1,0 +1,246 @@
+"""The MCAP recorder: a Zenoh subscription, a bounded queue and a writer thread, with counts.
+
+The subscriber callback only stamps the receive time and appends to a bounded deque (a full
+queue is counted as a drop, never silent); the writer thread reads each message's header
+(sequence, sender timestamp) through the bus codec and writes it to the ``McapSink``, closing the
+open chunk every ``flush_interval_s`` so a killed recorder loses at most that much traffic plus
+what was still queued.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from bus import keys
+from replay.config import RecordConfig
+from replay.errors import ReplayError
+from replay.sink import McapSink
+from replay.topics import TopicFilter
+
+log = logging.getLogger(__name__)
+
+_IDLE_SLEEP_S = 0.001
+_BATCH = 512
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class RecorderCounts:
+    """What a recorder saw: ``received == written + dropped + queued`` at every instant."""
+
+    received: int
+    """Samples the subscription delivered (after the topic filter)."""
+    written: int
+    """Messages handed to the MCAP writer."""
+    dropped: int
+    """Samples refused because the queue was full (``record.queue_size``)."""
+    queued: int
+    """Samples waiting for the writer thread."""
+    unparsed_headers: int
+    """Written messages whose header did not decode (kept with sequence 0, publish = receive)."""
+    bytes_received: int
+    """Payload bytes of the received samples."""
+    flushes: int
+    """Chunks closed by the flush timer or the end of the recording."""
+
+    def as_metadata(self) -> dict[str, str]:
+        """The counts as an MCAP metadata string map."""
+        return {f.name: str(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+def _header(payload: bytes) -> tuple[int, int] | None:
+    """(sequence, sender ns) of a bus message, or None when its header does not decode."""
+    from bus import codec  # imported late: the codec module pulls numpy
+
+    try:
+        head = codec.decode_header(payload)
+    except Exception:  # any undecodable payload is still recorded; only the header is lost
+        return None
+    return int(head.seq), int(head.ts)
+
+
+class Recorder:
+    """Records a run's keys (or a selection) from an open Zenoh session into MCAP.
+
+    Use as a context manager, or ``start()`` then ``stop()``; ``counts()`` may be read any time.
+    The session stays owned by the caller.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        output: str | Path,
+        *,
+        run: str,
+        cfg: RecordConfig | None = None,
+        topics: TopicFilter | None = None,
+        metadata: dict[str, dict[str, str]] | None = None,
+    ) -> None:
+        self.session = session
+        self.output = Path(output)
+        self.run = run
+        self.cfg = cfg or RecordConfig()
+        self.topics = topics or TopicFilter()
+        self.metadata = dict(metadata or {})
+        self.metadata.setdefault("hamrl.recording", {})
+        self.metadata["hamrl.recording"] = {
+            "run": run,
+            "key_exprs": ",".join(self._key_exprs()),
+            "regex": self.topics.regex or "",
+            "exclude": self.topics.exclude or "",
+            "compression": self.cfg.compression,
+            "chunk_size": str(self.cfg.chunk_size),
+            "flush_interval_s": str(self.cfg.flush_interval_s),
+            "queue_size": str(self.cfg.queue_size),
+            "started_ns": str(time.time_ns()),
+            **self.metadata["hamrl.recording"],
+        }
+        self._queue: collections.deque[tuple[str, bytes, int]] = collections.deque()
+        self._lock = threading.Lock()
+        self._received = self._dropped = self._bytes = 0
+        self._written = self._unparsed = self._flushes = self._in_flight = 0
+        self._stopping = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._subscribers: list[Any] = []
+        self._sink: McapSink | None = None
+        self._error: BaseException | None = None
+        self.files: list[Path] = []
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def _key_exprs(self) -> tuple[str, ...]:
+        if not self.topics.topics:
+            return (keys.run_prefix(self.run),)
+        exprs = list(dict.fromkeys(self.topics.key_exprs))
+        # an expression inside another would deliver its samples twice
+        return tuple(
+            e
+            for e in exprs
+            if not any(o != e and zenoh.KeyExpr(o).includes(zenoh.KeyExpr(e)) for o in exprs)
+        )
+
+    def start(self) -> Recorder:
+        """Open the file, start the writer thread, then subscribe (nothing is missed in between)."""
+        if self._thread is not None:
+            raise ReplayError("recorder already started")
+        self._sink = McapSink(self.output, self.cfg, self.metadata)
+        self._thread = threading.Thread(target=self._write_loop, name="mcap-writer", daemon=True)
+        self._thread.start()
+        filtering = self.topics.regex is not None or self.topics.exclude is not None
+        callback = self._on_sample_filtered if filtering else self._on_sample
+        for expr in self._key_exprs():
+            self._subscribers.append(self.session.declare_subscriber(expr, callback))
+        log.info("recording %s to %s", ", ".join(self._key_exprs()), self.output)
+        return self
+
+    def stop(self, timeout_s: float = 10.0) -> RecorderCounts:
+        """Unsubscribe, write what is queued, finish the file(s) with summary and final counts."""
+        for sub in self._subscribers:
+            try:
+                sub.undeclare()
+            except Exception as exc:  # an already closed session: nothing more can arrive anyway
+                log.debug("undeclare failed: %s", exc)
+        self._subscribers.clear()
+        self._stopping.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                raise ReplayError(f"recorder writer did not finish within {timeout_s} s")
+            self._thread = None
+        if self._error is not None:
+            raise ReplayError(f"recorder writer failed: {self._error}") from self._error
+        return self.counts()
+
+    def __enter__(self) -> Recorder:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def counts(self) -> RecorderCounts:
+        """A consistent snapshot of the counters."""
+        with self._lock:
+            return RecorderCounts(
+                received=self._received,
+                written=self._written,
+                dropped=self._dropped,
+                queued=len(self._queue) + self._in_flight,
+                unparsed_headers=self._unparsed,
+                bytes_received=self._bytes,
+                flushes=self._flushes,
+            )
+
+    # -- the Zenoh hand-off (never blocks, never calls Zenoh) ---------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        payload = sample.payload.to_bytes()
+        with self._lock:
+            self._received += 1
+            self._bytes += len(payload)
+            if len(self._queue) >= self.cfg.queue_size:
+                self._dropped += 1
+                return
+            self._queue.append((str(sample.key_expr), payload, now))
+
+    def _on_sample_filtered(self, sample: zenoh.Sample) -> None:
+        if self.topics(str(sample.key_expr)):
+            self._on_sample(sample)
+
+    # -- the writer thread -------------------------------------------------------------------
+    def _write_loop(self) -> None:
+        sink = self._sink
+        assert sink is not None
+        queue = self._queue
+        interval_ns = int(self.cfg.flush_interval_s * 1e9)
+        next_flush = time.monotonic_ns() + interval_ns
+        last_flushed: RecorderCounts | None = None
+        try:
+            while True:
+                stopping = self._stopping.is_set()
+                batch = []
+                with self._lock:
+                    for _ in range(min(_BATCH, len(queue))):
+                        batch.append(queue.popleft())
+                    self._in_flight = len(batch)
+                for key, payload, log_time in batch:
+                    head = _header(payload)
+                    if head is None:
+                        self._unparsed += 1
+                        sequence, publish_time = 0, log_time
+                    else:
+                        sequence, publish_time = head
+                    sink.write(key, log_time, publish_time, sequence, payload)
+                with self._lock:
+                    self._written += len(batch)
+                    self._in_flight = 0
+                now = time.monotonic_ns()
+                if now >= next_flush:
+                    next_flush = now + interval_ns
+                    counts = self.counts()
+                    if counts != last_flushed:
+                        self._flush(sink, counts)
+                        last_flushed = self.counts()
+                if not batch:
+                    if stopping:
+                        break
+                    time.sleep(_IDLE_SLEEP_S)
+            with self._lock:
+                self._flushes += 1
+            self.files = sink.close(self.counts().as_metadata())
+        except BaseException as exc:  # surfaced by stop(); the thread must not die silently
+            log.error("recorder writer failed: %s", exc)
+            self._error = exc
+
+    def _flush(self, sink: McapSink, counts: RecorderCounts) -> None:
+        with self._lock:
+            self._flushes += 1
+        stats = dataclasses.asdict(counts)
+        stats["flushes"] += 1
+        stats["t_ns"] = time.time_ns()
+        sink.flush(stats, stats["t_ns"])
