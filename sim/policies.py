@@ -1,0 +1,92 @@
+"""Reference policies, batched over episodes and agents: NNTM, risk-threshold, baselines."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from sim.env import BatchEnv
+from sim.errors import SimError
+from sim.evaluate import Policy
+from sim.obs import Observation
+
+
+def execute_actions(env: BatchEnv, obs: Observation) -> np.ndarray:
+    """[B, N] the execute action ``i + 1`` where it is legal, else standby."""
+    n = env.N
+    me = np.arange(n)
+    legal = obs.action_mask[:, me, me + 1]
+    return np.where(legal, me + 1, 0).astype(np.int64)
+
+
+def standby(env: BatchEnv, obs: Observation) -> np.ndarray:
+    """Never act (a floor: zero cost, zero completion)."""
+    return np.zeros((env.B, env.N), dtype=np.int64)
+
+
+def always_execute(env: BatchEnv, obs: Observation) -> np.ndarray:
+    """Execute the head whenever there is one; never migrate."""
+    return execute_actions(env, obs)
+
+
+def risk_threshold(env: BatchEnv, obs: Observation) -> np.ndarray:
+    """Execute only while the local risk ``v_t`` is below ``eta`` never migrate."""
+    calm = obs.risk[:, :, -1] < env.cfg.eta
+    return np.where(calm, execute_actions(env, obs), 0)
+
+
+def nntm(env: BatchEnv, obs: Observation) -> np.ndarray:
+    """Nearest-neighbour task migration: an overloaded UAV sends its head to the nearest mate.
+
+    ``H_i > H_cap`` migrates the head to the nearest alive group mate with ``H_j < H_cap`` (by
+    intra-group migration cost, which grows with distance); otherwise executes. Risk-unaware.
+    """
+    st, dv, cap = env.state, env.derived, env.cfg.h_cap
+    assert st is not None and dv is not None
+    same = env.group_of[:, None] == env.group_of[None, :]
+    np.fill_diagonal(same, False)
+    target_ok = same[None] & (st.alive & (dv.load < cap))[:, None, :]  # [B, N, N]
+    cost = np.where(target_ok, st.cost, np.inf)
+    nearest = cost.argmin(axis=2)  # [B, N]
+    has_target = np.isfinite(np.take_along_axis(cost, nearest[:, :, None], 2)[:, :, 0])
+    overloaded = dv.load > cap
+    migrate = overloaded & has_target
+    migrate &= np.take_along_axis(obs.action_mask, (nearest + 1)[:, :, None], 2)[:, :, 0]
+    return np.where(migrate, nearest + 1, execute_actions(env, obs))
+
+
+class RandomLegal:
+    """Uniformly random legal actions from a seeded generator."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
+        scores = np.where(obs.action_mask, self.rng.random(obs.action_mask.shape), -1.0)
+        return scores.argmax(axis=2).astype(np.int64)
+
+
+def _planner(seed: int) -> Policy:
+    from sim.planner import Planner
+
+    return Planner()
+
+
+POLICIES: dict[str, Callable[[int], Policy]] = {
+    "nntm": lambda seed: nntm,
+    "risk_threshold": lambda seed: risk_threshold,
+    "always_execute": lambda seed: always_execute,
+    "random": RandomLegal,
+    "standby": lambda seed: standby,
+    "planner": _planner,
+}
+"""name -> factory(seed) of each reference policy; the planner is centralised."""
+
+
+def make_policy(name: str, seed: int = 0) -> Policy:
+    """The policy called ``name``; an unknown name is a one-line error listing the allowed ones."""
+    factory = POLICIES.get(name)
+    if factory is None:
+        raise SimError(f"unknown policy {name!r}: allowed {', '.join(POLICIES)}")
+    return factory(seed)
