@@ -1,0 +1,343 @@
+"""MAAC (Iqbal & Sha 2019): an attention critic over all agents and a discrete soft actor.
+
+Built as the reference implementation (shariqiqbal2810/MAAC, ``algorithms/attention_sac.py`` and
+``utils/critics.py``) builds it, with parameters shared across the N agents and every operation
+batched over samples and agents:
+
+- critic: a state-action encoder ``e_j = g(o_j, a_j)`` and a state encoder ``s_i = f(o_i)``
+  (LeakyReLU layers); per head a selector ``W_q s_i``, key ``W_k e_j`` (no bias) and value
+  ``LeakyReLU(V e_j)``; agent i attends over every other agent j with a softmax of scaled dot
+  products; ``Q_i(o, ., a_-i)`` for every action of agent i from ``[s_i, x_i]`` by a 2-layer MLP.
+  Loss: MSE to the soft target ``r + gamma (1 - d) (Q'(o', a') - log pi'(a'|o') / reward_scale)``
+  with ``a'`` drawn from the target policy, plus ``1e-3`` times the squared attention logits; the
+  reference's Adam weight decay (1e-3) and gradient clip; soft target updates.
+- actor: a 3-layer MLP on the agent's own flat observation giving masked logits over N + 1
+  actions; loss ``E[log pi(a) (log pi(a) / reward_scale - (Q(a) - sum_b pi(b) Q(b)))]`` with ``a``
+  sampled from the current policies of all agents (the counterfactual baseline), plus ``1e-3``
+  times the squared legal logits.
+
+Deviations, all deliberate: the reference's input BatchNorm is left out (observations are already
+scaled to about [0, 1]); the entropy term of the target is inside the discount and cut at terminal
+steps (the soft Bellman equation; the reference subtracts it after discounting); the team reward
+is divided by N by default (``maac.reward_per_agent``) so Q has one scale at any swarm size.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from learner.algo_config import MaacConfig
+from learner.base import Algorithm
+from learner.policy_ops import (
+    gumbel_sample,
+    legal_argmax,
+    masked_logits,
+    mlp,
+    numpy_rng_state,
+    set_threads,
+    soft_update,
+    tensors_of,
+    train_seeds,
+)
+from sim.env import BatchEnv
+from sim.obs import Observation
+
+if TYPE_CHECKING:  # agents.config imports learner.config; avoid the cycle at run time
+    from agents.config import RunConfig
+
+
+class DiscretePolicy(nn.Module):
+    """Shared actor: own flat observation -> logits over the N + 1 actions (mask applied later)."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: int) -> None:
+        super().__init__()
+        self.net = mlp([obs_dim, hidden, hidden, n_actions])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+
+class AttentionCritic(nn.Module):
+    """Shared attention critic: Q of every action of every agent, ``[S, N, A]``."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: int, heads: int) -> None:
+        super().__init__()
+        if hidden % heads:
+            raise ValueError(
+                f"train.hidden={hidden} must be divisible by maac.attend_heads={heads}"
+            )
+        self.heads, self.head_dim, self.n_actions = heads, hidden // heads, n_actions
+        self.sa_encoder = nn.Sequential(nn.Linear(obs_dim + n_actions, hidden), nn.LeakyReLU())
+        self.s_encoder = nn.Sequential(nn.Linear(obs_dim, hidden), nn.LeakyReLU())
+        self.key = nn.Linear(hidden, hidden, bias=False)  # the heads' key extractors, stacked
+        self.selector = nn.Linear(hidden, hidden, bias=False)
+        self.value = nn.Sequential(nn.Linear(hidden, hidden), nn.LeakyReLU())
+        self.head_out = mlp([2 * hidden, hidden, n_actions])
+
+    def forward(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``obs`` [S, N, D], ``actions`` [S, N] -> (Q of every action [S, N, A], logits)."""
+        S, N, _ = obs.shape
+        h, dh = self.heads, self.head_dim
+        onehot = F.one_hot(actions, self.n_actions).to(obs.dtype)
+        sa = self.sa_encoder(torch.cat([obs, onehot], dim=-1))  # [S, N, H]
+        s = self.s_encoder(obs)
+        keys = self.key(sa).view(S, N, h, dh).transpose(1, 2)  # [S, h, N, dh]
+        values = self.value(sa).view(S, N, h, dh).transpose(1, 2)
+        queries = self.selector(s).view(S, N, h, dh).transpose(1, 2)
+        logits = queries @ keys.transpose(-1, -2)  # [S, h, N(i), N(j)]
+        others = ~torch.eye(N, dtype=torch.bool)
+        weights = torch.softmax((logits / math.sqrt(dh)).masked_fill(~others, -1e10), dim=-1)
+        attended = (weights @ values).transpose(1, 2).reshape(S, N, h * dh)  # [S, N, H]
+        q_all = self.head_out(torch.cat([s, attended], dim=-1))
+        return q_all, logits.masked_fill(~others, 0.0)
+
+
+class JointReplay:
+    """Ring buffer of joint transitions (all N agents of one episode step), numpy storage."""
+
+    FIELDS = ("obs", "mask", "action", "reward", "next_obs", "next_mask", "done")
+
+    def __init__(self, capacity: int, n_agents: int, obs_dim: int, n_actions: int) -> None:
+        self.capacity = capacity
+        N, D, A = n_agents, obs_dim, n_actions
+        self.data = {
+            "obs": np.zeros((capacity, N, D), np.float32),
+            "mask": np.zeros((capacity, N, A), bool),
+            "action": np.zeros((capacity, N), np.int64),
+            "reward": np.zeros(capacity, np.float32),
+            "next_obs": np.zeros((capacity, N, D), np.float32),
+            "next_mask": np.zeros((capacity, N, A), bool),
+            "done": np.zeros(capacity, np.float32),
+        }
+        self.cursor = 0
+        self.size = 0
+
+    def add(self, **batch: np.ndarray) -> None:
+        """Append a batch of joint transitions (leading dim n), overwriting the oldest."""
+        n = len(batch["reward"])
+        rows = (self.cursor + np.arange(n)) % self.capacity
+        for name in self.FIELDS:
+            self.data[name][rows] = batch[name]
+        self.cursor = int((self.cursor + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, n: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        rows = rng.integers(0, self.size, size=n)
+        return {name: torch.from_numpy(self.data[name][rows]) for name in self.FIELDS}
+
+    def state_dict(self) -> dict[str, Any]:
+        kept = {name: arr[: self.size] for name, arr in self.data.items()}
+        return {"cursor": self.cursor, "size": self.size, "data": tensors_of(kept)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.cursor, self.size = int(state["cursor"]), int(state["size"])
+        for name, tensor in state["data"].items():
+            self.data[name][: self.size] = tensor.numpy()
+
+
+class Maac(Algorithm):
+    """MAAC on ``train.n_envs`` parallel training episodes, one shared actor and critic."""
+
+    name = "maac"
+
+    def __init__(self, cfg: RunConfig, maac: MaacConfig | None = None) -> None:
+        self.cfg, self.tc = cfg, cfg.train
+        self.mc = maac or getattr(cfg, "maac", None) or MaacConfig()
+        set_threads(self.tc.threads)
+        self.env = BatchEnv(cfg.env, cfg.risk, batch=self.tc.n_envs, auto_reset=False)
+        self.N, self.A, self.D = self.env.N, self.env.n_actions, self.env.layout.flat_dim
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.tc.seed)
+            self.policy = DiscretePolicy(self.D, self.A, self.tc.hidden)
+            self.critic = AttentionCritic(self.D, self.A, self.tc.hidden, self.mc.attend_heads)
+        self.target_policy = copy.deepcopy(self.policy).requires_grad_(False)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=self.tc.lr)
+        self.critic_opt = torch.optim.Adam(
+            self.critic.parameters(), lr=self.tc.lr, weight_decay=self.mc.critic_weight_decay
+        )
+        # buffer_size and batch_size count agent transitions; a joint transition holds N of them
+        self.joint_batch = max(1, math.ceil(self.tc.batch_size / self.N))
+        self.buffer = JointReplay(
+            max(self.joint_batch, math.ceil(self.tc.buffer_size / self.N)), self.N, self.D, self.A
+        )
+        self.rng = np.random.default_rng([self.tc.seed, 0x4D41])  # minibatch draws
+        self.generator = torch.Generator().manual_seed(self.tc.seed + 0x4D41)  # action draws
+        self.iteration = 0
+        self.total_env_steps = 0
+        self.total_updates = 0
+
+    # ----------------------------------------------------------------------------- acting
+    def _policy_actions(
+        self, flat: torch.Tensor, mask: torch.Tensor, deterministic: bool, target: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(actions, their log-probabilities) of the (target) policy on ``flat`` [..., D]."""
+        net = self.target_policy if target else self.policy
+        logits = masked_logits(net(flat), mask)
+        if deterministic:
+            actions = torch.argmax(logits, dim=-1)
+        else:
+            actions = gumbel_sample(logits, self.generator)
+        log_p = torch.log_softmax(logits, dim=-1).gather(-1, actions[..., None])[..., 0]
+        return actions, log_p
+
+    @torch.no_grad()
+    def act(self, env: BatchEnv, obs: Observation, deterministic: bool = True) -> np.ndarray:
+        mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
+        flat = torch.from_numpy(obs.flat)
+        if deterministic:
+            return legal_argmax(self.policy(flat), mask).numpy()
+        return self._policy_actions(flat, mask, deterministic=False)[0].numpy()
+
+    # ----------------------------------------------------------------------------- training
+    def _collect(self) -> tuple[int, int, float]:
+        """Run n_envs fresh training episodes with the stochastic policy into the buffer."""
+        env = self.env
+        obs = env.reset(train_seeds(self.tc.seed, self.iteration, env.B))
+        batched_steps = env_steps = 0
+        episode_reward = 0.0
+        assert env.state is not None
+        while not env.state.done.all():
+            active = ~env.state.done
+            actions = self.act(env, obs, deterministic=False)
+            next_obs, reward, done, _ = env.step(actions)
+            self.buffer.add(
+                obs=obs.flat[active],
+                mask=obs.action_mask[active],
+                action=actions[active],
+                reward=reward[active].astype(np.float32),
+                next_obs=next_obs.flat[active],
+                next_mask=next_obs.action_mask[active],
+                done=done[active].astype(np.float32),
+            )
+            episode_reward += float(reward.sum())
+            batched_steps += 1
+            env_steps += int(active.sum())
+            obs = next_obs
+        return batched_steps, env_steps, episode_reward / env.B
+
+    def _update(self) -> dict[str, float]:
+        """One critic update, one policy update and the soft target updates (reference order)."""
+        mc, gamma = self.mc, self.tc.gamma
+        b = self.buffer.sample(self.joint_batch, self.rng)
+        reward = b["reward"] / self.N if mc.reward_per_agent else b["reward"]
+        alpha = 1.0 / mc.reward_scale
+        # critic
+        with torch.no_grad():
+            next_a, next_logp = self._policy_actions(
+                b["next_obs"], b["next_mask"], deterministic=False, target=True
+            )
+            next_q_all, _ = self.target_critic(b["next_obs"], next_a)
+            next_q = next_q_all.gather(-1, next_a[..., None])[..., 0]
+            not_done = (1.0 - b["done"])[:, None]
+            target = reward[:, None] + gamma * not_done * (next_q - alpha * next_logp)
+        q_all, attend_logits = self.critic(b["obs"], b["action"])
+        q = q_all.gather(-1, b["action"][..., None])[..., 0]
+        q_loss = F.mse_loss(q, target)
+        attend_pen = mc.attend_reg * mc.attend_heads * attend_logits.pow(2).mean()
+        self.critic_opt.zero_grad(set_to_none=True)
+        (q_loss + attend_pen).backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), mc.critic_clip)
+        self.critic_opt.step()
+        # policy, with actions of all agents drawn from the current policy
+        raw = self.policy(b["obs"])
+        logits = masked_logits(raw, b["mask"])
+        log_probs = torch.log_softmax(logits, dim=-1)
+        probs = log_probs.exp()
+        with torch.no_grad():
+            sampled = gumbel_sample(logits, self.generator)
+            q_all_pi, _ = self.critic(b["obs"], sampled)
+        log_p = log_probs.gather(-1, sampled[..., None])[..., 0]
+        baseline = (q_all_pi * probs).sum(-1)
+        advantage = q_all_pi.gather(-1, sampled[..., None])[..., 0] - baseline
+        pol_loss = (log_p * (alpha * log_p - advantage).detach()).mean()
+        legal = b["mask"].to(raw.dtype)
+        logit_pen = mc.policy_reg * (raw.pow(2) * legal).sum() / legal.sum()
+        self.policy_opt.zero_grad(set_to_none=True)
+        (pol_loss + logit_pen).backward()
+        nn.utils.clip_grad_norm_(self.policy.parameters(), mc.policy_clip)
+        self.policy_opt.step()
+        soft_update(self.target_critic, self.critic, self.tc.tau)
+        soft_update(self.target_policy, self.policy, self.tc.tau)
+        entropy = -(probs * log_probs).sum(-1).mean()
+        return {
+            "q_loss": q_loss.item(),
+            "pol_loss": pol_loss.item(),
+            "entropy": entropy.item(),
+            "q_mean": q.mean().item(),
+        }
+
+    def iterate(self) -> dict[str, float]:
+        """n_envs full training episodes, then updates_per_step updates per batched step taken."""
+        batched_steps, env_steps, episode_reward = self._collect()
+        self.iteration += 1
+        self.total_env_steps += env_steps
+        stats: dict[str, float] = {
+            "env_steps": float(env_steps),
+            "updates": 0.0,
+            "train_reward": episode_reward,
+        }
+        if self.total_env_steps < self.tc.warmup_steps or self.buffer.size == 0:
+            return stats
+        n_updates = batched_steps * self.tc.updates_per_step
+        sums: dict[str, float] = {}
+        for _ in range(n_updates):
+            for key, value in self._update().items():
+                sums[key] = sums.get(key, 0.0) + value
+        self.total_updates += n_updates
+        stats["updates"] = float(n_updates)
+        stats.update({key: value / max(n_updates, 1) for key, value in sums.items()})
+        return stats
+
+    # ----------------------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "algo": self.name,
+            "policy": self.policy.state_dict(),
+            "critic": self.critic.state_dict(),
+            "target_policy": self.target_policy.state_dict(),
+            "target_critic": self.target_critic.state_dict(),
+            "policy_opt": self.policy_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "rng": numpy_rng_state(self.rng),
+            "generator": self.generator.get_state(),
+            "counters": {
+                "iteration": self.iteration,
+                "env_steps": self.total_env_steps,
+                "updates": self.total_updates,
+            },
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("algo") != self.name:
+            raise ValueError(
+                f"checkpoint algo={state.get('algo')!r} cannot load into {self.name!r}"
+            )
+        self.policy.load_state_dict(state["policy"])
+        self.critic.load_state_dict(state["critic"])
+        self.target_policy.load_state_dict(state["target_policy"])
+        self.target_critic.load_state_dict(state["target_critic"])
+        self.policy_opt.load_state_dict(state["policy_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.rng.bit_generator.state = state["rng"]
+        self.generator.set_state(state["generator"])
+        counters = state["counters"]
+        self.iteration = int(counters["iteration"])
+        self.total_env_steps = int(counters["env_steps"])
+        self.total_updates = int(counters["updates"])
+
+
+def make_maac(cfg: RunConfig) -> Maac:
+    """Registry factory: MAAC from a run config (``cfg.maac`` if the lead adds that section)."""
+    return Maac(cfg)
