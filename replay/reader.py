@@ -168,6 +168,8 @@ class McapLog:
         self.bytes_read = 0
         self.chunks = 0
         self.on_progress: Callable[[int], None] | None = None
+        self.scanned = False
+        """True once a read has reached the end (or the damage) of the file."""
 
     # -- public ------------------------------------------------------------------------------
     @property
@@ -176,7 +178,9 @@ class McapLog:
         return self.damage is not None
 
     def metadata_dict(self, name: str) -> dict[str, str] | None:
-        """The last metadata record called ``name``, or None."""
+        """The last metadata record called ``name``, or None (reads the file if not yet read)."""
+        if not self.scanned:
+            self.scan()
         found = [data for key, data in self.metadata if key == name]
         return found[-1] if found else None
 
@@ -186,6 +190,7 @@ class McapLog:
         try:
             with open(self.path, "rb") as stream:
                 yield from self._scan(stream, topics)
+            self.scanned = True
         except OSError as exc:
             raise ReplayError(f"cannot read MCAP file {str(self.path)!r}: {exc}") from None
 

@@ -132,6 +132,12 @@ def _router(port: int) -> None:
             time.sleep(0.1)
 
 
+def _write_atomic(path: Path, sent: list[tuple[int, int]]) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(sent))
+    tmp.replace(path)
+
+
 def _publish(args: argparse.Namespace) -> None:
     import zenoh
 
@@ -164,11 +170,11 @@ def _publish(args: argparse.Namespace) -> None:
             pub.put(payload)
             sent.append((seq, time.time_ns()))
             if args.log and seq % 50 == 0:
-                Path(args.log).write_text(json.dumps(sent))
+                _write_atomic(Path(args.log), sent)
         time.sleep(args.linger)
         pub.undeclare()
     if args.log:
-        Path(args.log).write_text(json.dumps(sent))
+        _write_atomic(Path(args.log), sent)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
