@@ -1,0 +1,155 @@
+"""``hamrl sim eval | compare``: evaluate reference policies on the batch simulator."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from agents.cli import add_config_args, config_from_args
+from agents.config import RunConfig
+
+DEFAULT_OUT = Path("results") / "sim"
+
+
+def _common(p: argparse.ArgumentParser, episodes: int) -> None:
+    add_config_args(p)
+    p.add_argument("--episodes", type=int, default=episodes, help="episodes per policy")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    p.add_argument("--batch", type=int, default=None, help="episodes stepped at once (default 32)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the CSV (and PNG)")
+    p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from sim.policies import POLICIES
+
+    parser = argparse.ArgumentParser(prog="hamrl sim", description=__doc__)
+    sub = parser.add_subparsers(dest="action", required=True)
+    ev = sub.add_parser("eval", help="evaluate one policy: table of means and 95%% intervals")
+    ev.add_argument("--policy", required=True, help=f"one of: {', '.join(POLICIES)}")
+    _common(ev, episodes=16)
+    cmp = sub.add_parser("compare", help="every reference policy and the bound on the same seeds")
+    _common(cmp, episodes=16)
+    return parser
+
+
+def evaluate(cfg: RunConfig, policy: str, episodes: int, seed: int, batch: int | None,
+             progress: bool) -> pd.DataFrame:  # fmt: skip
+    """Per-episode metrics of ``policy`` on seeds ``seed .. seed + episodes - 1``."""
+    from sim.evaluate import run_episodes
+    from sim.policies import make_policy
+
+    pol = make_policy(policy, seed)
+    return run_episodes(cfg.env, cfg.risk, pol, episodes, seed, batch=batch, progress=progress)
+
+
+def main_eval(cfg: RunConfig, args: argparse.Namespace) -> int:
+    from sim.evaluate import flat_summary, format_table, summarise
+    from sim.policies import make_policy
+
+    make_policy(args.policy)  # unknown names fail before any work
+    start = time.monotonic_ns()
+    df = evaluate(cfg, args.policy, args.episodes, args.seed, args.batch, not args.no_progress)
+    seconds = (time.monotonic_ns() - start) / 1e9
+    summary = summarise(df)
+    args.out.mkdir(parents=True, exist_ok=True)
+    csv = args.out / f"eval_{args.policy}.csv"
+    df.assign(policy=args.policy).to_csv(csv, index=False)
+    print(format_table({args.policy: summary}))
+    print(f"{args.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}) in "
+          f"{seconds:.1f} s; per-episode CSV: {csv}")  # fmt: skip
+    if args.json:
+        figures = {"policy": args.policy, "episodes": args.episodes, "seed": args.seed}
+        figures |= flat_summary(summary)
+        figures["csv"] = str(csv)
+        print(json.dumps(figures))
+    return 0
+
+
+Summaries = dict[str, dict[str, dict[str, float]]]
+
+
+def compare(cfg: RunConfig, episodes: int, seed: int, out: Path, batch: int | None = None,
+            progress: bool = True) -> tuple[Summaries, Path, Path]:  # fmt: skip
+    """Every reference policy and the bound on the same seeds; returns summaries, CSV, PNG."""
+    from sim.bound import bound_episodes
+    from sim.evaluate import summarise
+    from sim.policies import POLICIES
+
+    frames = []
+    summaries: Summaries = {}
+    names = list(POLICIES)
+    iterator = names
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(names, desc="policies", unit="policy", leave=False)
+    for name in iterator:
+        df = evaluate(cfg, name, episodes, seed, batch, progress=False)
+        frames.append(df.assign(policy=name))
+        summaries[name] = summarise(df)
+    bound = bound_episodes(cfg.env, cfg.risk, episodes, seed)
+    frames.append(bound.assign(policy="bound"))
+    summaries["bound"] = summarise(bound)
+    out.mkdir(parents=True, exist_ok=True)
+    csv = out / "compare.csv"
+    pd.concat(frames, ignore_index=True).to_csv(csv, index=False)
+    png = out / "compare.png"
+    plot_compare(summaries, png, f"{cfg.env.n_uavs} UAVs, {cfg.env.n_groups} groups, "
+                 f"{cfg.env.n_tasks} tasks, {episodes} episodes")  # fmt: skip
+    return summaries, csv, png
+
+
+def plot_compare(summaries: dict[str, dict[str, dict[str, float]]], png: Path, title: str) -> None:
+    """Bar chart of completion rate and reward with 95% intervals, one bar per policy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(summaries)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, metric, label in zip(
+        axes, ("completion_rate", "reward"), ("task completion rate", "team reward"), strict=True
+    ):
+        means = [summaries[n][metric]["mean"] for n in names]
+        half = [(summaries[n][metric]["ci95_high"] - summaries[n][metric]["ci95_low"]) / 2
+                for n in names]  # fmt: skip
+        colours = ["tab:gray" if n == "bound" else "tab:blue" for n in names]
+        ax.bar(names, means, yerr=half, capsize=4, color=colours)
+        ax.set_title(label)
+        ax.tick_params(axis="x", rotation=30)
+        ax.axhline(0.0, color="black", linewidth=0.6)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def main_compare(cfg: RunConfig, args: argparse.Namespace) -> int:
+    from sim.evaluate import flat_summary, format_table
+
+    summaries, csv, png = compare(cfg, args.episodes, args.seed, args.out, args.batch,
+                                  progress=not args.no_progress)  # fmt: skip
+    print(format_table(summaries))
+    print(f"CSV: {csv}")
+    print(f"PNG: {png}")
+    if args.json:
+        figures = {name: flat_summary(s) for name, s in summaries.items()}
+        print(json.dumps({"episodes": args.episodes, "seed": args.seed, "policies": figures,
+                          "csv": str(csv), "png": str(png)}))  # fmt: skip
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    cfg = config_from_args(args)
+    if args.action == "eval":
+        return main_eval(cfg, args)
+    return main_compare(cfg, args)
