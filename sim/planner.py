@@ -52,6 +52,17 @@ def calm_rank(env: BatchEnv) -> np.ndarray:
     return calmer.sum(axis=2)[:, env.group_of]  # [B, N]
 
 
+def _future_mean(env: BatchEnv) -> np.ndarray:
+    """[B, N] mean risk of each UAV's region over the remaining steps."""
+    st = env.state
+    assert st is not None
+    cols = env.L - 1 + np.arange(env.T)
+    ahead = np.arange(env.T)[None, :] >= np.minimum(st.t, env.T - 1)[:, None]  # [B, T]
+    future = st.risk[:, :, cols]  # [B, M, T]
+    mean = (future * ahead[:, None, :]).sum(2) / np.maximum(ahead.sum(1), 1)[:, None]
+    return mean[:, env.group_of]
+
+
 class Planner:
     """Centralised planner (full information); a ``Policy``."""
 
@@ -66,15 +77,26 @@ class Planner:
         execute = execute_actions(env, obs)
         pays = dv.risk_now < c.eta
         actions = np.where(pays | (calm_rank(env) < need), execute, 0)
-        sender = (need > left) & (dv.qlen > 0) & st.alive & ~st.done[:, None]
+        overloaded = dv.load > c.h_cap
+        sender = ((need > left) | overloaded) & (dv.qlen > 0) & st.alive & ~st.done[:, None]
         if not sender.any():
             return actions
         head = dv.head_work
         own_steps = np.ceil(head / st.speed)
-        saved = c.eta * st.speed * (own_steps - 1.0)  # [B, N] value of the freed steps
+        saturated = need > left
+        saved = np.where(saturated, c.eta * st.speed * (own_steps - 1.0), 0.0)  # freed steps
+        # the sender's overload factor drops on its remaining executions: kappa * v * s * dH / H_cap
+        mean_risk = _future_mean(env)  # [B, N]
+        runs = np.minimum(need, left)
+        shed = np.minimum(head, np.maximum(dv.load - c.h_cap, 0.0)) / c.h_cap
+        saved += c.kappa * mean_risk * st.speed * runs * shed
         spare = left - 1 - need  # [B, N] steps a receiver has after its own queue
         # steps the receiver j needs for sender i's head: ceil(h_i / s_j)
         theirs = np.ceil(head[:, :, None] / st.speed[:, None, :])  # [B, N(i), N(j)]
+        over_j = np.maximum(dv.load, c.h_cap)[:, None, :]
+        gained = (np.maximum(dv.load[:, None, :] + head[:, :, None], c.h_cap) - over_j) / c.h_cap
+        runs_j = np.minimum(need[:, None, :] + theirs, left[:, :, None])
+        penalty = c.kappa * (mean_risk * st.speed)[:, None, :] * runs_j * gained
         feasible = (
             sender[:, :, None]
             & (theirs <= spare[:, None, :])
@@ -82,7 +104,7 @@ class Planner:
             & (dv.qlen[:, None, :] < c.q_max)
             & ~np.eye(env.N, dtype=bool)[None]
         )
-        value = np.where(feasible, saved[:, :, None] - st.cost, -np.inf)
+        value = np.where(feasible, saved[:, :, None] - st.cost - penalty, -np.inf)
         for b in np.flatnonzero(sender.any(axis=1) & feasible.any(axis=(1, 2))):
             rows = np.flatnonzero(feasible[b].any(axis=1))
             cols = np.flatnonzero(feasible[b].any(axis=0))
