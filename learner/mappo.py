@@ -1,0 +1,257 @@
+"""MAPPO (Yu et al. 2022): a shared PPO policy with a centralised, normalised value over all agents.
+
+- actor: an MLP on the agent's own flat observation, masked logits over the N + 1 actions;
+- critic: an MLP on the agent-specific global state, the agent's own flat observation concatenated
+  with every agent's ``own`` part (queue, load, speed, alive, leader flag, t/T) and every group's
+  current risk, which is what a central trainer can assemble from the observations alone;
+- value normalisation: targets standardised by a debiased running mean and variance (MAPPO's
+  ``ValueNorm``); the critic predicts normalised values and GAE works on denormalised ones;
+- on-policy rollouts of ``train.n_envs`` full episodes per iteration, GAE(lambda) on the shared
+  team reward, then ``mappo.epochs`` passes of ``mappo.minibatches`` minibatches with the clipped
+  surrogate, a Huber value loss, an entropy bonus and gradient clipping; advantages standardised
+  per rollout. An episode ends at the horizon or when every task is done; both are terminal states
+  (the observation carries t / T), so nothing is bootstrapped past them.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from learner.algo_config import MappoConfig
+from learner.base import Algorithm
+from learner.policy_ops import (
+    gumbel_sample,
+    iter_minibatches,
+    legal_argmax,
+    masked_logits,
+    mlp,
+    numpy_rng_state,
+    set_threads,
+    train_seeds,
+)
+from sim.env import BatchEnv
+from sim.obs import Observation
+
+if TYPE_CHECKING:  # agents.config imports learner.config; avoid the cycle at run time
+    from agents.config import RunConfig
+
+
+def global_state(obs: Observation) -> np.ndarray:
+    """[B, G] float32 central state: every agent's ``own`` part and each group's current risk."""
+    B, N = obs.own.shape[:2]
+    first_of_group = np.searchsorted(obs.group_of, np.arange(int(obs.group_of.max()) + 1))
+    risk_now = obs.risk[:, first_of_group, -1]  # [B, M]
+    return np.concatenate([obs.own.reshape(B, -1), risk_now], axis=-1).astype(np.float32)
+
+
+class ValueNorm(nn.Module):
+    """Debiased running mean and variance of value targets (MAPPO's ``ValueNorm``)."""
+
+    def __init__(self, beta: float) -> None:
+        super().__init__()
+        self.beta = beta
+        self.register_buffer("mean", torch.zeros(()), persistent=True)
+        self.register_buffer("mean_sq", torch.zeros(()), persistent=True)
+        self.register_buffer("debias", torch.zeros(()), persistent=True)
+
+    def _stats(self) -> tuple[torch.Tensor, torch.Tensor]:
+        debias = self.debias.clamp(min=1e-5)
+        mean, mean_sq = self.mean / debias, self.mean_sq / debias
+        return mean, (mean_sq - mean**2).clamp(min=1e-2)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        w = self.beta
+        self.mean.mul_(w).add_(x.mean() * (1 - w))
+        self.mean_sq.mul_(w).add_((x**2).mean() * (1 - w))
+        self.debias.mul_(w).add_(1 - w)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        mean, var = self._stats()
+        return (x - mean) / var.sqrt()
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        mean, var = self._stats()
+        return x * var.sqrt() + mean
+
+
+class Mappo(Algorithm):
+    """MAPPO on ``train.n_envs`` parallel training episodes per iteration, weights shared."""
+
+    name = "mappo"
+
+    def __init__(self, cfg: RunConfig, mappo: MappoConfig | None = None) -> None:
+        self.cfg, self.tc = cfg, cfg.train
+        self.pc = mappo or getattr(cfg, "mappo", None) or MappoConfig()
+        set_threads(self.tc.threads)
+        self.env = BatchEnv(cfg.env, cfg.risk, batch=self.tc.n_envs, auto_reset=False)
+        env, H = self.env, self.tc.hidden
+        self.N, self.A, self.D = env.N, env.n_actions, env.layout.flat_dim
+        self.G = env.N * env.layout.own_dim + env.M
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.tc.seed)
+            self.actor = mlp([self.D, H, H, self.A], out_gain=0.01)
+            self.critic = mlp([self.D + self.G, H, H, 1], out_gain=1.0)
+        self.value_norm = ValueNorm(self.pc.value_norm_beta)
+        params = [*self.actor.parameters(), *self.critic.parameters()]
+        self.opt = torch.optim.Adam(params, lr=self.tc.lr, eps=1e-5)
+        self.rng = np.random.default_rng([self.tc.seed, 0x5050])  # minibatch order
+        self.generator = torch.Generator().manual_seed(self.tc.seed + 0x5050)  # action draws
+        self.iteration = 0
+        self.total_env_steps = 0
+        self.total_updates = 0
+
+    # ----------------------------------------------------------------------------- acting
+    def _critic_in(self, flat: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Per-agent critic input [..., N, D + G] from flat obs [..., N, D] and state [..., G]."""
+        expanded = state.unsqueeze(-2).expand(*flat.shape[:-1], state.shape[-1])
+        return torch.cat([flat, expanded], dim=-1)
+
+    @torch.no_grad()
+    def act(self, env: BatchEnv, obs: Observation, deterministic: bool = True) -> np.ndarray:
+        mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
+        logits = self.actor(torch.from_numpy(obs.flat))
+        if deterministic:
+            return legal_argmax(logits, mask).numpy()
+        return gumbel_sample(masked_logits(logits, mask), self.generator).numpy()
+
+    # ----------------------------------------------------------------------------- rollout
+    @torch.no_grad()
+    def _rollout(self) -> dict[str, torch.Tensor]:
+        """n_envs fresh episodes with the stochastic policy; tensors with leading dims [T, B]."""
+        env = self.env
+        obs = env.reset(train_seeds(self.tc.seed, self.iteration, env.B))
+        assert env.state is not None
+        steps: dict[str, list[np.ndarray | torch.Tensor]] = {
+            k: [] for k in ("flat", "state", "mask", "action", "logp", "value", "reward", "active")
+        }
+        while not env.state.done.all():
+            active = ~env.state.done
+            flat = torch.from_numpy(obs.flat)
+            state = torch.from_numpy(global_state(obs))
+            mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
+            logits = masked_logits(self.actor(flat), mask)
+            action = gumbel_sample(logits, self.generator)
+            logp = torch.log_softmax(logits, -1).gather(-1, action[..., None])[..., 0]
+            value = self.value_norm.denormalize(self.critic(self._critic_in(flat, state))[..., 0])
+            obs, reward, _, _ = env.step(action.numpy())
+            for key, item in (("flat", flat), ("state", state), ("mask", mask),
+                              ("action", action), ("logp", logp), ("value", value),
+                              ("reward", torch.from_numpy(reward).float()),
+                              ("active", torch.from_numpy(active))):  # fmt: skip
+                steps[key].append(item)
+        return {
+            key: torch.stack([torch.as_tensor(x) for x in items]) for key, items in steps.items()
+        }
+
+    def _advantages(self, roll: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """GAE over time for every (episode, agent); steps after an episode's end are zero."""
+        value, reward, active = roll["value"], roll["reward"], roll["active"].float()
+        T = reward.shape[0]
+        gamma, lam = self.tc.gamma, self.pc.gae_lambda
+        adv = torch.zeros_like(value)
+        running = torch.zeros_like(value[0])
+        for t in reversed(range(T)):  # over time steps only; agents and episodes are batched
+            next_alive = active[t + 1] if t + 1 < T else torch.zeros_like(active[t])
+            next_value = value[t + 1] if t + 1 < T else torch.zeros_like(value[t])
+            delta = reward[t, :, None] + gamma * next_alive[:, None] * next_value - value[t]
+            running = (delta + gamma * lam * next_alive[:, None] * running) * active[t][:, None]
+            adv[t] = running
+        return adv, adv + value
+
+    # ----------------------------------------------------------------------------- update
+    def _ppo_epochs(self, roll: dict[str, torch.Tensor]) -> dict[str, float]:
+        pc = self.pc
+        adv, returns = self._advantages(roll)
+        keep = roll["active"].reshape(-1)  # rows are (step, episode) pairs with all N agents
+        rows = {k: v.reshape(-1, *v.shape[2:])[keep] for k, v in roll.items() if k != "reward"}
+        rows["adv"], rows["returns"] = (
+            adv.reshape(-1, self.N)[keep],
+            returns.reshape(-1, self.N)[keep],
+        )
+        self.value_norm.update(rows["returns"])
+        rows["adv"] = (rows["adv"] - rows["adv"].mean()) / (rows["adv"].std() + 1e-8)
+        sums = {"pol_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clip_frac": 0.0}
+        n_updates = 0
+        for _ in range(pc.epochs):
+            for idx in iter_minibatches(len(keep.nonzero()), pc.minibatches, self.rng):
+                mb = {k: v[torch.from_numpy(idx)] for k, v in rows.items()}
+                logits = masked_logits(self.actor(mb["flat"]), mb["mask"])
+                log_probs = torch.log_softmax(logits, -1)
+                logp = log_probs.gather(-1, mb["action"][..., None])[..., 0]
+                ratio = torch.exp(logp - mb["logp"])
+                surr = torch.min(
+                    ratio * mb["adv"], ratio.clamp(1 - pc.clip, 1 + pc.clip) * mb["adv"]
+                )
+                pol_loss = -surr.mean()
+                entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+                value = self.critic(self._critic_in(mb["flat"], mb["state"]))[..., 0]
+                target = self.value_norm.normalize(mb["returns"])
+                value_loss = F.huber_loss(value, target, delta=pc.huber_delta)
+                loss = pol_loss - pc.entropy_coef * entropy + pc.value_coef * value_loss
+                self.opt.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.actor.parameters(), pc.max_grad_norm)
+                nn.utils.clip_grad_norm_(self.critic.parameters(), pc.max_grad_norm)
+                self.opt.step()
+                n_updates += 1
+                sums["pol_loss"] += pol_loss.item()
+                sums["value_loss"] += value_loss.item()
+                sums["entropy"] += entropy.item()
+                sums["clip_frac"] += ((ratio - 1).abs() > pc.clip).float().mean().item()
+        self.total_updates += n_updates
+        return {"updates": float(n_updates), **{k: v / n_updates for k, v in sums.items()}}
+
+    def iterate(self) -> dict[str, float]:
+        """One on-policy rollout of n_envs episodes, then the PPO epochs on it."""
+        roll = self._rollout()
+        self.iteration += 1
+        env_steps = int(roll["active"].sum())
+        self.total_env_steps += env_steps
+        stats = {"env_steps": float(env_steps),
+                 "train_reward": float(roll["reward"].sum()) / self.env.B}  # fmt: skip
+        stats.update(self._ppo_epochs(roll))
+        return stats
+
+    # ----------------------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "algo": self.name,
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "value_norm": self.value_norm.state_dict(),
+            "opt": self.opt.state_dict(),
+            "rng": numpy_rng_state(self.rng),
+            "generator": self.generator.get_state(),
+            "counters": {
+                "iteration": self.iteration,
+                "env_steps": self.total_env_steps,
+                "updates": self.total_updates,
+            },  # fmt: skip
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("algo") != self.name:
+            raise ValueError(
+                f"checkpoint algo={state.get('algo')!r} cannot load into {self.name!r}"
+            )
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.value_norm.load_state_dict(state["value_norm"])
+        self.opt.load_state_dict(state["opt"])
+        self.rng.bit_generator.state = state["rng"]
+        self.generator.set_state(state["generator"])
+        counters = state["counters"]
+        self.iteration = int(counters["iteration"])
+        self.total_env_steps = int(counters["env_steps"])
+        self.total_updates = int(counters["updates"])
+
+
+def make_mappo(cfg: RunConfig) -> Mappo:
+    """Registry factory: MAPPO from a run config (``cfg.mappo`` if the lead adds that section)."""
+    return Mappo(cfg)
