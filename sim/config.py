@@ -17,10 +17,9 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-T = TypeVar("T")
-
-
 from sim.errors import HamrlError
+
+T = TypeVar("T")
 
 
 class ConfigError(HamrlError, ValueError):
@@ -28,7 +27,7 @@ class ConfigError(HamrlError, ValueError):
 
 
 def require(ok: bool, field: str, value: object, allowed: str) -> None:
-    """Raise ``ConfigError`` naming ``field``, its ``value`` and what is ``allowed`` unless ``ok``."""
+    """Raise ``ConfigError`` naming ``field``, its ``value`` and what is ``allowed``."""
     if not ok:
         raise ConfigError(f"{field}={value!r} is not allowed: expected {allowed}")
 
@@ -185,15 +184,21 @@ class EnvConfig:
     """The problem of MODEL.md: UAVs, groups, tasks, costs, horizon, observation sizes."""
 
     n_uavs: int = doc("Number of UAVs N (paper: 50).", 50)
-    n_groups: int = doc("Number of groups M (paper: 10); UAVs are split evenly unless group_sizes.", 10)
-    group_sizes: tuple[int, ...] = doc("Explicit group sizes summing to n_uavs; empty = even split.", ())
+    n_groups: int = doc(
+        "Number of groups M (paper: 10); UAVs are split evenly unless group_sizes.", 10
+    )
+    group_sizes: tuple[int, ...] = doc(
+        "Explicit group sizes summing to n_uavs; empty = even split.", ()
+    )
     n_tasks: int = doc("Number of tasks W (paper: 400).", 400)
     horizon: int = doc("Episode length T in steps.", 40)
     speed_min: int = doc("Smallest execution speed s_i (integer, uniform).", 1)
     speed_max: int = doc("Largest execution speed s_i (integer, uniform).", 9)
     workload_min: int = doc("Smallest task workload h_k (integer, uniform).", 5)
     workload_max: int = doc("Largest task workload h_k (integer, uniform).", 20)
-    dirichlet_alpha: float = doc("Dirichlet concentration of the initial task owners (uneven load).", 0.5)
+    dirichlet_alpha: float = doc(
+        "Dirichlet concentration of the initial task owners (uneven load).", 0.5
+    )
     h_cap: float = doc("Overload threshold H_cap of a queue's total workload.", 80.0)
     kappa: float = doc("Overload factor: execution cost times (1 + kappa * overload).", 0.5)
     eta: float = doc("Reward weight eta per unit of work done.", 0.5)
@@ -201,7 +206,9 @@ class EnvConfig:
     c_inter: float = doc("Inter-group migration base cost; times 1 + centre distance / 400 m.", 1.0)
     area_m: float = doc("Side of the square area B in metres.", 1000.0)
     centre_radius_m: float = doc("Radius of the circle the group centres lie on, metres.", 400.0)
-    member_std_m: float = doc("Standard deviation of members around their group centre, metres.", 50.0)
+    member_std_m: float = doc(
+        "Standard deviation of members around their group centre, metres.", 50.0
+    )
     q_max: int = doc("Largest queue length; a migration that would exceed it fails.", 64)
     p_damage: float = doc("Damage probability factor p_damage * v * (1 + overload); 0 = off.", 0.0)
     queue_obs: int = doc("K: smallest remaining workloads shown in the observation.", 4)
@@ -209,7 +216,8 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         require(self.n_uavs >= 2, "env.n_uavs", self.n_uavs, "an integer >= 2")
-        require(1 <= self.n_groups <= self.n_uavs, "env.n_groups", self.n_groups, f"1..{self.n_uavs}")
+        n_groups = self.n_groups
+        require(1 <= n_groups <= self.n_uavs, "env.n_groups", n_groups, f"1..{self.n_uavs}")
         if self.group_sizes:
             require(
                 len(self.group_sizes) == self.n_groups
@@ -255,20 +263,25 @@ RISK_SOURCES = ("synthetic", "mooloolaba", "ndbc", "constant")
 class RiskConfig:
     """Where the environment risk v_t comes from and how it is sampled."""
 
-    source: str = doc("synthetic | mooloolaba | ndbc | constant (the series behind v_t).", "synthetic")
+    source: str = doc(
+        "synthetic | mooloolaba | ndbc | constant (the series behind v_t).", "synthetic"
+    )
     path: str = doc("Data file for mooloolaba/ndbc; empty = $HAMRL_DATA_DIR or ../shared/data.", "")
     stride: int = doc("Samples of the series per environment step (6 = 3 h of 30-min data).", 6)
     group_lag: int = doc("Group m sees v_t at a lag of m * group_lag steps (0 = one series).", 0)
     constant: float = doc("Risk value when source = constant (tests).", 0.3)
     synthetic_length: int = doc("Samples in the built-in synthetic series.", 43726)
-    synthetic_seed: int = doc("Seed of the built-in synthetic series (fixed: same series every run).", 2017)
+    synthetic_seed: int = doc(
+        "Seed of the built-in synthetic series (fixed: same series every run).", 2017
+    )
 
     def __post_init__(self) -> None:
         require(self.source in RISK_SOURCES, "risk.source", self.source, " | ".join(RISK_SOURCES))
         require(self.stride >= 1, "risk.stride", self.stride, "an integer >= 1")
         require(self.group_lag >= 0, "risk.group_lag", self.group_lag, "an integer >= 0")
         require(0 <= self.constant <= 1, "risk.constant", self.constant, "0..1")
-        require(self.synthetic_length >= 64, "risk.synthetic_length", self.synthetic_length, ">= 64")
+        length = self.synthetic_length
+        require(length >= 64, "risk.synthetic_length", length, ">= 64")
 
 
 def describe(cls: type) -> list[tuple[str, str, str]]:

@@ -65,7 +65,7 @@ class EpisodeState:
     pos: np.ndarray  # [B, N, 2] metres
     centres: np.ndarray  # [B, M, 2] metres
     cost: np.ndarray  # [B, N, N] migration cost l_ij (0 on the diagonal)
-    group_cost: np.ndarray  # [B, M, M] inter-group migration cost between groups (0 on the diagonal)
+    group_cost: np.ndarray  # [B, M, M] inter-group migration cost (0 on the diagonal)
     alive: np.ndarray  # [B, N] bool
     remaining: np.ndarray  # [B, W] float remaining workload (0 = completed)
     owner: np.ndarray  # [B, W] int owner UAV, -1 once completed
@@ -254,6 +254,13 @@ class BatchEnv:
         risk_now = st.risk[np.arange(B), :, col][:, self.group_of]  # [B, N]
         return Derived(load, qlen, head, head_work, queue_top, leader, risk_now)
 
+    def refresh(self) -> Observation:
+        """Recompute derived state and the observation after editing ``state`` (tests, tools)."""
+        if self.state is None:
+            raise SimError("refresh() before reset(): call reset(seed) first")
+        self.derived = self._derive()
+        return self.observe()
+
     # ----------------------------------------------------------------------------- masks
     def action_mask(self) -> np.ndarray:
         """[B, N, N+1] legal actions: standby always; execute/migrate need a task; alive target."""
@@ -272,7 +279,9 @@ class BatchEnv:
         return build_observation(self, self._mask)
 
     # ----------------------------------------------------------------------------- step
-    def step(self, actions: np.ndarray) -> tuple[Observation, np.ndarray, np.ndarray, dict[str, Any]]:
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[Observation, np.ndarray, np.ndarray, dict[str, Any]]:
         """Apply ``actions`` [B, N]; return (observation, team reward [B], done [B], info)."""
         st, dv = self.state, self.derived
         if st is None or dv is None:

@@ -1,10 +1,10 @@
-"""Exception roots: every package's errors derive from ``HamrlError`` so the CLI reports them in one line."""
+"""Exception roots: every error derives from ``HamrlError``, which the CLI shows in one line."""
 
 from __future__ import annotations
 
 
 class HamrlError(Exception):
-    """Root of every error the project raises on bad input; the message names what and what is allowed."""
+    """Root of every error raised on bad input; the message names what is allowed."""
 
 
 class SimError(HamrlError):
@@ -12,4 +12,4 @@ class SimError(HamrlError):
 
 
 class RiskDataError(SimError):
-    """A risk data file is missing or malformed; the message names the file, the line and the problem."""
+    """A risk data file is missing or malformed; the message names the file, line and problem."""

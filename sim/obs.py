@@ -132,7 +132,7 @@ def report_features(env: BatchEnv) -> np.ndarray:
 
 
 def static_parts(sizes: np.ndarray, group_of: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Observation parts fixed by the group sizes: mate ids, validity, safe ids, is_self, own group."""
+    """Parts fixed by the group sizes: mate ids, validity, safe ids, is_self, own group."""
     mate_ids = member_table(sizes)[group_of]  # [N, G]
     valid = mate_ids >= 0
     safe = np.where(valid, mate_ids, 0)
