@@ -1,0 +1,67 @@
+"""MAAC: shapes, masks in training and evaluation, exact resume, and a real learning test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from learner_conformance import (
+    check_eval_masks,
+    check_resume,
+    check_training_masks,
+    held_out_reward,
+    random_reward,
+)
+
+from agents.config import RunConfig, load_config, replace
+from learner.maac import AttentionCritic, Maac
+
+LEARN_ITERATIONS = 60  # 60 x 4 episodes x 20 steps = 4800 environment steps
+MARGIN = 100.0  # held-out reward over the random policy's (random: about -124 on ci.toml)
+
+
+@pytest.fixture(scope="module")
+def cfg() -> RunConfig:
+    return load_config("configs/ci.toml")
+
+
+def test_critic_shapes_and_attention_excludes_self() -> None:
+    torch.manual_seed(0)
+    critic = AttentionCritic(obs_dim=5, n_actions=4, hidden=8, heads=4)
+    obs = torch.randn(3, 4, 5)
+    actions = torch.randint(0, 4, (3, 4))
+    q_all, logits = critic(obs, actions)
+    assert q_all.shape == (3, 4, 4)
+    assert logits.shape == (3, 4, 4, 4)
+    # agent 0's Q must not depend on its own action (only on the others' through attention)
+    changed = actions.clone()
+    changed[:, 0] = (changed[:, 0] + 1) % 4
+    q_changed, _ = critic(obs, changed)
+    assert torch.allclose(q_all[:, 0], q_changed[:, 0])
+    assert not torch.allclose(q_all[:, 1:], q_changed[:, 1:])
+
+
+def test_masks_in_training_and_evaluation(cfg: RunConfig) -> None:
+    algo = Maac(replace(cfg, train={"warmup_steps": 80}))
+    check_training_masks(algo, iterations=3)
+    assert algo.total_updates > 0
+    buf = algo.buffer
+    chosen = np.take_along_axis(
+        buf.data["mask"][: buf.size], buf.data["action"][: buf.size, :, None], 2
+    )
+    assert chosen.all(), "the replay buffer holds an action its mask forbade"
+    check_eval_masks(algo, cfg)
+
+
+def test_state_dict_round_trip_resumes_identically(cfg: RunConfig) -> None:
+    small = replace(cfg, train={"warmup_steps": 80})
+    check_resume(lambda: Maac(small), before=2, after=2)
+
+
+def test_short_run_beats_random_on_held_out_seeds(cfg: RunConfig) -> None:
+    algo = Maac(cfg)
+    for _ in range(LEARN_ITERATIONS):
+        algo.iterate()
+    learnt, baseline = held_out_reward(cfg, algo), random_reward(cfg)
+    assert learnt > baseline + MARGIN, f"MAAC {learnt:.1f} vs random {baseline:.1f}"
+    assert learnt > 0.0, f"MAAC {learnt:.1f} does not beat standing by (0)"
