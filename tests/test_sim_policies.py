@@ -1,0 +1,98 @@
+"""Reference policies, the planner and the fluid bound on the same seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim.bound import bound_episodes, completion_bound, upper_bound
+from sim.config import EnvConfig, RiskConfig
+from sim.env import BatchEnv
+from sim.errors import SimError
+from sim.evaluate import format_table, run_episodes, summarise
+from sim.policies import POLICIES, make_policy
+
+PAPER = EnvConfig()
+SMALL = EnvConfig(n_uavs=8, n_groups=2, n_tasks=40, horizon=15)
+
+
+@pytest.fixture(scope="module")
+def paper_runs() -> dict:
+    return {name: run_episodes(PAPER, RiskConfig(), make_policy(name, 0), 6, 100)
+            for name in POLICIES}  # fmt: skip
+
+
+def test_bound_is_above_every_policy(paper_runs: dict) -> None:
+    bound = bound_episodes(PAPER, RiskConfig(), 6, 100)
+    for name, df in paper_runs.items():
+        assert (df["seed"].to_numpy() == bound["seed"].to_numpy()).all()
+        assert (df["reward"].to_numpy() <= bound["reward"].to_numpy() + 1e-9).all(), name
+        assert (df["completion_rate"] <= bound["completion_rate"] + 1e-12).all(), name
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bound_above_policies_on_small_varied_settings(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n, w, eta = int(rng.integers(3, 10)), int(rng.integers(5, 60)), float(rng.uniform(0.2, 1))
+    cfg = EnvConfig(n_uavs=n, n_groups=2, n_tasks=w, horizon=10, eta=eta, c_inter=0.0, c_intra=0.0)
+    bound = bound_episodes(cfg, RiskConfig(), 8, seed)
+    for name in POLICIES:
+        df = run_episodes(cfg, RiskConfig(), make_policy(name, seed), 8, seed)
+        assert (df["reward"].to_numpy() <= bound["reward"].to_numpy() + 1e-9).all(), name
+
+
+def test_planner_beats_nntm_on_the_same_seeds(paper_runs: dict) -> None:
+    planner, nntm = paper_runs["planner"], paper_runs["nntm"]
+    assert (planner["completion_rate"] > nntm["completion_rate"]).all()
+    assert planner["reward"].mean() > nntm["reward"].mean()
+
+
+def test_policies_only_take_legal_actions(paper_runs: dict) -> None:
+    for name, df in paper_runs.items():
+        assert (df["illegal_actions"] == 0).all(), name
+    assert (paper_runs["standby"]["completion_rate"] == 0).all()
+    assert (paper_runs["always_execute"]["migrations"] == 0).all()
+    assert (paper_runs["nntm"]["migrations_inter"] == 0).all()
+
+
+def test_risk_threshold_executes_only_below_eta() -> None:
+    sim = BatchEnv(SMALL, RiskConfig(), batch=4)
+    obs = sim.reset(0)
+    policy = make_policy("risk_threshold")
+    for _ in range(SMALL.horizon):
+        a = policy(sim, obs)
+        assert ((a > 0) <= (sim.derived.risk_now < SMALL.eta)).all()
+        obs, *_ = sim.step(a)
+
+
+def test_random_is_seeded_and_legal() -> None:
+    a = run_episodes(SMALL, RiskConfig(), make_policy("random", 4), 3, 0)
+    b = run_episodes(SMALL, RiskConfig(), make_policy("random", 4), 3, 0)
+    assert a.equals(b) and (a["illegal_actions"] == 0).all()
+
+
+def test_unknown_policy_lists_allowed_names() -> None:
+    with pytest.raises(SimError, match="allowed nntm, risk_threshold"):
+        make_policy("greedy")
+
+
+def test_run_episodes_independent_of_batch() -> None:
+    pol = make_policy("nntm")
+    a = run_episodes(SMALL, RiskConfig(), pol, 5, 3, batch=2)
+    b = run_episodes(SMALL, RiskConfig(), pol, 5, 3, batch=5)
+    assert a.equals(b) and a["seed"].tolist() == [3, 4, 5, 6, 7]
+    table = format_table({"nntm": summarise(a)})
+    assert "nntm" in table and "completion" in table
+
+
+def test_bound_by_hand() -> None:
+    cfg = EnvConfig(n_uavs=2, n_groups=1, n_tasks=2, horizon=2, eta=0.5)
+    sim = BatchEnv(cfg, RiskConfig(source="constant", constant=0.25), batch=1)
+    sim.reset(0)
+    sim.state.speed[0] = [3, 1]
+    sim.state.remaining[0] = [2.0, 3.0]
+    # capacity 8 > workload 5: all 5 units at value 0.25 each
+    assert upper_bound(sim)[0] == pytest.approx(1.25)
+    sim.state.remaining[0] = [6.0, 5.0]  # 11 > capacity 8: 8 units; only the 5 fits
+    assert upper_bound(sim)[0] == pytest.approx(2.0)
+    assert completion_bound(sim)[0] == 0.5
