@@ -1,0 +1,151 @@
+"""Replay equivalence: re-simulate recorded actions from the recorded seed and config, compare.
+
+Each episode of the recording is replayed in a fresh one-episode ``BatchEnv`` built from the
+``hamrl.config`` metadata and reset with the step records' ``seed``; the recorded actions are
+applied in order and the simulator's reward, done flag, action mask and (at the end) episode
+metrics must equal the recorded ones exactly. Observations are compared too and reported;
+``strict_obs`` makes an observation difference a failure.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.config import RunConfig
+from bus import codec
+from replay.dataset import DatasetCounts, step_records
+from replay.errors import ReplayError
+from replay.process import CONFIG_META
+from replay.reader import McapLog
+from sim.config import ConfigError, from_mapping
+from sim.env import BatchEnv
+
+MAX_REPORTED = 20
+
+
+@dataclasses.dataclass
+class VerifyReport:
+    """Outcome of ``verify``: counts and the first mismatches, each naming episode, step, field."""
+
+    file: str
+    episodes: int = 0
+    steps: int = 0
+    unverifiable_episodes: int = 0
+    """Episodes that do not start at t = 0 or miss a step (a cut recording): not compared."""
+    mismatches: list[str] = dataclasses.field(default_factory=list)
+    mismatch_count: int = 0
+    obs_mismatch_steps: int = 0
+    strict_obs: bool = False
+    counts: dict[str, int] = dataclasses.field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """True when every compared episode reproduced exactly (and at least one was compared)."""
+        obs_bad = self.strict_obs and self.obs_mismatch_steps > 0
+        return self.episodes > 0 and self.mismatch_count == 0 and not obs_bad
+
+    def note(self, text: str) -> None:
+        """Count one mismatch, keeping the first few texts."""
+        self.mismatch_count += 1
+        if len(self.mismatches) < MAX_REPORTED:
+            self.mismatches.append(text)
+
+    def line(self) -> str:
+        """One line for the CLI."""
+        state = "OK" if self.ok else "FAILED"
+        extra = f"; first: {self.mismatches[0]}" if self.mismatches else ""
+        return (
+            f"verify {state}: {self.episodes} episodes, {self.steps} steps re-simulated, "
+            f"{self.mismatch_count} mismatches, {self.obs_mismatch_steps} steps with other "
+            f"observations, {self.unverifiable_episodes} episodes not comparable{extra}"
+        )
+
+
+def recorded_config(path: str | Path) -> RunConfig:
+    """The run configuration stored in a recording's ``hamrl.config`` metadata."""
+    meta = McapLog(path).metadata_dict(CONFIG_META)
+    if meta is None:
+        raise ReplayError(f"{str(path)!r} has no {CONFIG_META} metadata: cannot re-simulate it")
+    try:
+        data = {name: json.loads(text) for name, text in meta.items()}
+        return from_mapping(RunConfig, data)
+    except (ValueError, ConfigError) as exc:
+        raise ReplayError(f"{str(path)!r}: recorded config is not usable: {exc}") from None
+
+
+def _episodes(steps: Iterator[codec.Step]) -> Iterator[list[codec.Step]]:
+    current: list[codec.Step] = []
+    for step in steps:
+        if current and (step.run, step.episode) != (current[0].run, current[0].episode):
+            yield current
+            current = []
+        current.append(step)
+        if step.done:
+            yield current
+            current = []
+    if current:
+        yield current
+
+
+def _compare_metrics(
+    report: VerifyReport, where: str, recorded: dict[str, float], final: dict[str, Any]
+) -> None:
+    for name, value in recorded.items():
+        if name not in final:
+            report.note(
+                f"{where}: metric {name!r} is recorded but the simulator has no such metric"
+            )
+            continue
+        sim_value = float(np.asarray(final[name])[0])
+        if sim_value != value:
+            report.note(f"{where}: metric {name} recorded {value!r}, re-simulated {sim_value!r}")
+
+
+def verify(
+    paths: Sequence[str | Path], *, cfg: RunConfig | None = None, strict_obs: bool = False
+) -> VerifyReport:
+    """Re-simulate every complete episode of ``paths`` (config from the first file unless given)."""
+    if not paths:
+        raise ReplayError("no recordings given: pass at least one MCAP file")
+    cfg = cfg or recorded_config(paths[0])
+    report = VerifyReport(file=", ".join(map(str, paths)), strict_obs=strict_obs)
+    counts = DatasetCounts()
+    for episode in _episodes(step_records(paths, counts)):
+        first = episode[0]
+        gapless = all(s.t == i for i, s in enumerate(episode))
+        if first.t != 0 or not gapless:
+            report.unverifiable_episodes += 1
+            continue
+        env = BatchEnv(cfg.env, cfg.risk, batch=1)
+        obs = env.reset(first.seed)
+        report.episodes += 1
+        for step in episode:
+            where = f"episode {step.episode} t={step.t}"
+            report.steps += 1
+            if step.action.shape != (env.N,):
+                report.note(f"{where}: {step.action.shape[0]} actions for {env.N} UAVs")
+                break
+            if not np.array_equal(env.action_mask()[0], step.mask):
+                report.note(f"{where}: action mask differs from the re-simulated one")
+            if obs.flat[0].shape != step.obs.shape or not np.array_equal(
+                obs.flat[0].astype(np.float32), step.obs
+            ):
+                report.obs_mismatch_steps += 1
+            obs, reward, done, info = env.step(step.action.astype(np.int64)[None])
+            if float(reward[0]) != step.reward:
+                report.note(
+                    f"{where}: reward recorded {step.reward!r}, re-simulated {float(reward[0])!r}"
+                )
+            if bool(done[0]) != step.done:
+                report.note(f"{where}: done recorded {step.done}, re-simulated {bool(done[0])}")
+                break
+            if step.done and step.metrics:
+                _compare_metrics(report, where, step.metrics, info.get("final", {}))
+    report.counts = dataclasses.asdict(counts)
+    return report
