@@ -202,7 +202,7 @@ class Maac(Algorithm):
     def _collect(self) -> tuple[int, int, float]:
         """Run n_envs fresh training episodes with the stochastic policy into the buffer."""
         env = self.env
-        obs = env.reset(train_seeds(self.tc.seed, self.iteration, env.B))
+        obs = env.reset(train_seeds(self.tc.seed, self.iteration, env.B).tolist())
         batched_steps = env_steps = 0
         episode_reward = 0.0
         assert env.state is not None

@@ -52,6 +52,10 @@ def global_state(obs: Observation) -> np.ndarray:
 class ValueNorm(nn.Module):
     """Debiased running mean and variance of value targets (MAPPO's ``ValueNorm``)."""
 
+    mean: torch.Tensor
+    mean_sq: torch.Tensor
+    debias: torch.Tensor
+
     def __init__(self, beta: float) -> None:
         super().__init__()
         self.beta = beta
@@ -125,7 +129,7 @@ class Mappo(Algorithm):
     def _rollout(self) -> dict[str, torch.Tensor]:
         """n_envs fresh episodes with the stochastic policy; tensors with leading dims [T, B]."""
         env = self.env
-        obs = env.reset(train_seeds(self.tc.seed, self.iteration, env.B))
+        obs = env.reset(train_seeds(self.tc.seed, self.iteration, env.B).tolist())
         assert env.state is not None
         steps: dict[str, list[np.ndarray | torch.Tensor]] = {
             k: [] for k in ("flat", "state", "mask", "action", "logp", "value", "reward", "active")
