@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "launch": ("agents.launch_cli", "launch a process swarm over Zenoh"),
     "ablate": ("agents.ablate_cli", "bandwidth ablations in-process or through the swarm"),
     "experiment": ("agents.experiment_cli", "reproduce the paper's experiments"),
+    "proc": ("agents.proc_cli", "one swarm process (world, uav, learner), as `launch` starts them"),
     "config": ("agents.config_cli", "print the resolved configuration and every field's meaning"),
 }
 

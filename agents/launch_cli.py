@@ -1,0 +1,70 @@
+"""``hamrl launch CONFIG``: run a process swarm over Zenoh with a recorder, and write a run folder."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from agents.cli import add_bus_args, config_from_args
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="hamrl launch",
+        description="Start the router, recorder, world, learner and one process per UAV; show "
+        "progress; write config.toml, traffic.mcap, metrics.csv, summary.json, a PNG and logs "
+        "into the run folder. Ctrl-C stops every process within 10 s.",
+    )
+    p.add_argument("config", help="TOML config, e.g. configs/demo.toml")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="SECTION.FIELD=VALUE", help="override a config field (repeatable)")
+    p.add_argument("--uavs", type=int, default=None, help="number of UAV processes (env.n_uavs)")
+    p.add_argument("--groups", type=int, default=None, help="number of groups (env.n_groups)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes to run (swarm.episodes)")
+    p.add_argument("--algo", default=None, help="algorithm the learner trains (train.algo)")
+    p.add_argument("--budget", type=float, default=None, metavar="BYTES_PER_S",
+                   help="inter-group message budget per leader (budget.inter_bytes_per_s)")
+    p.add_argument("--policy", default=None,
+                   help="UAV policy: nntm (heuristic) or actor (default: actor with --checkpoint, "
+                   "else nntm)")
+    p.add_argument("--checkpoint", default=None, help="exported actor .npz or a training run")
+    p.add_argument("--no-learn", action="store_true", help="do not start the learner process")
+    p.add_argument("--no-record", action="store_true", help="do not record traffic.mcap")
+    p.add_argument("--out", default=None, help="run folder (default runs/<run>-<time>)")
+    add_bus_args(p)
+    return p
+
+
+def main(argv: Sequence[str]) -> int:
+    args = build_parser().parse_args(argv)
+    over = list(args.overrides)
+    if args.uavs is not None:
+        over.append(f"env.n_uavs={args.uavs}")
+    if args.groups is not None:
+        over.append(f"env.n_groups={args.groups}")
+    if args.episodes is not None:
+        over.append(f"swarm.episodes={args.episodes}")
+    if args.algo is not None:
+        over.append(f'train.algo="{args.algo}"')
+    if args.budget is not None:
+        over.append(f"budget.inter_bytes_per_s={args.budget}")
+    if args.no_learn:
+        over.append("swarm.learn=false")
+    args.overrides = over
+    cfg = config_from_args(args)
+    policy = args.policy or ("actor" if args.checkpoint else "nntm")
+    if policy == "nntm" and cfg.swarm.learn:
+        print("hamrl launch: the nntm heuristic does not learn; starting without the learner")
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, swarm=dataclasses.replace(cfg.swarm, learn=False))
+    out = Path(args.out or f"runs/{cfg.bus.run}-{time.strftime('%Y%m%d-%H%M%S')}")
+    from agents.run_swarm import run_swarm
+
+    summary = run_swarm(cfg, out, policy=policy, weights=args.checkpoint,
+                        record=not args.no_record)
+    print(json.dumps(summary))
+    return 0 if not summary.get("interrupted") else 130

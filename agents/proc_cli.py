@@ -1,0 +1,44 @@
+"""``hamrl proc world|uav``: the swarm's processes, as the launcher starts them (one per OS process)."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+from agents.cli import add_bus_args, add_config_args, config_from_args
+
+
+def main(argv: Sequence[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="hamrl proc",
+        description="Run one swarm process (the launcher starts these; useful by hand across hosts).",
+    )
+    sub = parser.add_subparsers(dest="role", required=True)
+    world = sub.add_parser("world", help="the world process hosting the simulator")
+    world.add_argument("--out", default=None, help="folder for metrics.csv")
+    uav = sub.add_parser("uav", help="one UAV process (leader role included)")
+    uav.add_argument("--uav", type=int, required=True, help="UAV index 0..N-1")
+    uav.add_argument("--policy", default="nntm", help="nntm (heuristic) or actor")
+    uav.add_argument("--weights", default=None, help="exported actor .npz (policy actor)")
+    learner = sub.add_parser("learner", help="the online learner process")
+    learner.add_argument("--out", required=True, help="folder for checkpoints")
+    for p in (world, uav, learner):
+        add_config_args(p)
+        add_bus_args(p)
+    args = parser.parse_args(argv)
+    cfg = config_from_args(args)
+    match args.role:
+        case "world":
+            from agents import world as world_mod
+
+            return world_mod.main(cfg, args.out)
+        case "uav":
+            from agents import uav as uav_mod
+
+            return uav_mod.main(cfg, args.uav, args.policy, args.weights)
+        case "learner":
+            from agents import learner_proc
+
+            return learner_proc.main(cfg, args.out)
+        case _:
+            raise ValueError(f"unknown {args.role=}")

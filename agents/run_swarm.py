@@ -1,0 +1,64 @@
+"""Run a swarm end to end: launch, live progress, run folder (CSV, PNG, summary.json)."""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+from typing import Any
+
+from agents.config import RunConfig
+from agents.launch import Launcher, write_summary
+
+
+def _progress(total: int) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True)
+
+
+def plot_episodes(rows: list[dict[str, Any]], path: Path) -> None:
+    """PNG of reward and completion rate per episode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    eps = [int(r["episode"]) for r in rows]
+    ax[0].plot(eps, [float(r.get("reward", float("nan"))) for r in rows], marker="o")
+    ax[0].set(xlabel="episode", ylabel="team reward", title="reward per episode")
+    ax[1].plot(eps, [float(r.get("completion_rate", float("nan"))) for r in rows], marker="o")
+    ax[1].set(xlabel="episode", ylabel="completion rate", ylim=(0, 1.05),
+              title="completion per episode")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_swarm(cfg: RunConfig, out: Path, policy: str = "nntm", weights: str | None = None,
+              record: bool = True) -> dict[str, Any]:
+    """Launch the swarm, show progress, and write the run folder; return the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    bar = _progress(cfg.swarm.episodes)
+
+    def on_episode(row: dict[str, Any]) -> None:
+        bar.update(1)
+        bar.set_postfix(reward=f"{row.get('reward', 0):.1f}",
+                        completion=f"{row.get('completion_rate', 0):.2f}",
+                        steps_s=f"{row.get('steps_per_s', 0):.1f}",
+                        missed=int(row.get("missed_actions", 0)))
+
+    launcher = Launcher(cfg, out, policy=policy, weights=weights, record=record,
+                        on_episode=on_episode)
+    result = launcher.run()
+    bar.close()
+    if result.episodes:
+        names = list(dict.fromkeys(k for r in result.episodes for k in r))
+        with (out / "episodes.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=names)
+            w.writeheader()
+            w.writerows(result.episodes)
+        plot_episodes(result.episodes, out / "episodes.png")
+    path = write_summary(result, {"policy": policy, "n_uavs": cfg.env.n_uavs})
+    return dict(__import__("json").loads(path.read_text()))

@@ -1,0 +1,265 @@
+"""A UAV process (no torch): reports to its group, leads it when fastest, and acts each step.
+
+Per step: on its observation from the world it broadcasts its report (its world-sent row) to the
+group under the intra-group budget, assembles the group view from the mates' reports (missing
+ones masked), and, when it is the group's leader (Eq. 12, computed locally from the reports and
+liveliness), computes the group message and sends it through the inter-group budget (a skipped
+message is announced by an empty one so receivers keep the last and count its age). Then it acts
+on its own view and the latest message of every group. New weights are hot-swapped after their
+HMAC and version are checked.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any, Protocol
+
+import numpy as np
+
+from agents.config import RunConfig
+from agents.local_policy import LOCAL_POLICIES, LocalPolicy
+from agents.node import ALIVE, Node
+from agents.swarm_core import RowCodec
+from bus import codec, keys
+from bus.budget import Budget
+
+log = logging.getLogger(__name__)
+
+
+class UavPolicy(Protocol):
+    """What a UAV process runs: optional group messages, then an action."""
+
+    uses_messages: bool
+
+    def message(self, member_rows: np.ndarray, members: np.ndarray, group: int) -> np.ndarray:
+        """The leader's group message ``[d_msg]`` from its members' full rows ``[G', D]``."""
+        ...
+
+    def act(self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray) -> int:
+        """The action of ``uav`` from its full row and the latest messages ``[M, d_msg]``."""
+        ...
+
+    def load(self, arrays: dict[str, np.ndarray], version: int) -> None:
+        """Swap in new weights."""
+        ...
+
+
+class LocalAdapter:
+    """A heuristic of ``agents.local_policy`` as a UAV policy (no messages, no weights)."""
+
+    uses_messages = False
+
+    def __init__(self, local: LocalPolicy) -> None:
+        self.local = local
+
+    def message(self, member_rows: np.ndarray, members: np.ndarray, group: int) -> np.ndarray:
+        return np.zeros(0, np.float32)
+
+    def act(self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray) -> int:
+        return int(self.local(row[None], np.array([uav]))[0])
+
+    def load(self, arrays: dict[str, np.ndarray], version: int) -> None:
+        log.info("heuristic policy ignores weights version %d", version)
+
+
+def make_uav_policy(cfg: RunConfig, policy: str, weights: str | None) -> UavPolicy:
+    """A heuristic by name, or the exported actor (``weights`` = .npz from ``hamrl train``)."""
+    if policy in LOCAL_POLICIES:
+        return LocalAdapter(LOCAL_POLICIES[policy](cfg.env))
+    from agents.actor_adapter import ActorAdapter  # numpy only
+
+    return ActorAdapter(cfg, weights)
+
+
+class Uav:
+    """One UAV's protocol state; ``run`` is the process's loop."""
+
+    def __init__(self, cfg: RunConfig, node: Node, uav: int, policy: UavPolicy) -> None:
+        self.cfg, self.node, self.uav, self.policy = cfg, node, uav, policy
+        self.run_id = cfg.bus.run
+        self.rows = RowCodec(cfg.env)
+        self.group = int(self.rows.group_of[uav])
+        self.members = self.rows.members(self.group)
+        self.M = cfg.env.n_groups
+        self.budget = Budget(cfg.budget)
+        self.present: set[int] = set()
+        self.reports: dict[tuple[int, int], dict[int, np.ndarray]] = {}
+        self.msgs = np.zeros((self.M, cfg.budget.d_msg), np.float32)
+        self.msg_t = np.full(self.M, -1, np.int64)
+        self.msg_seen: dict[tuple[int, int], set[int]] = {}
+        self.current: codec.Obs | None = None
+        self.weights_version = -1
+        self.stop = False
+        self.counters = {
+            "reports_skipped": 0,
+            "msgs_skipped": 0,
+            "weights_rejected": 0,
+            "missed_reports": 0,
+            "missed_msgs": 0,
+        }
+
+    # ------------------------------------------------------------------ inbox
+    def handle(self, tag: str, key: str, payload: Any) -> None:
+        if tag == ALIVE:
+            parsed = keys.parse(key)
+            if parsed.role == "uav" and parsed.id is not None and parsed.id.isdigit():
+                (self.present.add if payload else self.present.discard)(int(parsed.id))
+            return
+        msg = self.node.decode(key, payload)
+        if msg is None:
+            return
+        if isinstance(msg, codec.Obs) and msg.uav == self.uav:
+            self.current = msg
+        elif isinstance(msg, codec.Report) and msg.group == self.group:
+            self.reports.setdefault((msg.episode, msg.t), {})[msg.uav] = msg.state
+        elif isinstance(msg, codec.GroupMsg):
+            self.msg_seen.setdefault((msg.episode, msg.t), set()).add(msg.group)
+            if msg.n > 0:
+                values = msg.values()
+                self.msgs[msg.group] = 0.0
+                self.msgs[msg.group, : values.size] = values[: self.msgs.shape[1]]
+                self.msg_t[msg.group] = msg.t
+        elif isinstance(msg, codec.Weights):
+            self._weights(msg)
+        elif isinstance(msg, codec.Ctl) and msg.command == "stop":
+            self.stop = True
+
+    def _weights(self, msg: codec.Weights) -> None:
+        try:
+            from bus.security import verify_weights
+
+            ok = verify_weights(msg, self.weights_version)
+        except ImportError:
+            ok = msg.version > self.weights_version
+        if not ok:
+            self.counters["weights_rejected"] += 1
+            log.warning("uav %d: rejected weights version %d", self.uav, msg.version)
+            return
+        self.policy.load(msg.arrays, msg.version)
+        self.weights_version = msg.version
+
+    def _wait(self, done: Any, deadline: float) -> bool:
+        while not done():
+            if self.stop:
+                return False
+            item = self.node.next(deadline - time.monotonic())
+            if item is None:
+                return done()  # type: ignore[no-any-return]
+            self.handle(*item)
+        return True
+
+    # ------------------------------------------------------------------ one step
+    def step(self, obs: codec.Obs) -> None:
+        phase = self.cfg.swarm.phase_deadline_ms / 1000.0
+        ep, t = obs.episode, obs.t
+        report = codec.Report(uav=self.uav, group=self.group, episode=ep, t=t, state=obs.obs)
+        got = self.reports.setdefault((ep, t), {})
+        got[self.uav] = obs.obs
+        key = keys.report(self.run_id, self.group, self.uav)
+        payload_len = len(codec.encode(report)) + len(key)
+        if self.budget.admit(self.uav_name, "intra", payload_len):
+            self.node.publish(key, report)
+        else:
+            self.counters["reports_skipped"] += 1
+        members = {int(m) for m in self.members}
+        if not self._wait(lambda: (members & self.present) <= set(got), time.monotonic() + phase):
+            self.counters["missed_reports"] += 1
+        row = self.rows.assemble(self.uav, obs.obs, got)
+        if self.policy.uses_messages:
+            self._lead(ep, t, got)
+            seen = self.msg_seen.setdefault((ep, t), set())
+            if not self._wait(lambda: self._groups_present() <= seen, time.monotonic() + phase):
+                self.counters["missed_msgs"] += 1
+        ages = np.where(self.msg_t >= 0, t - self.msg_t, -1)
+        action = self.policy.act(row, self.uav, self.msgs, ages)
+        if not (0 <= action < obs.mask.size and obs.mask[action]):
+            action = 0
+        self.node.publish(
+            keys.act(self.run_id, self.uav),
+            codec.Act(uav=self.uav, episode=ep, t=t, action=int(action)),
+        )
+        for old in [k for k in self.reports if k < (ep, t - 1)]:
+            del self.reports[old]
+        for old in [k for k in self.msg_seen if k < (ep, t - 1)]:
+            del self.msg_seen[old]
+
+    def _lead(self, ep: int, t: int, got: dict[int, np.ndarray]) -> None:
+        lost = {int(m) for m in self.members} - self.present
+        if self.rows.leader_of(self.group, got, lost) != self.uav:
+            return
+        ids = np.array([m for m in self.members if int(m) in got])
+        member_rows = np.stack([self.rows.assemble(int(m), got[int(m)], got) for m in ids])
+        values = self.policy.message(member_rows, ids, self.group)
+        key = keys.group_msg(self.run_id, self.group)
+        bits = self.cfg.budget.bits
+        full = codec.GroupMsg.build(
+            group=self.group, leader=self.uav, episode=ep, t=t, values=values, bits=bits
+        )
+        overhead = len(codec.encode(full)) + len(key) - len(full.codes)
+        planned = self.budget.plan_bits(self.uav_name, "inter", values.size, overhead)
+        msg = full
+        if 0 < planned < bits:
+            msg = codec.GroupMsg.build(
+                group=self.group, leader=self.uav, episode=ep, t=t, values=values, bits=planned
+            )
+        sent_bytes = len(codec.encode(msg)) + len(key)
+        if planned > 0 and self.budget.charge(
+            self.uav_name, "inter", sent_bytes, len(codec.encode(full)) + len(key)
+        ):
+            self.node.publish(key, msg)
+            self.msgs[self.group] = 0.0
+            self.msg_t[self.group] = t
+        else:
+            if planned == 0:
+                self.budget.skip("inter", len(codec.encode(full)) + len(key))
+            self.counters["msgs_skipped"] += 1
+            notice = codec.GroupMsg(
+                group=self.group,
+                leader=self.uav,
+                episode=ep,
+                t=t,
+                bits=bits,
+                n=0,
+                lo=0.0,
+                hi=0.0,
+                codes=b"",
+            )
+            self.node.publish(key, notice)
+
+    def _groups_present(self) -> set[int]:
+        """Other groups with a UAV process present (so a leader that will send)."""
+        return {int(self.rows.group_of[u]) for u in self.present} - {self.group}
+
+    @property
+    def uav_name(self) -> str:
+        return f"uav-{self.uav}"
+
+    def run(self) -> None:
+        r, g = self.run_id, self.group
+        self.node.subscribe(keys.obs(r, self.uav), "obs")
+        self.node.subscribe(keys.group_reports(r, g), "report")
+        if self.policy.uses_messages:
+            self.node.subscribe(keys.all_group_msgs(r), "msg")
+        self.node.subscribe(keys.weights(r), "weights")
+        self.node.subscribe(keys.ctl(r, "stop"), "ctl")
+        self.node.watch_alive(keys.all_alive(r))
+        self.node.token(keys.alive(r, "uav", str(self.uav)))
+        while not self.stop:
+            item = self.node.next(0.5)
+            if item is None:
+                continue
+            self.handle(*item)
+            if self.current is not None:
+                obs, self.current = self.current, None
+                self.step(obs)
+        log.info("uav %d stopping: %s", self.uav, self.counters)
+
+
+def main(cfg: RunConfig, uav: int, policy: str = "nntm", weights: str | None = None) -> int:
+    """Run UAV ``uav`` until the world says stop."""
+    if not 0 <= uav < cfg.env.n_uavs:
+        raise ValueError(f"uav={uav} is not allowed: expected 0..{cfg.env.n_uavs - 1}")
+    with Node(cfg.bus, f"uav-{uav}") as node:
+        Uav(cfg, node, uav, make_uav_policy(cfg, policy, weights)).run()
+    return 0
