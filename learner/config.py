@@ -13,14 +13,18 @@ ALGOS = ("hamrl", "maac", "hama", "mappo", "hamrl_nomsg", "hamrl_notemporal", "h
 class TrainConfig:
     """Training of one algorithm on the batch simulator (paper defaults)."""
 
-    algo: str = doc("hamrl | maac | hama | mappo | hamrl_nomsg | hamrl_notemporal | hamrl_noleader.", "hamrl")
+    algo: str = doc(
+        "hamrl | maac | hama | mappo | hamrl_nomsg | hamrl_notemporal | hamrl_noleader.", "hamrl"
+    )
     seed: int = doc("Seed of networks, exploration and training episodes.", 0)
     lr: float = doc("Learning rate of actor and critic (paper: 1e-3).", 1e-3)
     hidden: int = doc("Hidden width of every network (paper: 128).", 128)
     gamma: float = doc("Discount factor (paper: 0.99).", 0.99)
     tau: float = doc("Soft target update rate.", 0.01)
-    buffer_size: int = doc("Replay buffer capacity in transitions (paper: 1e6).", 1_000_000)
-    batch_size: int = doc("Minibatch size in transitions (paper: 1024).", 1024)
+    buffer_size: int = doc("Replay buffer capacity in agent transitions (paper: 1e6).", 1_000_000)
+    batch_size: int = doc(
+        "Minibatch size in agent transitions, rounded up to whole joint steps (paper: 1024).", 1024
+    )
     n_envs: int = doc("Parallel episodes (paper: 20).", 20)
     env_steps: int = doc("Total environment steps (batched steps x n_envs) to train for.", 200_000)
     updates_per_step: int = doc("Gradient updates per batched environment step.", 1)
@@ -30,6 +34,10 @@ class TrainConfig:
     eval_seed: int = doc("First held-out evaluation seed.", 1_000_000)
     checkpoint_every: int = doc("Checkpoint every this many environment steps.", 50_000)
     threads: int = doc("torch intra-op threads (0 = leave torch's default).", 1)
+    reward_scale: float = doc(
+        "HAMRL/HAMA learn on reward_scale * team reward / N (one Q scale at any swarm size).", 1.0
+    )
+    buffer_gb: float = doc("Most memory the replay buffer may take, GB (caps buffer_size).", 4.0)
 
     def __post_init__(self) -> None:
         require(self.algo in ALGOS, "train.algo", self.algo, " | ".join(ALGOS))
@@ -45,3 +53,5 @@ class TrainConfig:
         require(self.eval_every >= 1, "train.eval_every", self.eval_every, ">= 1")
         require(self.eval_episodes >= 1, "train.eval_episodes", self.eval_episodes, ">= 1")
         require(self.threads >= 0, "train.threads", self.threads, ">= 0")
+        require(self.reward_scale > 0, "train.reward_scale", self.reward_scale, "> 0")
+        require(self.buffer_gb > 0, "train.buffer_gb", self.buffer_gb, "> 0")

@@ -1,0 +1,87 @@
+"""``hamrl eval``: evaluate a trained checkpoint with the table and JSON of ``hamrl sim eval``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hamrl eval", description=__doc__)
+    parser.add_argument(
+        "--checkpoint",
+        type=Path,
+        required=True,
+        metavar="PATH",
+        help="checkpoint.pt of a run folder",
+    )
+    parser.add_argument("--episodes", type=int, default=16, help="episodes to evaluate")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override env/risk/budget fields of the stored config (repeatable)",
+    )
+    parser.add_argument("--batch", type=int, default=None, help="episodes stepped at once")
+    parser.add_argument(
+        "--out", type=Path, default=Path("results") / "eval", help="folder for the per-episode CSV"
+    )
+    parser.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from learner.checkpoint import config_of, load_checkpoint
+    from learner.train import make_algorithm
+    from sim.config import apply_overrides, from_mapping, to_dict
+    from sim.evaluate import flat_summary, format_table, run_episodes, summarise
+
+    payload = load_checkpoint(args.checkpoint)
+    cfg = config_of(payload)
+    if args.overrides:
+        from agents.config import RunConfig
+
+        cfg = from_mapping(RunConfig, apply_overrides(to_dict(cfg), args.overrides))
+    algorithm = make_algorithm(cfg)
+    algorithm.load_state_dict(payload["state"])
+    name = cfg.train.algo
+    start = time.monotonic_ns()
+    df = run_episodes(
+        cfg.env,
+        cfg.risk,
+        lambda env, obs: algorithm.act(env, obs, True),
+        args.episodes,
+        args.seed,
+        batch=args.batch,
+        progress=not args.no_progress,
+    )
+    seconds = (time.monotonic_ns() - start) / 1e9
+    summary = summarise(df)
+    args.out.mkdir(parents=True, exist_ok=True)
+    csv = args.out / f"eval_{name}.csv"
+    df.assign(policy=name).to_csv(csv, index=False)
+    print(format_table({name: summary}))
+    print(
+        f"{args.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}) in "
+        f"{seconds:.1f} s; per-episode CSV: {csv}"
+    )
+    if args.json:
+        figures = {
+            "policy": name,
+            "checkpoint": str(args.checkpoint),
+            "env_steps": int(payload["extra"].get("env_steps", 0)),
+            "episodes": args.episodes,
+            "seed": args.seed,
+        }
+        figures |= flat_summary(summary)
+        figures["csv"] = str(csv)
+        print(json.dumps(figures))
+    return 0

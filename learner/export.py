@@ -1,0 +1,50 @@
+"""Export a trained actor and its message network to a plain ``.npz`` for the numpy forward pass."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from learner.np_actor import FORMAT, NumpyActor
+
+if TYPE_CHECKING:
+    from learner.hamrl import HybridAC
+
+
+def actor_arrays(algorithm: HybridAC) -> dict[str, np.ndarray]:
+    """``meta.*`` sizes and switches plus ``p.<parameter>`` float32 arrays of the actor."""
+    spec = algorithm.spec
+    meta: dict[str, Any] = {
+        "format": FORMAT,
+        "n_uavs": spec.n_uavs,
+        "n_groups": spec.n_groups,
+        "max_group": spec.max_group,
+        "queue_obs": spec.queue_obs,
+        "risk_history": spec.risk_history,
+        "hidden": spec.hidden,
+        "msg_dim": spec.msg_dim,
+        "temporal": spec.temporal,
+        "leader_attention": spec.leader_attention,
+        "quantise": spec.quantise,
+        "per_group_values": spec.per_group_values,
+        "bits": algorithm.budget.bits,
+    }
+    out = {f"meta.{k}": np.asarray(int(v), dtype=np.int64) for k, v in meta.items()}
+    out["meta.sizes"] = np.asarray(spec.sizes, dtype=np.int64)
+    out["meta.algo"] = np.frombuffer(algorithm.name.encode(), dtype=np.uint8).copy()
+    for name, tensor in algorithm.actor.state_dict().items():
+        out[f"p.{name}"] = tensor.detach().cpu().numpy().astype(np.float32)
+    return out
+
+
+def export_actor(algorithm: Any, path: str | Path) -> Path:
+    """Write ``algorithm.export_actor()`` to ``path`` (``np.savez``, no pickled objects)."""
+    arrays = algorithm.export_actor()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with p.open("wb") as f:
+        np.savez(f, **arrays)
+    NumpyActor.load(p)  # fail here, not in a UAV process, if the file does not load back
+    return p

@@ -1,0 +1,395 @@
+"""HAMRL, HAMA and the HAMRL ablations: one MADDPG-style discrete actor-critic trainer (Eqs. 19-20).
+
+Per batched environment step every agent acts with a hard Gumbel-softmax sample of its masked
+logits; leaders' messages go through the inter-group budget (``learner.message_budget``), and the
+transition stores what was delivered, so that training rebuilds the very messages the agents saw:
+fresh ones (recomputed with gradient, quantised with a straight-through estimator) where the budget
+delivered them, the stale held ones otherwise. Updates: the TD loss of Eq. 19 on ``Q(o_i, a_i,
+M_i)`` against target networks with target-policy actions, then the policy gradient of Eq. 20
+through the Gumbel-softmax straight-through sample of the agent's own action (mates' actions from
+the buffer), then soft target updates. ``batch_size`` and ``buffer_size`` count agent transitions
+(as the MAAC learner does); a joint transition holds N of them.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from bus.config import BudgetConfig
+from learner.base import Algorithm
+from learner.message_budget import MessageChannel
+from learner.networks import GroupCritic, HybridActor, NetSpec, action_features
+from learner.policy_ops import numpy_rng_state, set_threads, soft_update, train_seeds
+from learner.replay_buffer import ReplayBuffer
+from sim.env import BatchEnv
+from sim.obs import Observation, ObsLayout
+
+if TYPE_CHECKING:
+    from agents.config import RunConfig
+
+# variant -> (temporal, leader_attention, inter-group messages, quantised and budgeted, V^m)
+VARIANTS: dict[str, dict[str, bool]] = {
+    "hamrl": dict(temporal=True, leader=True, messages=True, budgeted=True, per_group=True),
+    "hamrl_nomsg": dict(temporal=True, leader=True, messages=False, budgeted=True, per_group=True),
+    "hamrl_notemporal": dict(
+        temporal=False, leader=True, messages=True, budgeted=True, per_group=True
+    ),
+    "hamrl_noleader": dict(
+        temporal=True, leader=False, messages=True, budgeted=True, per_group=True
+    ),
+    "hama": dict(temporal=False, leader=True, messages=True, budgeted=False, per_group=False),
+}
+LOGIT_REG = 1e-3
+GRAD_CLIP = 0.5
+
+
+def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
+    """The network sizes and switches of ``variant`` under ``cfg``."""
+    v, e, lay = VARIANTS[variant], cfg.env, ObsLayout.from_config(cfg.env)
+    return NetSpec(
+        n_uavs=e.n_uavs,
+        n_groups=e.n_groups,
+        max_group=lay.max_group,
+        queue_obs=e.queue_obs,
+        risk_history=e.risk_history,
+        sizes=tuple(e.sizes),
+        hidden=cfg.train.hidden,
+        msg_dim=cfg.budget.d_msg if v["budgeted"] else cfg.train.hidden,
+        temporal=v["temporal"],
+        leader_attention=v["leader"],
+        quantise=v["budgeted"],
+        per_group_values=v["per_group"],
+    )
+
+
+def variant_budget(cfg: RunConfig, variant: str) -> BudgetConfig:
+    """HAMA's messages are raw and always delivered; nomsg delivers none."""
+    v = VARIANTS[variant]
+    if not v["budgeted"]:
+        return BudgetConfig(bits=32, min_bits=1, d_msg=cfg.train.hidden)
+    if not v["messages"]:
+        return dataclasses.replace(cfg.budget, no_messages=True)
+    return cfg.budget
+
+
+def split_obs(layout: ObsLayout, flat: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Torch ``ObsLayout.split``: structured parts of ``flat [..., D]``, mask as float."""
+    parts = {}
+    start, lead = 0, flat.shape[:-1]
+    shapes = {
+        "own": (layout.own_dim,),
+        "mates": (layout.max_group, 6),
+        "mate_mask": (layout.max_group,),
+        "groups": (layout.n_groups, 2),
+        "risk": (layout.risk_history,),
+    }
+    for name, width in layout.sizes.items():
+        parts[name] = flat[..., start : start + width].reshape(*lead, *shapes[name])
+        start += width
+    return parts
+
+
+def gather_leaders(parts: dict[str, torch.Tensor], leader: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Parts of each group leader's observation: ``[S, N, ...] -> [S, M, ...]`` (-1 -> agent 0)."""
+    rows = torch.arange(leader.shape[0])[:, None]
+    safe = leader.clamp(min=0)
+    return {k: v[rows, safe] for k, v in parts.items()}
+
+
+def gumbel_st(logits: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Hard one-hot Gumbel-softmax sample with the straight-through gradient of the soft one."""
+    u = torch.rand(logits.shape, generator=generator).clamp_(1e-20, 1.0 - 1e-7)
+    noisy = logits - torch.log(-torch.log(u))
+    soft = torch.softmax(noisy, dim=-1)
+    hard = F.one_hot(noisy.argmax(-1), logits.shape[-1]).to(soft.dtype)
+    return hard - soft.detach() + soft
+
+
+class HybridAC(Algorithm):
+    """HAMRL (and HAMA, ablations) on ``train.n_envs`` parallel training episodes."""
+
+    def __init__(self, cfg: RunConfig, variant: str = "hamrl") -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant={variant!r}; allowed: {', '.join(VARIANTS)}")
+        self.name, self.cfg, self.tc = variant, cfg, cfg.train
+        set_threads(self.tc.threads)
+        self.spec = net_spec(cfg, variant)
+        self.budget = variant_budget(cfg, variant)
+        self.layout = self.spec.layout
+        self.env = BatchEnv(cfg.env, cfg.risk, batch=self.tc.n_envs, auto_reset=False)
+        self.N, self.M = self.env.N, self.env.M
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.tc.seed)
+            self.actor = HybridActor(self.spec)
+            self.critic = GroupCritic(self.spec)
+        self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.tc.lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.tc.lr)
+        mate_ids, valid = self.env.static_obs[0], self.env.static_obs[1]
+        self.mate_ids = torch.as_tensor(np.where(valid, mate_ids, 0))
+        table = np.full((self.M, self.layout.max_group), -1)
+        table_slots = self.spec.slot_of_uav()
+        table.reshape(-1)[table_slots] = np.arange(self.N)
+        self.uav_of_slot = torch.as_tensor(np.maximum(table, 0))
+        self.slot_valid = torch.as_tensor(table >= 0, dtype=torch.float32)
+        self.joint_batch = max(1, math.ceil(self.tc.batch_size / self.N))
+        N, M, D, d, A = self.N, self.M, self.layout.flat_dim, self.spec.msg_dim, self.N + 1
+        msg_fields: dict[str, tuple[tuple[int, ...], type]] = {
+            "held": ((M, d), np.float32),
+            "avail": ((M,), np.bool_),
+            "age": ((M,), np.float32),
+            "delivered": ((M,), np.bool_),
+            "bits": ((M,), np.int8),
+        }
+        fields: dict[str, tuple[tuple[int, ...], type]] = {
+            "obs": ((N, D), np.float32),
+            "mask": ((N, A), np.bool_),
+            "leader": ((M,), np.int16),
+            "action": ((N,), np.int16),
+            "reward": ((), np.float32),
+            "done": ((), np.float32),
+            "next_obs": ((N, D), np.float32),
+            "next_mask": ((N, A), np.bool_),
+            "next_leader": ((M,), np.int16),
+            **{f"msg_{k}": v for k, v in msg_fields.items()},
+            **{f"next_msg_{k}": v for k, v in msg_fields.items()},
+        }
+        capacity = max(self.joint_batch, math.ceil(self.tc.buffer_size / N))
+        self.buffer = ReplayBuffer(fields, capacity, self.tc.buffer_gb * 1e9)
+        self.rng = np.random.default_rng([self.tc.seed, 0x4841])
+        self.generator = torch.Generator().manual_seed(self.tc.seed + 0x4841)
+        self.iteration = self.total_env_steps = self.total_updates = 0
+        self._channels: dict[int, tuple[BatchEnv, MessageChannel]] = {}
+        self._train_channel = MessageChannel(self.budget, self.env.B, self.M, self.spec.msg_dim)
+
+    # ----------------------------------------------------------------------------- messages
+    def _channel(self, env: BatchEnv) -> MessageChannel:
+        """The message state of ``env``'s episodes, reset where an episode is at t = 0."""
+        held = self._channels.get(id(env))
+        if held is None or held[0] is not env:
+            self._channels = {
+                id(env): (env, MessageChannel(self.budget, env.B, self.M, self.spec.msg_dim))
+            }
+        return self._channels[id(env)][1]
+
+    def messages(
+        self,
+        actor: HybridActor,
+        parts: dict[str, torch.Tensor],
+        leader: torch.Tensor,
+        snap: dict[str, torch.Tensor],
+    ) -> tuple[torch.Tensor, ...]:
+        """(received msgs [S, M, d], avail [S, M], ages [S, M], sent [S, M, d]) of a step."""
+        _, sent = actor.message(gather_leaders(parts, leader), snap["bits"].long())
+        delivered = snap["delivered"] & (leader >= 0)
+        msgs = torch.where(delivered[..., None], sent, snap["held"])
+        ages = torch.where(delivered, torch.zeros_like(snap["age"]), snap["age"] + 1.0)
+        return msgs, snap["avail"] | delivered, ages, sent
+
+    # ----------------------------------------------------------------------------- acting
+    @torch.no_grad()
+    def _policy_step(
+        self, obs: Observation, snap: dict[str, np.ndarray], deterministic: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(actions [B, N], messages sent [B, M, d]) at ``obs`` with the channel's ``snap``."""
+        parts = split_obs(self.layout, torch.from_numpy(obs.flat))
+        leader = torch.as_tensor(obs.leader, dtype=torch.long)
+        snap_t = {k: torch.as_tensor(v) for k, v in snap.items()}
+        msgs, avail, ages, sent = self.messages(self.actor, parts, leader, snap_t)
+        logits, _ = self.actor(parts, msgs, avail, ages, torch.as_tensor(obs.action_mask))
+        if deterministic:
+            actions = logits.argmax(-1)
+        else:
+            actions = gumbel_st(logits, self.generator).argmax(-1)
+        return actions.numpy(), sent.numpy()
+
+    def act(self, env: BatchEnv, obs: Observation, deterministic: bool = True) -> np.ndarray:
+        assert env.state is not None
+        channel = self._channel(env)
+        channel.begin_step(env.state.t == 0, obs.leader >= 0)
+        actions, sent = self._policy_step(obs, channel.snapshot(), deterministic)
+        channel.receive(sent)
+        return actions
+
+    # ----------------------------------------------------------------------------- training
+    def _collect(self) -> tuple[int, int, float]:
+        """n_envs fresh training episodes with Gumbel-sampled actions into the buffer."""
+        env = self.env
+        obs = env.reset(train_seeds(self.tc.seed, self.iteration, env.B))
+        assert env.state is not None
+        channel = self._train_channel
+        channel.begin_step(np.ones(env.B, bool), obs.leader >= 0)
+        batched = env_steps = 0
+        total_reward = 0.0
+        while not env.state.done.all():
+            active = ~env.state.done
+            snap = channel.snapshot()
+            actions, sent = self._policy_step(obs, snap, deterministic=False)
+            channel.receive(sent)
+            next_obs, reward, done, _ = env.step(actions)
+            # whether a message goes out depends only on the buckets: decide step t+1 now
+            if not env.state.done.all():
+                channel.begin_step(np.zeros(env.B, bool), next_obs.leader >= 0)
+            next_snap = channel.snapshot()
+            row = {
+                "obs": obs.flat,
+                "mask": obs.action_mask,
+                "leader": obs.leader,
+                "action": actions,
+                "reward": reward,
+                "done": done,
+                "next_obs": next_obs.flat,
+                "next_mask": next_obs.action_mask,
+                "next_leader": next_obs.leader,
+                **{f"msg_{k}": v for k, v in snap.items()},
+                **{f"next_msg_{k}": v for k, v in next_snap.items()},
+            }
+            self.buffer.add({k: np.asarray(v)[active] for k, v in row.items()})
+            total_reward += float(reward.sum())
+            batched += 1
+            env_steps += int(active.sum())
+            obs = next_obs
+        return batched, env_steps, total_reward / env.B
+
+    def _snap(self, b: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+        return {k: b[f"{prefix}{k}"] for k in ("held", "avail", "age", "delivered", "bits")}
+
+    def _q(
+        self,
+        critic: GroupCritic,
+        flat: torch.Tensor,
+        parts: dict[str, torch.Tensor],
+        own_af: torch.Tensor,
+        mates_af: torch.Tensor,
+        ctx: torch.Tensor,
+    ) -> torch.Tensor:
+        return critic(
+            flat, parts["mates"], parts["mate_mask"], self.mate_ids, own_af, mates_af, ctx
+        )
+
+    def _features(self, onehot: torch.Tensor, parts: dict[str, torch.Tensor]) -> torch.Tensor:
+        return action_features(onehot, parts, self.uav_of_slot, self.slot_valid)
+
+    def _update(self) -> dict[str, float]:
+        """One critic update (Eq. 19), one actor update (Eq. 20), soft target updates."""
+        tc = self.tc
+        raw = self.buffer.sample(self.rng, self.joint_batch)
+        b = {k: torch.from_numpy(v) for k, v in raw.items()}
+        b["leader"], b["next_leader"] = b["leader"].long(), b["next_leader"].long()
+        reward = b["reward"] * tc.reward_scale / self.N
+        parts, nparts = split_obs(self.layout, b["obs"]), split_obs(self.layout, b["next_obs"])
+        with torch.no_grad():
+            nmsg, navail, nages, _ = self.messages(
+                self.target_actor, nparts, b["next_leader"], self._snap(b, "next_msg_")
+            )
+            nlogits, nctx = self.target_actor(nparts, nmsg, navail, nages, b["next_mask"])
+            naf = self._features(gumbel_st(nlogits, self.generator), nparts)
+            nq = self._q(self.target_critic, b["next_obs"], nparts, naf, naf, nctx)
+            target = reward[:, None] + tc.gamma * (1.0 - b["done"])[:, None] * nq
+        msgs, avail, ages, _ = self.messages(self.actor, parts, b["leader"], self._snap(b, "msg_"))
+        logits, ctx = self.actor(parts, msgs, avail, ages, b["mask"])
+        buf_af = self._features(F.one_hot(b["action"].long(), self.N + 1).float(), parts)
+        q = self._q(self.critic, b["obs"], parts, buf_af, buf_af, ctx.detach())
+        q_loss = F.mse_loss(q, target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        q_loss.backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), GRAD_CLIP)
+        self.critic_opt.step()
+        # Eq. 20: own action from the policy (straight-through), mates' from the buffer
+        pi_af = self._features(gumbel_st(logits, self.generator), parts)
+        q_pi = self._q(self.critic, b["obs"], parts, pi_af, buf_af, ctx.detach())
+        legal = b["mask"].float()
+        reg = LOGIT_REG * (torch.where(b["mask"], logits, 0.0).pow(2) * legal).sum() / legal.sum()
+        pi_loss = -q_pi.mean() + reg
+        self.actor_opt.zero_grad(set_to_none=True)
+        pi_loss.backward()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), GRAD_CLIP)
+        self.actor_opt.step()
+        soft_update(self.target_critic, self.critic, tc.tau)
+        soft_update(self.target_actor, self.actor, tc.tau)
+        probs = torch.softmax(logits.detach(), -1)
+        entropy = -(probs * torch.log(probs.clamp(min=1e-12))).sum(-1).mean()
+        return {
+            "q_loss": q_loss.item(),
+            "pi_loss": pi_loss.item(),
+            "q_mean": q.mean().item(),
+            "entropy": entropy.item(),
+        }
+
+    def iterate(self) -> dict[str, float]:
+        """n_envs full training episodes, then updates_per_step updates per batched step."""
+        batched, env_steps, episode_reward = self._collect()
+        self.iteration += 1
+        self.total_env_steps += env_steps
+        stats = {"env_steps": float(env_steps), "updates": 0.0, "train_reward": episode_reward}
+        if self.total_env_steps < self.tc.warmup_steps:
+            return stats
+        n_updates = batched * self.tc.updates_per_step
+        sums: dict[str, float] = {}
+        for _ in range(n_updates):
+            for key, value in self._update().items():
+                sums[key] = sums.get(key, 0.0) + value
+        self.total_updates += n_updates
+        stats["updates"] = float(n_updates)
+        stats.update({k: v / max(n_updates, 1) for k, v in sums.items()})
+        return stats
+
+    # ----------------------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "algo": self.name,
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "target_actor": self.target_actor.state_dict(),
+            "target_critic": self.target_critic.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "channel": self._train_channel.state_dict(),
+            "rng": numpy_rng_state(self.rng),
+            "generator": self.generator.get_state(),
+            "counters": {
+                "iteration": self.iteration,
+                "env_steps": self.total_env_steps,
+                "updates": self.total_updates,
+            },
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("algo") != self.name:
+            raise ValueError(
+                f"checkpoint algo={state.get('algo')!r} cannot load into {self.name!r}"
+            )
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.target_actor.load_state_dict(state["target_actor"])
+        self.target_critic.load_state_dict(state["target_critic"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.buffer.load_state_dict(state["buffer"])
+        self._train_channel.load_state_dict(state["channel"])
+        self.rng.bit_generator.state = state["rng"]
+        self.generator.set_state(state["generator"])
+        c = state["counters"]
+        self.iteration, self.total_env_steps = int(c["iteration"]), int(c["env_steps"])
+        self.total_updates = int(c["updates"])
+
+    def export_actor(self) -> dict[str, np.ndarray]:
+        """The actor and message networks as plain float32 arrays (see ``learner.export``)."""
+        from learner.export import actor_arrays
+
+        return actor_arrays(self)
+
+
+def make_hamrl(cfg: RunConfig) -> HybridAC:
+    """Registry factory for ``train.algo`` in hamrl, hama and the hamrl_* ablations."""
+    return HybridAC(cfg, cfg.train.algo)

@@ -1,0 +1,232 @@
+"""Numpy-only forward pass of an exported HAMRL/HAMA actor: leader messages and actions (no torch).
+
+UAV processes import only numpy and this module. Inputs are flat observations ``[..., D]`` in the
+order of ``sim.obs`` (own, mates, mate_mask, groups, risk) of one agent or a batch; the agent's
+group comes from its own observation (the ``is_own`` column of ``groups``). The arithmetic is the
+torch network's (``learner.networks``) in float32; quantisation is ``bus.quant``'s, in float64.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = 1
+ILLEGAL_LOGIT = np.float32(-1e10)
+MASKED_SCORE = np.float32(-1e9)
+AGE_CAP = 8.0
+MATE_FIELDS, GROUP_FIELDS, OWN_FIELDS = 6, 2, 6
+
+
+def quantise_roundtrip(x: np.ndarray, bits: int | np.ndarray) -> np.ndarray:
+    """What a receiver sees of ``x [..., d]`` sent at ``bits`` (the arithmetic of ``bus.quant``)."""
+    values = np.asarray(x, dtype=np.float32)
+    b = np.broadcast_to(np.asarray(bits, dtype=np.int64), values.shape[:-1])
+    lo = values.min(axis=-1).astype(np.float64)
+    hi = values.max(axis=-1).astype(np.float64)
+    levels = np.exp2(np.minimum(b, 31).astype(np.float64)) - 1.0
+    scale = (hi - lo) / levels
+    safe = np.where(scale > 0, scale, 1.0)
+    t = (values.astype(np.float64) - lo[..., None]) / safe[..., None]
+    codes = np.clip(np.floor(t + 0.5), 0.0, levels[..., None])
+    codes = np.where(scale[..., None] > 0, codes, 0.0)
+    out = (lo[..., None] + codes * scale[..., None]).astype(np.float32)
+    return np.where((b == 32)[..., None], values, out)
+
+
+def _relu(x: np.ndarray) -> np.ndarray:
+    return np.maximum(x, np.float32(0.0))
+
+
+def _softmax(s: np.ndarray) -> np.ndarray:
+    z = np.exp(s - s.max(axis=-1, keepdims=True))
+    return z / z.sum(axis=-1, keepdims=True)
+
+
+def _masked_softmax(s: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return _softmax(np.where(mask, s, MASKED_SCORE)) * mask.astype(np.float32)
+
+
+class NumpyActor:
+    """An exported actor; ``leader_message`` and ``act`` are the two halves the swarm runs."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        meta = {k[5:]: v for k, v in arrays.items() if k.startswith("meta.")}
+        if int(meta.get("format", -1)) != FORMAT:
+            raise ValueError(f"actor file format={meta.get('format')!r}; expected {FORMAT}")
+        self.p = {k[2:]: np.asarray(v, np.float32) for k, v in arrays.items() if k.startswith("p.")}
+        for name in (
+            "n_uavs",
+            "n_groups",
+            "max_group",
+            "queue_obs",
+            "risk_history",
+            "hidden",
+            "msg_dim",
+            "bits",
+        ):
+            setattr(self, name, int(meta[name]))
+        for name in ("temporal", "leader_attention", "quantise", "per_group_values"):
+            setattr(self, name, bool(int(meta[name])))
+        self.algo = bytes(np.asarray(meta["algo"], np.uint8)).decode()
+        sizes = np.asarray(meta["sizes"], np.int64)
+        G = self.max_group
+        starts = np.r_[0, np.cumsum(sizes)[:-1]]
+        table = np.where(np.arange(G)[None, :] < sizes[:, None], starts[:, None] + np.arange(G), -1)
+        slot = np.empty(self.n_uavs, np.int64)
+        m, g = np.nonzero(table >= 0)
+        slot[table[m, g]] = m * G + g
+        self.slot_of_uav = slot
+        self.scale = np.float32(1.0 / math.sqrt(self.hidden))
+        K, L, M = self.queue_obs, self.risk_history, self.n_groups
+        self.widths = {
+            "own": K + OWN_FIELDS,
+            "mates": G * MATE_FIELDS,
+            "mate_mask": G,
+            "groups": M * GROUP_FIELDS,
+            "risk": L,
+        }
+        self.obs_dim = sum(self.widths.values())
+
+    @classmethod
+    def load(cls, path: str | Path) -> NumpyActor:
+        """Read an ``.npz`` written by ``learner.export.export_actor`` (no pickles allowed)."""
+        with np.load(Path(path), allow_pickle=False) as data:
+            return cls({k: data[k] for k in data.files})
+
+    # ------------------------------------------------------------------ pieces
+    def _lin(self, name: str, x: np.ndarray, bias: bool = True) -> np.ndarray:
+        y = x @ self.p[f"{name}.weight"].T
+        return y + self.p[f"{name}.bias"] if bias else y
+
+    def split(self, flat: np.ndarray) -> dict[str, np.ndarray]:
+        """Structured float32 parts of flat observations ``[..., D]``."""
+        x = np.asarray(flat, dtype=np.float32)
+        if x.shape[-1] != self.obs_dim:
+            raise ValueError(
+                f"observation has {x.shape[-1]} values; this actor needs {self.obs_dim}"
+            )
+        lead, G, M = x.shape[:-1], self.max_group, self.n_groups
+        shapes = {
+            "own": (self.widths["own"],),
+            "mates": (G, MATE_FIELDS),
+            "mate_mask": (G,),
+            "groups": (M, GROUP_FIELDS),
+            "risk": (self.risk_history,),
+        }
+        out, start = {}, 0
+        for name, width in self.widths.items():
+            out[name] = x[..., start : start + width].reshape(*lead, *shapes[name])
+            start += width
+        return out
+
+    def embed(self, p: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 13 embedding ``e [..., H]`` (with temporal risk attention) and mate rows."""
+        if self.temporal:
+            x = _relu(self._lin("risk_in", p["risk"][..., None]) + self.p["risk_pos"])
+            q = self._lin("risk_q", x[..., -1, :], bias=False)
+            s = (q[..., None, :] * self._lin("risk_k", x, bias=False)).sum(-1) * self.scale
+            z = (_softmax(s)[..., None] * self._lin("risk_v", x)).sum(-2)
+        else:
+            z = p["risk"]
+        lead = p["own"].shape[:-1]
+        parts = [
+            p["own"],
+            p["mates"].reshape(*lead, -1),
+            p["mate_mask"],
+            p["groups"].reshape(*lead, -1),
+            z,
+        ]
+        e = _relu(self._lin("embed", np.concatenate(parts, axis=-1)))
+        return e, _relu(self._lin("mate_enc", p["mates"]))
+
+    def _group_of(self, p: dict[str, np.ndarray]) -> np.ndarray:
+        return np.argmax(p["groups"][..., 1], axis=-1)
+
+    def own_summary(self, p: dict[str, np.ndarray], e: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """``W_p V^m sum_j alpha_j m_j`` (Eqs. 14-15, 17) before quantisation."""
+        valid = p["mate_mask"] > 0.5
+        if self.leader_attention:
+            q = self._lin("group_q", e, bias=False)
+            s = (q[..., None, :] * self._lin("group_k", m, bias=False)).sum(-1) * self.scale
+            w = _masked_softmax(s, valid)
+        else:
+            w = valid.astype(np.float32) / np.maximum(valid.sum(-1, keepdims=True), 1)
+        pooled = (w[..., None] * m).sum(-2)
+        group = self._group_of(p) if self.per_group_values else np.zeros(pooled.shape[:-1], int)
+        values = self.p["values"][group]  # [..., H, H]
+        return self._lin("proj", np.einsum("...h,...jh->...j", pooled, values))
+
+    # ------------------------------------------------------------------ the two halves
+    def leader_message(
+        self, leader_obs: np.ndarray, bits: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(raw, as received) group message ``[..., d]`` from the leader's observation ``[..., D]``.
+
+        "As received" is the raw message quantised at ``bits`` (default: the trained bits) for
+        HAMRL; HAMA's messages are raw. Send the raw one through ``bus.quant`` (same values).
+        """
+        p = self.split(leader_obs)
+        e, m = self.embed(p)
+        raw = self.own_summary(p, e, m).astype(np.float32)
+        if not self.quantise:
+            return raw, raw
+        return raw, quantise_roundtrip(raw, self.bits if bits is None else bits)
+
+    def logits(
+        self,
+        obs: np.ndarray,
+        action_mask: np.ndarray,
+        messages: np.ndarray,
+        avail: np.ndarray,
+        ages: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Masked logits ``[..., N+1]`` of agents ``obs [..., D]``.
+
+        ``messages [..., M, d]`` as received from each group's leader (the own group's row is
+        ignored), ``avail [..., M]`` whether one was ever received this episode, ``ages [..., M]``
+        steps since the one held was delivered (0 = fresh; default all fresh).
+        """
+        p = self.split(obs)
+        e, m = self.embed(p)
+        own = self.own_summary(p, e, m)
+        is_own = p["groups"][..., 1]
+        msgs = np.broadcast_to(
+            np.asarray(messages, np.float32), (*own.shape[:-1], self.n_groups, self.msg_dim)
+        )
+        tok_msg = np.where(is_own[..., None] > 0.5, own[..., None, :], msgs)
+        age_in = (
+            np.zeros(is_own.shape, np.float32) if ages is None else np.asarray(ages, np.float32)
+        )
+        age = np.broadcast_to(np.minimum(age_in, AGE_CAP), is_own.shape) / np.float32(AGE_CAP)
+        age = np.where(is_own > 0.5, np.float32(0.0), age).astype(np.float32)
+        tok = np.concatenate([tok_msg, p["groups"][..., :1], age[..., None], is_own[..., None]], -1)
+        u = _relu(self._lin("tok_enc", tok))
+        seen = (np.broadcast_to(np.asarray(avail) > 0.5, is_own.shape)) | (is_own > 0.5)
+        qx = self._lin("inter_q", e, bias=False)
+        s = (qx[..., None, :] * self._lin("inter_k", u, bias=False)).sum(-1) * self.scale
+        ctx = (_masked_softmax(s, seen)[..., None] * self._lin("inter_v", u)).sum(-2)
+        h = _relu(self._lin("head", np.concatenate([e, ctx], -1)))
+        q = self._lin("act_q", h, bias=False)
+        own_slot = (q[..., None, :] * self._lin("key_own", m, bias=False)).sum(-1) * self.scale
+        grp = (q[..., None, :] * self._lin("key_group", u, bias=False)).sum(-1) * self.scale
+        slot = (q @ self.p["slot_emb"].T) * self.scale
+        other = grp[..., :, None] + slot[..., None, :]
+        slots = np.where(is_own[..., None] > 0.5, own_slot[..., None, :], other)
+        lead = slots.shape[:-2]
+        targets = slots.reshape(*lead, -1)[..., self.slot_of_uav]
+        out = np.concatenate([self._lin("standby", h), targets], -1).astype(np.float32)
+        return np.where(np.asarray(action_mask, bool), out, ILLEGAL_LOGIT)
+
+    def act(
+        self,
+        obs: np.ndarray,
+        action_mask: np.ndarray,
+        messages: np.ndarray,
+        avail: np.ndarray,
+        ages: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Greedy legal actions ``[...]`` (0 standby, j + 1 execute/migrate to UAV j)."""
+        return np.argmax(self.logits(obs, action_mask, messages, avail, ages), axis=-1)
