@@ -32,12 +32,15 @@ class UavPolicy(Protocol):
 
     uses_messages: bool
 
-    def message(self, member_rows: np.ndarray, members: np.ndarray, group: int) -> np.ndarray:
-        """The leader's group message ``[d_msg]`` from its members' full rows ``[G', D]``."""
+    bits: int
+
+    def message(self, row: np.ndarray) -> np.ndarray:
+        """The leader's raw group message ``[d_msg]`` from its own assembled row."""
         ...
 
-    def act(self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray) -> int:
-        """The action of ``uav`` from its full row and the latest messages ``[M, d_msg]``."""
+    def act(self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray,
+            mask: np.ndarray) -> int:
+        """The action of ``uav`` from its row, the latest messages ``[M, d]`` and their ages."""
         ...
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:
@@ -49,14 +52,16 @@ class LocalAdapter:
     """A heuristic of ``agents.local_policy`` as a UAV policy (no messages, no weights)."""
 
     uses_messages = False
+    bits = 32
 
     def __init__(self, local: LocalPolicy) -> None:
         self.local = local
 
-    def message(self, member_rows: np.ndarray, members: np.ndarray, group: int) -> np.ndarray:
+    def message(self, row: np.ndarray) -> np.ndarray:
         return np.zeros(0, np.float32)
 
-    def act(self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray) -> int:
+    def act(self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray,
+            mask: np.ndarray) -> int:
         return int(self.local(row[None], np.array([uav]))[0])
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:
@@ -89,6 +94,7 @@ class Uav:
         self.msg_t = np.full(self.M, -1, np.int64)
         self.msg_seen: dict[tuple[int, int], set[int]] = {}
         self.current: codec.Obs | None = None
+        self.episode = -1
         self.weights_version = -1
         self.stop = False
         self.counters = {
@@ -110,10 +116,12 @@ class Uav:
         if msg is None:
             return
         if isinstance(msg, codec.Obs) and msg.uav == self.uav:
+            self._enter_episode(msg.episode)
             self.current = msg
         elif isinstance(msg, codec.Report) and msg.group == self.group:
             self.reports.setdefault((msg.episode, msg.t), {})[msg.uav] = msg.state
-        elif isinstance(msg, codec.GroupMsg):
+        elif isinstance(msg, codec.GroupMsg) and msg.episode >= self.episode:
+            self._enter_episode(msg.episode)
             self.msg_seen.setdefault((msg.episode, msg.t), set()).add(msg.group)
             if msg.n > 0:
                 values = msg.values()
@@ -124,6 +132,13 @@ class Uav:
             self._weights(msg)
         elif isinstance(msg, codec.Ctl) and msg.command == "stop":
             self.stop = True
+
+    def _enter_episode(self, episode: int) -> None:
+        """Forget the messages of earlier episodes (ages restart with each episode)."""
+        if episode > self.episode:
+            self.episode = episode
+            self.msgs[:] = 0.0
+            self.msg_t[:] = -1
 
     def _weights(self, msg: codec.Weights) -> None:
         try:
@@ -167,12 +182,12 @@ class Uav:
             self.counters["missed_reports"] += 1
         row = self.rows.assemble(self.uav, obs.obs, got)
         if self.policy.uses_messages:
-            self._lead(ep, t, got)
+            self._lead(ep, t, got, row)
             seen = self.msg_seen.setdefault((ep, t), set())
             if not self._wait(lambda: self._groups_present() <= seen, time.monotonic() + phase):
                 self.counters["missed_msgs"] += 1
         ages = np.where(self.msg_t >= 0, t - self.msg_t, -1)
-        action = self.policy.act(row, self.uav, self.msgs, ages)
+        action = self.policy.act(row, self.uav, self.msgs, ages, obs.mask)
         if not (0 <= action < obs.mask.size and obs.mask[action]):
             action = 0
         self.node.publish(
@@ -184,15 +199,13 @@ class Uav:
         for old in [k for k in self.msg_seen if k < (ep, t - 1)]:
             del self.msg_seen[old]
 
-    def _lead(self, ep: int, t: int, got: dict[int, np.ndarray]) -> None:
+    def _lead(self, ep: int, t: int, got: dict[int, np.ndarray], row: np.ndarray) -> None:
         lost = {int(m) for m in self.members} - self.present
         if self.rows.leader_of(self.group, got, lost) != self.uav:
             return
-        ids = np.array([m for m in self.members if int(m) in got])
-        member_rows = np.stack([self.rows.assemble(int(m), got[int(m)], got) for m in ids])
-        values = self.policy.message(member_rows, ids, self.group)
+        values = self.policy.message(row)
         key = keys.group_msg(self.run_id, self.group)
-        bits = self.cfg.budget.bits
+        bits = self.policy.bits
         full = codec.GroupMsg.build(
             group=self.group, leader=self.uav, episode=ep, t=t, values=values, bits=bits
         )
