@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.config import BudgetConfig, BusConfig
+from learner.algo_config import MaacConfig, MappoConfig
 from learner.config import TrainConfig
 from replay.config import RecordConfig
 from sim.config import (
@@ -50,6 +51,8 @@ class RunConfig:
     bus: BusConfig = dataclasses.field(default_factory=BusConfig)
     budget: BudgetConfig = dataclasses.field(default_factory=BudgetConfig)
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    maac: MaacConfig = dataclasses.field(default_factory=MaacConfig)
+    mappo: MappoConfig = dataclasses.field(default_factory=MappoConfig)
     swarm: SwarmConfig = dataclasses.field(default_factory=SwarmConfig)
     record: RecordConfig = dataclasses.field(default_factory=RecordConfig)
 

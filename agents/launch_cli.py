@@ -28,8 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", type=float, default=None, metavar="BYTES_PER_S",
                    help="inter-group message budget per leader (budget.inter_bytes_per_s)")
     p.add_argument("--policy", default=None,
-                   help="UAV policy: nntm (heuristic) or actor (default: actor with --checkpoint, "
-                   "else nntm)")
+                   help="UAV policy: actor (default; the learnt HAMRL actor, initial weights from "
+                   "--checkpoint or a freshly initialised learner) or nntm (heuristic, no learner)")
     p.add_argument("--checkpoint", default=None, help="exported actor .npz or a training run")
     p.add_argument("--no-learn", action="store_true", help="do not start the learner process")
     p.add_argument("--no-record", action="store_true", help="do not record traffic.mcap")
@@ -55,7 +55,7 @@ def main(argv: Sequence[str]) -> int:
         over.append("swarm.learn=false")
     args.overrides = over
     cfg = config_from_args(args)
-    policy = args.policy or ("actor" if args.checkpoint else "nntm")
+    policy = args.policy or "actor"
     if policy == "nntm" and cfg.swarm.learn:
         print("hamrl launch: the nntm heuristic does not learn; starting without the learner")
         import dataclasses

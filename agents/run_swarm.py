@@ -36,10 +36,20 @@ def plot_episodes(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+def initial_actor(cfg: RunConfig, path: Path) -> Path:
+    """Export the actor of a freshly initialised learner (seeded by ``train.seed``)."""
+    from learner.export import export_actor
+    from learner.train import make_algorithm
+
+    return export_actor(make_algorithm(cfg), path)
+
+
 def run_swarm(cfg: RunConfig, out: Path, policy: str = "nntm", weights: str | None = None,
               record: bool = True) -> dict[str, Any]:
     """Launch the swarm, show progress, and write the run folder; return the summary."""
     out.mkdir(parents=True, exist_ok=True)
+    if policy == "actor" and not weights:
+        weights = str(initial_actor(cfg, out / "initial_actor.npz"))
     bar = _progress(cfg.swarm.episodes)
 
     def on_episode(row: dict[str, Any]) -> None:

@@ -41,6 +41,7 @@ class World:
         self.N, self.M = cfg.env.n_uavs, cfg.env.n_groups
         self.out_dir = out_dir
         self.present: set[int] = set()  # UAV processes whose token is there
+        self.learner_present = False
         self.lost_in_episode: set[int] = set()
         self.acts: dict[int, int] = {}
         self.msgs: dict[int, tuple[int, np.ndarray]] = {}  # group -> (t sent, values)
@@ -59,6 +60,9 @@ class World:
     def handle(self, tag: str, key: str, payload: Any) -> None:
         if tag == ALIVE:
             parsed = keys.parse(key)
+            if parsed.role == "learner":
+                self.learner_present = bool(payload)
+                return
             if parsed.role != "uav" or parsed.id is None or not parsed.id.isdigit():
                 return
             uav = int(parsed.id)
@@ -99,11 +103,14 @@ class World:
     # ------------------------------------------------------------------ protocol
     def wait_for_uavs(self, timeout_s: float = STARTUP_TIMEOUT_S) -> None:
         deadline = time.monotonic() + timeout_s
-        while len(self.present) < self.N:
+        need_learner = self.cfg.swarm.learn
+        while len(self.present) < self.N or (need_learner and not self.learner_present):
             item = self.node.next(deadline - time.monotonic())
             if item is None:
                 break
             self.handle(*item)
+        if need_learner and not self.learner_present:
+            log.warning("starting without the learner")
         if len(self.present) < self.N:
             log.warning("starting with %d of %d UAVs present", len(self.present), self.N)
 

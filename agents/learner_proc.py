@@ -1,0 +1,182 @@
+"""The learner process: trains online from the world's ``step`` records and publishes weights.
+
+It turns consecutive step records of an episode into joint transitions (with the group messages
+and ages as delivered), adds them to the algorithm's replay buffer, does ``train.updates_per_step``
+updates per transition once ``train.warmup_steps`` agent-steps are in, publishes signed and
+versioned actor weights every ``swarm.weights_every`` updates, and checkpoints to
+``<out>/learner.pt`` so that a restarted learner resumes where it stopped. Off-policy algorithms
+with an exported actor are supported online (hamrl, hama and the hamrl ablations).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.config import RunConfig
+from agents.node import Node
+from bus import codec, keys
+
+log = logging.getLogger(__name__)
+
+ONLINE_ALGOS = ("hamrl", "hama", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
+CHECKPOINT = "learner.pt"
+
+
+def leaders_from_obs(flat: np.ndarray, layout: Any, group_of: np.ndarray, M: int) -> np.ndarray:
+    """[M] leader of each group from the is_leader column of the observations (-1 if none)."""
+    is_leader = flat[:, layout.queue_obs + 4] > 0.5
+    leader = np.full(M, -1, np.int16)
+    idx = np.flatnonzero(is_leader)
+    leader[group_of[idx]] = idx
+    return leader
+
+
+class OnlineLearner:
+    """Transitions from step records into an off-policy algorithm."""
+
+    def __init__(self, cfg: RunConfig, out: Path) -> None:
+        if cfg.train.algo not in ONLINE_ALGOS:
+            raise ValueError(
+                f"train.algo={cfg.train.algo!r} cannot learn online in the swarm: "
+                f"expected one of {', '.join(ONLINE_ALGOS)}"
+            )
+        from learner.train import make_algorithm
+
+        self.cfg = cfg
+        self.algo: Any = make_algorithm(cfg)
+        self.out = out
+        self.path = out / CHECKPOINT
+        self.updates = 0
+        self.transitions = 0
+        self.version = 0
+        self.prev: codec.Step | None = None
+        if self.path.exists():
+            self.resume()
+        self.group_of = self.algo.env.group_of
+
+    def resume(self) -> None:
+        from learner.checkpoint import load_checkpoint
+
+        payload = load_checkpoint(self.path)
+        self.algo.load_state_dict(payload["state"])
+        extra = payload["extra"]
+        self.updates, self.transitions = int(extra["updates"]), int(extra["transitions"])
+        self.version = int(extra["version"])
+        log.info("learner resumed from %s: %d updates, version %d", self.path, self.updates,
+                 self.version)
+
+    def checkpoint(self) -> None:
+        from learner.checkpoint import save_checkpoint
+
+        save_checkpoint(self.path, self.algo, self.cfg,
+                        {"updates": self.updates, "transitions": self.transitions,
+                         "version": self.version})
+
+    def _msg_fields(self, step: codec.Step, prefix: str) -> dict[str, np.ndarray]:
+        M, d = self.cfg.env.n_groups, self.algo.spec.msg_dim
+        held = np.zeros((M, d), np.float32)
+        if step.msg.size:
+            held[:, : min(d, step.msg.shape[1])] = step.msg[:, :d]
+        age = step.msg_age.astype(np.float32)
+        return {
+            f"{prefix}held": held,
+            f"{prefix}avail": age >= 0,
+            f"{prefix}age": np.maximum(age, 0),
+            f"{prefix}delivered": age == 0,
+            f"{prefix}bits": np.full(M, self.algo.budget.bits, np.int8),
+        }
+
+    def add(self, step: codec.Step) -> int:
+        """Add the transition that ``step`` completes; return the number added (0 or 1 or 2)."""
+        added = 0
+        prev = self.prev
+        if prev is not None and prev.episode == step.episode and prev.t + 1 == step.t \
+                and not prev.done:
+            self._push(prev, step.obs, step.mask, step)
+            added += 1
+        if step.done:
+            self._push(step, step.obs, step.mask, step)
+            added += 1
+        self.prev = step
+        return added
+
+    def _push(self, cur: codec.Step, next_obs: np.ndarray, next_mask: np.ndarray,
+              nxt: codec.Step) -> None:
+        layout, M = self.algo.layout, self.cfg.env.n_groups
+        row = {
+            "obs": cur.obs,
+            "mask": cur.mask,
+            "leader": leaders_from_obs(cur.obs, layout, self.group_of, M),
+            "action": cur.action.astype(np.int16),
+            "reward": np.float32(cur.reward),
+            "done": np.float32(cur.done),
+            "next_obs": next_obs,
+            "next_mask": next_mask,
+            "next_leader": leaders_from_obs(next_obs, layout, self.group_of, M),
+            **self._msg_fields(cur, "msg_"),
+            **self._msg_fields(nxt, "next_msg_"),
+        }
+        self.algo.buffer.add({k: np.asarray(v)[None] for k, v in row.items()})
+        self.transitions += 1
+
+    def train(self, n_new: int) -> int:
+        """Updates for ``n_new`` new transitions once warm; return updates done."""
+        agent_steps = self.transitions * self.cfg.env.n_uavs
+        if n_new == 0 or agent_steps < self.cfg.train.warmup_steps:
+            return 0
+        n = n_new * self.cfg.train.updates_per_step
+        for _ in range(n):
+            self.algo._update()  # the algorithm's own update step (Eqs. 19-20)
+        self.updates += n
+        return n
+
+
+def main(cfg: RunConfig, out: str) -> int:
+    """Run the learner until the world says stop."""
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    learner = OnlineLearner(cfg, out_dir)
+    run = cfg.bus.run
+    with Node(cfg.bus, "learner") as node:
+        node.subscribe(keys.step(run), "step")
+        node.subscribe(keys.ctl(run, "stop"), "ctl")
+        node.token(keys.alive(run, "learner", "0"))
+        last_pub = learner.updates
+        while True:
+            item = node.next(0.5)
+            if item is None:
+                continue
+            msg = node.decode(item[1], item[2])
+            if isinstance(msg, codec.Ctl) and msg.command == "stop":
+                break
+            if not isinstance(msg, codec.Step):
+                continue
+            learner.train(learner.add(msg))
+            if learner.updates - last_pub >= cfg.swarm.weights_every:
+                last_pub = learner.updates
+                learner.version += 1
+                publish_weights(node, cfg, learner.algo.export_actor(), learner.version)
+                learner.checkpoint()
+            if msg.done:
+                learner.checkpoint()
+    learner.checkpoint()
+    log.info("learner stopping: %d transitions, %d updates, version %d", learner.transitions,
+             learner.updates, learner.version)
+    return 0
+
+
+def publish_weights(node: Node, cfg: RunConfig, arrays: dict[str, np.ndarray],
+                    version: int) -> None:
+    """Sign (when ``bus.security`` is there) and publish actor weights."""
+    msg = codec.Weights(version=version, arrays=arrays)
+    try:
+        from bus.security import sign_weights
+
+        msg = sign_weights(msg)
+    except ImportError:
+        pass
+    node.publish(keys.weights(cfg.bus.run), msg)
