@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
@@ -102,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg, args.output, topics=topics, duration_s=args.duration, ready_file=args.ready_file
     )
     if args.json:
-        print(json.dumps({"output": args.output, **counts.as_metadata()}))
+        print(json.dumps({"output": args.output, **dataclasses.asdict(counts)}))
     else:
         print(
             f"recorded {counts.written} messages to {args.output}: received {counts.received}, "

@@ -49,6 +49,14 @@ class RecorderCounts:
     """Payload bytes of the received samples."""
     flushes: int
     """Chunks closed by the flush timer or the end of the recording."""
+    first_receive_ns: int = 0
+    """Receive time of the first sample (0 = none yet)."""
+    last_write_ns: int = 0
+    """Time the writer finished its latest batch (written / (this - first) = its throughput)."""
+    writer_busy_ns: int = 0
+    """Time the writer thread spent decoding headers and writing (excludes idle waits)."""
+    queue_high_water: int = 0
+    """Deepest the queue has been (near queue_size: the writer fell behind)."""
 
     def as_metadata(self) -> dict[str, str]:
         """The counts as an MCAP metadata string map."""
@@ -106,6 +114,7 @@ class Recorder:
         self._lock = threading.Lock()
         self._received = self._dropped = self._bytes = 0
         self._written = self._unparsed = self._flushes = self._in_flight = 0
+        self._first_ns = self._last_write_ns = self._busy_ns = self._high_water = 0
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
         self._subscribers: list[Any] = []
@@ -174,6 +183,10 @@ class Recorder:
                 unparsed_headers=self._unparsed,
                 bytes_received=self._bytes,
                 flushes=self._flushes,
+                first_receive_ns=self._first_ns,
+                last_write_ns=self._last_write_ns,
+                writer_busy_ns=self._busy_ns,
+                queue_high_water=self._high_water,
             )
 
     # -- the Zenoh hand-off (never blocks, never calls Zenoh) ---------------------------------
@@ -181,12 +194,16 @@ class Recorder:
         now = time.time_ns()
         payload = sample.payload.to_bytes()
         with self._lock:
+            if not self._received:
+                self._first_ns = now
             self._received += 1
             self._bytes += len(payload)
             if len(self._queue) >= self.cfg.queue_size:
                 self._dropped += 1
                 return
             self._queue.append((str(sample.key_expr), payload, now))
+            if len(self._queue) > self._high_water:
+                self._high_water = len(self._queue)
 
     def _on_sample_filtered(self, sample: zenoh.Sample) -> None:
         if self.topics(str(sample.key_expr)):
@@ -208,6 +225,7 @@ class Recorder:
                     for _ in range(min(_BATCH, len(queue))):
                         batch.append(queue.popleft())
                     self._in_flight = len(batch)
+                busy_from = time.monotonic_ns()
                 for key, payload, log_time in batch:
                     head = _header(payload)
                     if head is None:
@@ -216,9 +234,13 @@ class Recorder:
                     else:
                         sequence, publish_time = head
                     sink.write(key, log_time, publish_time, sequence, payload)
-                with self._lock:
-                    self._written += len(batch)
-                    self._in_flight = 0
+                if batch:
+                    done_ns = time.time_ns()
+                    self._busy_ns += time.monotonic_ns() - busy_from
+                    with self._lock:
+                        self._written += len(batch)
+                        self._in_flight = 0
+                        self._last_write_ns = done_ns
                 now = time.monotonic_ns()
                 if now >= next_flush:
                     next_flush = now + interval_ns

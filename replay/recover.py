@@ -45,13 +45,17 @@ class RecoveryReport:
         """One line for the CLI."""
         if self.was_complete:
             return f"{self.source} was complete: copied {self.kept} messages to {self.output}"
-        lost = (
-            "nothing lost (only the summary was missing)"
-            if not self.lost_after_last_flush
-            else "lost: unknown number after the last flush (file cut in the data section)"
-            if self.lost_known in (0, None)
-            else f"lost: {self.lost_known} written message(s) plus what came after the last flush"
-        )
+        if not self.lost_after_last_flush:
+            lost = "nothing lost (only the summary was missing)"
+        elif self.lost_known is None:
+            lost = "lost: an unknown tail (the file holds no recorder counts)"
+        elif self.lost_known == 0:
+            lost = (
+                "everything written by the last flush was kept; lost: what arrived after it "
+                "(bounded by flush_interval_s)"
+            )
+        else:
+            lost = f"lost: {self.lost_known} written message(s) plus what came after the last flush"
         return (
             f"recovered {self.bus_messages} bus messages ({self.kept} records) from {self.source} "
             f"to {self.output}; damage: {self.damage}; {lost}"

@@ -159,6 +159,8 @@ def _publish(args: argparse.Namespace) -> None:
                 time.sleep(0.05)
             time.sleep(0.3)  # the recorder's subscription travels to the router
         period = 1.0 / args.rate if args.rate > 0 else 0.0
+        encode = act_payload if args.kind == "act" else (lambda s: step_payload(s, args.run))
+        ready = [encode(seq) for seq in range(args.count)] if args.pre_encode else None
         t0 = time.monotonic()
         for seq in range(args.count):
             if stop["flag"]:
@@ -167,9 +169,15 @@ def _publish(args: argparse.Namespace) -> None:
                 delay = t0 + seq * period - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            payload = act_payload(seq) if args.kind == "act" else step_payload(seq, args.run)
+            if ready is not None:
+                payload = ready[seq]
+            elif args.kind == "act":
+                payload = act_payload(seq)
+            else:
+                payload = step_payload(seq, args.run)
             pub.put(payload)
-            sent.append((seq, time.time_ns()))
+            if args.log:
+                sent.append((seq, time.time_ns()))
             if args.log and seq % 50 == 0:
                 _write_atomic(Path(args.log), sent)
         time.sleep(args.linger)
@@ -193,6 +201,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     q.add_argument("--log", default=None, help="write [(seq, sent ns)] here")
     q.add_argument("--wait-for", default=None, help="start once this file exists")
     q.add_argument("--linger", type=float, default=0.5)
+    q.add_argument("--pre-encode", action="store_true", help="encode every message before sending")
     args = p.parse_args(argv)
     if args.what == "router":
         _router(args.port)
