@@ -56,11 +56,6 @@ def main(argv: Sequence[str]) -> int:
     args.overrides = over
     cfg = config_from_args(args)
     policy = args.policy or "actor"
-    if policy == "nntm" and cfg.swarm.learn:
-        print("hamrl launch: the nntm heuristic does not learn; starting without the learner")
-        import dataclasses
-
-        cfg = dataclasses.replace(cfg, swarm=dataclasses.replace(cfg.swarm, learn=False))
     out = Path(args.out or f"runs/{cfg.bus.run}-{time.strftime('%Y%m%d-%H%M%S')}")
     from agents.run_swarm import run_swarm
 

@@ -58,7 +58,7 @@ class Node:
         self.dropped = 0
         self.decode_errors = 0
         self.sent_bytes: dict[str, int] = {}
-        self._seq = 0
+        self._seq: dict[str, int] = {}  # per key, so each topic's sequence is gap-free
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._keep: list[Any] = []
 
@@ -142,9 +142,9 @@ class Node:
         return pub
 
     def publish(self, key: str, message: codec.Message) -> int:
-        """Encode with this node's sender and sequence number, put, return the wire bytes."""
-        self._seq += 1
-        payload = codec.encode(message, seq=self._seq, sender=self.name, ts=time.time_ns())
+        """Encode with this node's sender and the key's sequence number, put, return wire bytes."""
+        seq = self._seq[key] = self._seq.get(key, 0) + 1
+        payload = codec.encode(message, seq=seq, sender=self.name, ts=time.time_ns())
         self._publisher(key, message.kind).put(payload)
         nbytes = len(payload) + len(key)
         self.sent_bytes[message.kind] = self.sent_bytes.get(message.kind, 0) + nbytes

@@ -59,6 +59,10 @@ def run_swarm(cfg: RunConfig, out: Path, policy: str = "nntm", weights: str | No
                         steps_s=f"{row.get('steps_per_s', 0):.1f}",
                         missed=int(row.get("missed_actions", 0)))
 
+    if policy != "actor" and cfg.swarm.learn:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, swarm=dataclasses.replace(cfg.swarm, learn=False))
     launcher = Launcher(cfg, out, policy=policy, weights=weights, record=record,
                         on_episode=on_episode)
     result = launcher.run()
