@@ -1,0 +1,270 @@
+"""Typed publishers and subscribers: codec + budget + QoS + stats around Zenoh put/subscribe.
+
+A subscriber's Zenoh callback only hands the sample to a bounded queue (ring: a full queue drops
+its oldest; fifo: a full queue drops the newest; both counted); decoding happens in ``recv`` on
+the caller's own loop, where a malformed payload is dropped, counted and logged, never raised.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import time
+from collections.abc import Iterator
+from typing import NamedTuple
+
+import zenoh
+
+from bus import codec, keys
+from bus.budget import Budget
+from bus.errors import DecodeError
+from bus.qos import FIFO, RING, QoS, preset
+from bus.stats import StatsRegistry
+
+log = logging.getLogger(__name__)
+
+
+class Publisher:
+    """Publishes typed messages on one key with its kind's QoS, under the bandwidth budget.
+
+    ``put`` stamps ``seq`` (per publisher, from 0), ``sender`` and ``ts`` (``time.time_ns()``),
+    charges the budget for report/msg keys (bytes on the wire = payload + key) and returns
+    whether the message went out (False: skipped over budget).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        *,
+        sender: str,
+        kind: str | None = None,
+        budget: Budget | None = None,
+        stats: StatsRegistry | None = None,
+        qos: QoS | None = None,
+    ) -> None:
+        self.key = key
+        self.kind = kind or keys.kind_of(key)
+        self.sender = sender
+        self.qos = qos or preset(self.kind)
+        self.link = keys.link_class(key)
+        self.budget = budget if self.link != keys.OTHER else None
+        self.stats = (stats or StatsRegistry()).get(key)
+        self.seq = 0
+        self._key_bytes = len(key.encode())
+        self._pub = session.declare_publisher(key, **self.qos.publisher_kwargs())  # type: ignore[arg-type]
+
+    def _encode(self, message: codec.Message) -> bytes:
+        return codec.encode(message, seq=self.seq, sender=self.sender, ts=time.time_ns())
+
+    def put(self, message: codec.Message) -> bool:
+        """Encode and publish ``message``; False when the budget skipped it."""
+        if message.kind != self.kind:
+            raise codec.EncodeError(
+                f"a {message.kind} message cannot go on {self.kind} key {self.key}"
+            )
+        payload = self._encode(message)
+        if self.budget is not None:
+            sent = self._budgeted(message, payload)
+            if sent is None:
+                self.stats.skipped += 1
+                self.seq += 1
+                return False
+            payload = sent
+        self._pub.put(payload)
+        self.seq += 1
+        self.stats.sent += 1
+        self.stats.sent_bytes += len(payload) + self._key_bytes
+        return True
+
+    def put_bytes(self, payload: bytes) -> None:
+        """Publish an already encoded payload (no budget, no header stamping): tools and tests."""
+        self._pub.put(payload)
+        self.stats.sent += 1
+        self.stats.sent_bytes += len(payload) + self._key_bytes
+
+    def _budgeted(self, message: codec.Message, payload: bytes) -> bytes | None:
+        """The payload to send under the budget, possibly degraded, or None to skip."""
+        assert self.budget is not None
+        full = len(payload) + self._key_bytes
+        if not isinstance(message, codec.GroupMsg) or self.budget.cfg.policy == "skip":
+            return payload if self.budget.admit(self.sender, self.link, full) else None
+        overhead = full - len(message.codes)
+        bits = min(message.bits, self.budget.plan_bits(self.sender, self.link, message.n, overhead))
+        values = message.values() if bits < message.bits else None
+        while bits >= self.budget.cfg.min_bits:
+            if values is not None:
+                smaller = codec.GroupMsg.build(
+                    group=message.group,
+                    leader=message.leader,
+                    episode=message.episode,
+                    t=message.t,
+                    values=values,
+                    bits=bits,
+                )
+                payload = self._encode(smaller)
+            nbytes = len(payload) + self._key_bytes
+            if self.budget.tokens(self.sender, self.link) >= nbytes:
+                self.budget.charge(self.sender, self.link, nbytes, full)
+                if bits < message.bits:
+                    self.stats.degraded += 1
+                return payload
+            bits -= 1  # msgpack framing grew by a byte or two: one bit fewer
+            values = message.values() if values is None else values
+        self.budget.skip(self.link, full)
+        return None
+
+    def close(self) -> None:
+        """Undeclare the publisher."""
+        self._pub.undeclare()
+
+    def __enter__(self) -> Publisher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Received(NamedTuple):
+    """A raw sample as it arrived: what the recorder writes."""
+
+    key: str
+    payload: bytes
+    attachment: bytes | None
+    recv_ns: int  # receiver's time.time_ns() when the callback handed it over
+    timestamp: zenoh.Timestamp | None
+
+
+class Delivery(NamedTuple):
+    """A decoded message with its key and receive time."""
+
+    key: str
+    message: codec.Message
+    recv_ns: int
+    size: int  # bytes on the wire (payload + key + attachment)
+
+
+class Subscriber:
+    """A subscription whose samples wait in a bounded queue until the owner's loop takes them."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        *,
+        kind: str | None = None,
+        queue_kind: str | None = None,
+        capacity: int | None = None,
+        stats: StatsRegistry | None = None,
+        max_bytes: int | None = None,
+    ) -> None:
+        qos = preset(kind)
+        self.key_expr = key_expr
+        self.kind = kind
+        self.queue_kind = queue_kind or qos.queue
+        if self.queue_kind not in (RING, FIFO):
+            raise ValueError(f"queue_kind={self.queue_kind!r} is not allowed: expected ring | fifo")
+        self.capacity = int(capacity or qos.capacity)
+        if self.capacity < 1:
+            raise ValueError(f"capacity={self.capacity} is not allowed: expected >= 1")
+        self.max_bytes = max_bytes
+        self.registry = stats or StatsRegistry()
+        self.stats = self.registry.get(key_expr)
+        self.dropped = 0
+        self.decode_errors = 0
+        self._q: queue.SimpleQueue[tuple[zenoh.Sample, int]] = queue.SimpleQueue()
+        self._ring = self.queue_kind == RING
+        self._sub = session.declare_subscriber(key_expr, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        # Zenoh callback: hand-off only (no Zenoh calls, no blocking, no decoding).
+        if self._q.qsize() >= self.capacity:
+            self.dropped += 1
+            self.stats.dropped += 1
+            if not self._ring:
+                return
+            with contextlib.suppress(queue.Empty):
+                self._q.get_nowait()
+        self._q.put((sample, time.time_ns()))
+
+    def _get(self, timeout: float | None) -> tuple[zenoh.Sample, int] | None:
+        try:
+            if timeout is not None and timeout <= 0:
+                return self._q.get_nowait()
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def recv_sample(self, timeout: float | None = None) -> Received | None:
+        """The next raw sample (not decoded), or None after ``timeout`` seconds."""
+        item = self._get(timeout)
+        if item is None:
+            return None
+        sample, recv_ns = item
+        payload = sample.payload.to_bytes()
+        att = sample.attachment
+        attachment = att.to_bytes() if att is not None else None
+        key = str(sample.key_expr)
+        self.stats.received += 1
+        self.stats.received_bytes += len(payload) + len(key) + len(attachment or b"")
+        return Received(key, payload, attachment, recv_ns, sample.timestamp)
+
+    def recv(self, timeout: float | None = None) -> Delivery | None:
+        """The next valid message or None after ``timeout`` s; bad payloads are dropped, counted."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            raw = self.recv_sample(left)
+            if raw is None:
+                return None
+            try:
+                message = codec.decode(
+                    raw.payload, key=raw.key, kind=self.kind, max_bytes=self.max_bytes
+                )
+            except DecodeError as exc:
+                self.decode_errors += 1
+                self.stats.decode_errors += 1
+                self.registry.get(raw.key).decode_errors += 1
+                log.warning("%s", exc)
+                continue
+            size = len(raw.payload) + len(raw.key) + len(raw.attachment or b"")
+            return Delivery(raw.key, message, raw.recv_ns, size)
+
+    def try_recv(self) -> Delivery | None:
+        """The next valid message if one is waiting, else None (never blocks)."""
+        return self.recv(timeout=0.0)
+
+    def drain(self, limit: int | None = None) -> list[Delivery]:
+        """Every valid message waiting now (at most ``limit``), oldest first."""
+        out: list[Delivery] = []
+        while limit is None or len(out) < limit:
+            got = self.try_recv()
+            if got is None:
+                break
+            out.append(got)
+        return out
+
+    def latest(self) -> dict[str, Delivery]:
+        """The newest waiting message per key (latest-wins view of a ring subscription)."""
+        return {d.key: d for d in self.drain()}
+
+    def __iter__(self) -> Iterator[Delivery]:
+        while True:
+            got = self.recv()
+            if got is not None:
+                yield got
+
+    def pending(self) -> int:
+        """Samples waiting in the queue."""
+        return self._q.qsize()
+
+    def close(self) -> None:
+        """Undeclare the subscription."""
+        self._sub.undeclare()
+
+    def __enter__(self) -> Subscriber:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,63 @@
+"""QoS presets per message kind: reliability, congestion, priority, express, receive queue."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import zenoh
+
+RING = "ring"  # latest-wins: a full queue drops its oldest sample (counted)
+FIFO = "fifo"  # every message counts: a full queue drops the newest sample (counted)
+
+
+@dataclasses.dataclass(frozen=True)
+class QoS:
+    """How one kind of message travels and is queued on receipt."""
+
+    reliability: zenoh.Reliability
+    congestion_control: zenoh.CongestionControl
+    priority: zenoh.Priority
+    express: bool
+    queue: str
+    capacity: int
+
+    def publisher_kwargs(self) -> dict[str, object]:
+        """Keyword arguments of ``Session.declare_publisher``."""
+        return {
+            "reliability": self.reliability,
+            "congestion_control": self.congestion_control,
+            "priority": self.priority,
+            "express": self.express,
+        }
+
+
+_R, _BE = zenoh.Reliability.RELIABLE, zenoh.Reliability.BEST_EFFORT
+_BLOCK, _DROP = zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
+_P = zenoh.Priority
+
+# ARCHITECTURE.md: control, step, act and weights are RELIABLE + BLOCK; telemetry may DROP;
+# act and msg are express (sent at once, not batched) because they sit on the step's critical path.
+PRESETS: dict[str, QoS] = {
+    "ctl": QoS(_R, _BLOCK, _P.INTERACTIVE_HIGH, False, FIFO, 256),
+    "act": QoS(_R, _BLOCK, _P.INTERACTIVE_LOW, True, FIFO, 4096),
+    "obs": QoS(_R, _BLOCK, _P.DATA_HIGH, True, FIFO, 1024),
+    "msg": QoS(_R, _DROP, _P.DATA_HIGH, True, RING, 256),
+    "report": QoS(_R, _DROP, _P.DATA_HIGH, False, RING, 1024),
+    "step": QoS(_R, _BLOCK, _P.DATA, False, FIFO, 4096),
+    "weights": QoS(_R, _BLOCK, _P.DATA_LOW, False, RING, 2),
+    "stats": QoS(_BE, _DROP, _P.BACKGROUND, False, RING, 256),
+}
+# What a subscription to many kinds at once (the recorder's run prefix) uses.
+ANY = QoS(_R, _BLOCK, _P.DATA, False, FIFO, 65536)
+
+
+def preset(kind: str | None) -> QoS:
+    """The preset of a message kind (``None``: the catch-all FIFO of ``ANY``)."""
+    if kind is None:
+        return ANY
+    try:
+        return PRESETS[kind]
+    except KeyError:
+        raise ValueError(
+            f"kind={kind!r} is not allowed: expected one of {', '.join(PRESETS)}"
+        ) from None
