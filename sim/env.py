@@ -123,6 +123,30 @@ class BatchEnv:
         self.state: EpisodeState | None = None
         self.derived: Derived | None = None
         self._next_seed: np.ndarray | None = None
+        self._plan()
+
+    def _plan(self) -> None:
+        """Index arrays fixed by (B, N, M, W): built once so that the step only gathers."""
+        B, N, M, W = self.B, self.N, self.M, self.W
+        span = int(self._keyspan)
+        # sort keys: segment (episode b, owner + 1; 0 = completed) * span + remaining * W + task
+        n_seg = B * (N + 1)
+        self._key_dtype = np.int32 if n_seg * span < 2**31 else np.int64
+        seg_base = np.arange(B, dtype=np.int64)[:, None] * (N + 1) + 1  # [B, 1]
+        self._seg_base = seg_base
+        self._key_base = (seg_base * span + np.arange(W)).astype(self._key_dtype)  # [B, W]
+        self._n_seg = n_seg
+        self._slots = np.arange(self.K)  # [K]
+        self._me = np.arange(N)  # [N]
+        self._me1 = self._me + 1  # [N] the execute action of each agent
+        rows = np.arange(B * N).reshape(B, N)
+        self._mask_base = rows * (N + 1)  # [B, N] flat offset of (b, i) in the action mask
+        self._cost_base = rows * N  # [B, N] flat offset of (b, i, 0) in the cost matrix
+        self._task_base = np.arange(B)[:, None] * W  # [B, 1]
+        span_r = self.L + self.T
+        self._risk_base = (np.arange(B)[:, None] * M + self.group_of[None, :]) * span_r  # [B, N]
+        self._leader_key: tuple[np.ndarray, np.ndarray] | None = None
+        self._leader: np.ndarray | None = None
 
     # ----------------------------------------------------------------------------- reset
     def _draw_episode(self, seed: int) -> dict[str, np.ndarray]:
@@ -223,36 +247,55 @@ class BatchEnv:
         """Loads, queue lengths, heads and the K smallest workloads with one sort over all tasks."""
         st = self.state
         assert st is not None
-        B, N, W, K = self.B, self.N, self.W, self.K
-        live = st.owner >= 0
-        seg = np.where(live, np.arange(B)[:, None] * N + st.owner, B * N).ravel()
-        rem = st.remaining.ravel()
-        key = seg * self._keyspan + rem.astype(np.int64) * W + np.tile(np.arange(W), B)
-        order = np.sort(key)
-        seg_sorted = order // self._keyspan
-        counts = np.bincount(seg_sorted, minlength=B * N + 1)
-        first = np.r_[0, np.cumsum(counts)[:-1]]
-        rank = np.arange(order.size) - first[seg_sorted]
-        load = np.bincount(seg, weights=rem, minlength=B * N + 1)[: B * N].reshape(B, N)
-        qlen = counts[: B * N].reshape(B, N)
-        top = np.zeros((B * N + 1, K))
-        pick = rank < K
-        top[seg_sorted[pick], rank[pick]] = ((order[pick] % self._keyspan) // W).astype(float)
-        queue_top = top[: B * N].reshape(B, N, K)
-        has = qlen > 0
-        head_key = order[np.minimum(first[: B * N], order.size - 1)] % self._keyspan
-        head = np.where(has.ravel(), head_key % W, -1).reshape(B, N)
+        B, N, W = self.B, self.N, self.W
+        span, kd = int(self._keyspan), self._key_dtype
+        key = np.multiply(st.owner, span, dtype=kd)
+        work = st.remaining.astype(kd)
+        work *= W
+        key += work
+        key += self._key_base
+        order = np.sort(key, axis=None)
+        seg = (st.owner + self._seg_base).ravel()  # completed tasks fall in slot 0 of episode b
+        counts = np.bincount(seg, minlength=self._n_seg)
+        load = np.bincount(seg, weights=st.remaining.ravel(), minlength=self._n_seg)
+        first = np.cumsum(counts)
+        first -= counts
+        qlen = np.ascontiguousarray(counts.reshape(B, N + 1)[:, 1:])
+        pos = first.reshape(B, N + 1)[:, 1:, None] + self._slots  # [B, N, K]
+        keys = order.take(pos, mode="clip")
+        keys %= kd(span)
+        inq = self._slots < qlen[:, :, None]
+        queue_top = np.where(inq, keys // kd(W), 0).astype(np.float64)
+        head = np.where(inq[:, :, 0], keys[:, :, 0] % kd(W), -1).astype(np.int64)
         head_work = queue_top[:, :, 0]
-        # leader: fastest alive member, ties to the lower index
-        score = np.where(st.alive, st.speed * (N + 1) - np.arange(N), -np.inf)  # [B, N]
-        for_groups = np.maximum.reduceat(score, self.group_start, axis=1)  # [B, M]
-        best = score == for_groups[:, self.group_of]
-        idx = np.where(best & np.isfinite(score), np.arange(N), N)
-        leader = np.minimum.reduceat(idx, self.group_start, axis=1)
-        leader = np.where(leader >= N, -1, leader)
+        load = np.ascontiguousarray(load.reshape(B, N + 1)[:, 1:])
         col = self.L - 1 + np.minimum(st.t, self.T - 1)
-        risk_now = st.risk[np.arange(B), :, col][:, self.group_of]  # [B, N]
-        return Derived(load, qlen, head, head_work, queue_top, leader, risk_now)
+        risk_now = np.take(st.risk, self._risk_base + col[:, None])  # [B, N]
+        return Derived(load, qlen, head, head_work, queue_top, self._leaders(), risk_now)
+
+    def _leaders(self) -> np.ndarray:
+        """[B, M] fastest alive member of each group, ties to the lower index; -1 if none alive.
+
+        Recomputed only when ``alive`` or ``speed`` changed since the last call.
+        """
+        st = self.state
+        assert st is not None
+        cached = self._leader_key
+        if (
+            cached is None
+            or self._leader is None
+            or not np.array_equal(cached[0], st.alive)
+            or not np.array_equal(cached[1], st.speed)
+        ):
+            N = self.N
+            score = np.where(st.alive, st.speed * (N + 1) - self._me, -np.inf)  # [B, N]
+            for_groups = np.maximum.reduceat(score, self.group_start, axis=1)  # [B, M]
+            best = score == for_groups[:, self.group_of]
+            idx = np.where(best & np.isfinite(score), self._me, N)
+            leader = np.minimum.reduceat(idx, self.group_start, axis=1)
+            self._leader = np.where(leader >= N, -1, leader)
+            self._leader_key = (st.alive.copy(), st.speed.copy())
+        return self._leader.copy()
 
     def refresh(self) -> Observation:
         """Recompute derived state and the observation after editing ``state`` (tests, tools)."""
@@ -269,7 +312,7 @@ class BatchEnv:
         has = (dv.qlen > 0) & st.alive & ~st.done[:, None]
         mask = np.empty((self.B, self.N, self.N + 1), dtype=bool)
         mask[:, :, 0] = True
-        mask[:, :, 1:] = has[:, :, None] & st.alive[:, None, :]
+        np.logical_and(has[:, :, None], st.alive[:, None, :], out=mask[:, :, 1:])
         return mask
 
     def observe(self) -> Observation:
@@ -293,24 +336,23 @@ class BatchEnv:
         if not np.issubdtype(a.dtype, np.integer):
             raise SimError(f"actions have dtype {a.dtype}; expected integers in 0..{N}")
         active = ~st.done  # [B]
-        b_idx = np.arange(B)[:, None]
-        me = np.arange(N)[None, :]
-        in_range = (a >= 0) & (a <= N)
-        target = np.clip(a, 1, N) - 1
         mask = self._mask if self._mask is not None else self.action_mask()
-        legal = in_range & np.take_along_axis(mask, np.clip(a, 0, N)[:, :, None], 2)[:, :, 0]
+        clipped = np.minimum(np.maximum(a, 0), N)
+        legal = (clipped == a) & np.take(mask, self._mask_base + clipped)
         illegal = ~legal & active[:, None]
         a = np.where(legal, a, 0)
         act = (a > 0) & active[:, None]
-        execute = act & (target == me)
-        migrate = act & (target != me)
+        own = a == self._me1
+        execute = act & own
+        migrate = act & ~own
+        target = np.maximum(a - 1, 0)  # the target UAV where ``migrate``
 
         # 1. execute the head
         v = dv.risk_now
         over = np.maximum(0.0, dv.load - c.h_cap) / c.h_cap
         work = np.where(execute, np.minimum(st.speed, dv.head_work), 0.0)
         exec_cost = np.where(execute, st.speed * v * (1.0 + c.kappa * over), 0.0)
-        head_flat = np.where(dv.head >= 0, dv.head, 0) + np.arange(B)[:, None] * self.W
+        head_flat = np.maximum(dv.head, 0) + self._task_base
         rem = st.remaining.ravel()
         owner = st.owner.ravel()
         ex_tasks = head_flat[execute]
@@ -321,32 +363,30 @@ class BatchEnv:
 
         # 2. damage (optional): counter-based draw per (episode seed, step, agent)
         if c.p_damage > 0:
-            u = _hash_uniform(st.seed[:, None], st.t[:, None], me)
+            u = _hash_uniform(st.seed[:, None], st.t[:, None], self._me[None, :])
             hit = execute & (u < c.p_damage * v * (1.0 + over))
             st.alive &= ~hit
 
         # 3. migrate the head: accepted in sender order while the target's queue has room
-        mig_cost = np.where(migrate, st.cost[b_idx, me, target], 0.0)
-        inter = migrate & (self.group_of[target] != self.group_of[me])
-        sb, si = np.nonzero(migrate)
-        tj = target[sb, si]
-        if sb.size:
-            seg = sb * N + tj
-            order = np.argsort(seg * N + si, kind="stable")
-            seg_o = seg[order]
-            starts = np.r_[0, np.flatnonzero(seg_o[1:] != seg_o[:-1]) + 1]
-            run_id = np.cumsum(np.r_[0, (seg_o[1:] != seg_o[:-1]).astype(int)])
-            rank = np.empty_like(order)
-            rank[order] = np.arange(order.size) - starts[run_id]
-            outgoing = migrate[sb, tj].astype(int)  # the target sends its own head away too
-            room = c.q_max - (dv.qlen[sb, tj] - outgoing)
-            ok = st.alive[sb, tj] & (rank < room)
-            moved = head_flat[sb[ok], si[ok]]
-            owner[moved] = tj[ok]
-            failed = np.zeros((B, N), dtype=bool)
-            failed[sb[~ok], si[~ok]] = True
-        else:
-            failed = np.zeros((B, N), dtype=bool)
+        mig_cost = np.where(migrate, np.take(st.cost, self._cost_base + target), 0.0)
+        inter = migrate & (self.group_of.take(target) != self.group_of)
+        failed = np.zeros((B, N), dtype=bool)
+        sender = np.flatnonzero(migrate)  # b * N + i, in sender order within each episode
+        if sender.size:
+            dest = sender - sender % N + target.take(sender)  # b * N + j
+            order = np.argsort(dest * N + sender % N)  # unique keys: by target, then sender
+            dest, sender = dest[order], sender[order]
+            n = dest.size
+            run = np.arange(n)
+            new_run = np.empty(n, dtype=bool)
+            new_run[0] = True
+            np.not_equal(dest[1:], dest[:-1], out=new_run[1:])
+            rank = run - np.maximum.accumulate(np.where(new_run, run, 0))
+            # the target sends its own head away too
+            room = c.q_max - (dv.qlen.take(dest) - migrate.take(dest))
+            ok = st.alive.take(dest) & (rank < room)
+            owner[head_flat.take(sender[ok])] = dest[ok] % N
+            failed.reshape(-1)[sender[~ok]] = True
 
         # 4. reward and counters
         reward_agent = c.eta * work - exec_cost - mig_cost
