@@ -1,4 +1,4 @@
-"""Real Zenoh sessions on loopback: round trips, bad payloads, queues, budget bytes, liveliness, ACL."""
+"""Real Zenoh sessions on loopback: round trips, bad payloads, queues, budget, liveliness, ACL."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-import zenoh
+from test_bus_codec import key_of, sample_messages
 
 from bus import codec, keys, security
 from bus.config import BudgetConfig, BusConfig
@@ -24,7 +24,6 @@ from bus.errors import BusError
 from bus.liveliness import JOIN, LOSS, Watchdog
 from bus.node import Bus
 from bus.session import Router, open_session
-from test_bus_codec import key_of, sample_messages
 
 ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.timeout(60)
