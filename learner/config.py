@@ -37,6 +37,9 @@ class TrainConfig:
     reward_scale: float = doc(
         "HAMRL/HAMA learn on reward_scale * team reward / N (one Q scale at any swarm size).", 1.0
     )
+    entropy_coef: float = doc(
+        "HAMRL/HAMA: weight of the policy-entropy bonus in the actor loss (keeps exploring).", 0.05
+    )
     buffer_gb: float = doc("Most memory the replay buffer may take, GB (caps buffer_size).", 4.0)
 
     def __post_init__(self) -> None:
@@ -54,4 +57,5 @@ class TrainConfig:
         require(self.eval_episodes >= 1, "train.eval_episodes", self.eval_episodes, ">= 1")
         require(self.threads >= 0, "train.threads", self.threads, ">= 0")
         require(self.reward_scale > 0, "train.reward_scale", self.reward_scale, "> 0")
+        require(self.entropy_coef >= 0, "train.entropy_coef", self.entropy_coef, ">= 0")
         require(self.buffer_gb > 0, "train.buffer_gb", self.buffer_gb, "> 0")

@@ -309,15 +309,15 @@ class HybridAC(Algorithm):
         q_pi = self._q(self.critic, b["obs"], parts, pi_af, buf_af, ctx.detach())
         legal = b["mask"].float()
         reg = LOGIT_REG * (torch.where(b["mask"], logits, 0.0).pow(2) * legal).sum() / legal.sum()
-        pi_loss = -q_pi.mean() + reg
+        log_probs = torch.log_softmax(logits, -1)
+        entropy = -(log_probs.exp() * torch.where(b["mask"], log_probs, 0.0)).sum(-1).mean()
+        pi_loss = -q_pi.mean() + reg - tc.entropy_coef * entropy
         self.actor_opt.zero_grad(set_to_none=True)
         pi_loss.backward()
         nn.utils.clip_grad_norm_(self.actor.parameters(), GRAD_CLIP)
         self.actor_opt.step()
         soft_update(self.target_critic, self.critic, tc.tau)
         soft_update(self.target_actor, self.actor, tc.tau)
-        probs = torch.softmax(logits.detach(), -1)
-        entropy = -(probs * torch.log(probs.clamp(min=1e-12))).sum(-1).mean()
         return {
             "q_loss": q_loss.item(),
             "pi_loss": pi_loss.item(),
@@ -345,24 +345,28 @@ class HybridAC(Algorithm):
 
     # ----------------------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "algo": self.name,
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "target_actor": self.target_actor.state_dict(),
-            "target_critic": self.target_critic.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "buffer": self.buffer.state_dict(),
-            "channel": self._train_channel.state_dict(),
-            "rng": numpy_rng_state(self.rng),
-            "generator": self.generator.get_state(),
-            "counters": {
-                "iteration": self.iteration,
-                "env_steps": self.total_env_steps,
-                "updates": self.total_updates,
-            },
-        }
+        from learner.checkpoint import to_tensors  # numpy arrays -> tensors: weights_only-safe
+
+        return to_tensors(
+            {
+                "algo": self.name,
+                "actor": self.actor.state_dict(),
+                "critic": self.critic.state_dict(),
+                "target_actor": self.target_actor.state_dict(),
+                "target_critic": self.target_critic.state_dict(),
+                "actor_opt": self.actor_opt.state_dict(),
+                "critic_opt": self.critic_opt.state_dict(),
+                "buffer": self.buffer.state_dict(),
+                "channel": self._train_channel.state_dict(),
+                "rng": numpy_rng_state(self.rng),
+                "generator": self.generator.get_state(),
+                "counters": {
+                    "iteration": self.iteration,
+                    "env_steps": self.total_env_steps,
+                    "updates": self.total_updates,
+                },
+            }
+        )
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state.get("algo") != self.name:

@@ -189,12 +189,14 @@ class HybridActor(nn.Module):
         own_sum = self.proj(self.pool(e, m, p["mate_mask"], self._values_for(self.group_of)))
         is_own = p["groups"][..., 1]  # [..., N, M]
         recv = msgs[..., None, :, :].expand(*own_sum.shape[:-1], *msgs.shape[-2:])
+        have = avail[..., None, :].expand_as(is_own) > 0.5  # never delivered: zeros, masked
+        recv = torch.where(have[..., None], recv, torch.zeros_like(recv))
         tok_msg = torch.where(is_own[..., None] > 0.5, own_sum[..., None, :], recv)
         age = torch.clamp(ages, max=AGE_CAP)[..., None, :].expand_as(is_own) / AGE_CAP
         age = torch.where(is_own > 0.5, torch.zeros_like(age), age)
         tok = torch.cat([tok_msg, p["groups"][..., :1], age[..., None], is_own[..., None]], -1)
         u = torch.relu(self.tok_enc(tok))  # [..., N, M, H]
-        seen = (avail[..., None, :].expand_as(is_own) > 0.5) | (is_own > 0.5)
+        seen = have | (is_own > 0.5)
         s = (self.inter_q(e)[..., None, :] * self.inter_k(u)).sum(-1) * self.scale
         ctx = (masked_softmax(s, seen)[..., None] * self.inter_v(u)).sum(-2)
         h = torch.relu(self.head(torch.cat([e, ctx], dim=-1)))

@@ -196,6 +196,8 @@ class NumpyActor:
         msgs = np.broadcast_to(
             np.asarray(messages, np.float32), (*own.shape[:-1], self.n_groups, self.msg_dim)
         )
+        have = np.broadcast_to(np.asarray(avail) > 0.5, is_own.shape)
+        msgs = np.where(have[..., None], msgs, np.float32(0.0))
         tok_msg = np.where(is_own[..., None] > 0.5, own[..., None, :], msgs)
         age_in = (
             np.zeros(is_own.shape, np.float32) if ages is None else np.asarray(ages, np.float32)
@@ -204,7 +206,7 @@ class NumpyActor:
         age = np.where(is_own > 0.5, np.float32(0.0), age).astype(np.float32)
         tok = np.concatenate([tok_msg, p["groups"][..., :1], age[..., None], is_own[..., None]], -1)
         u = _relu(self._lin("tok_enc", tok))
-        seen = (np.broadcast_to(np.asarray(avail) > 0.5, is_own.shape)) | (is_own > 0.5)
+        seen = have | (is_own > 0.5)
         qx = self._lin("inter_q", e, bias=False)
         s = (qx[..., None, :] * self._lin("inter_k", u, bias=False)).sum(-1) * self.scale
         ctx = (_masked_softmax(s, seen)[..., None] * self._lin("inter_v", u)).sum(-2)

@@ -1,0 +1,92 @@
+"""The exported numpy actor computes the torch actor's messages and actions (max diff < 1e-5)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agents.config import load_config, replace
+from bus.quant import roundtrip
+from learner.export import export_actor
+from learner.hamrl import VARIANTS, HybridAC, gather_leaders, split_obs
+from learner.np_actor import NumpyActor, quantise_roundtrip
+
+CFG = replace(load_config("configs/ci.toml"), train={"n_envs": 4, "warmup_steps": 0})
+TOL = 1e-5
+
+
+def test_np_actor_imports_only_numpy() -> None:
+    src = Path(__file__).resolve().parent.parent / "learner" / "np_actor.py"
+    names = set()
+    for node in ast.walk(ast.parse(src.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module.split(".")[0])
+    assert names <= {"__future__", "math", "pathlib", "numpy"}, names
+
+
+def test_numpy_quantiser_equals_bus_quant() -> None:
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(100, 8)).astype(np.float32) * 7
+    for bits in (1, 3, 8, 16, 32):
+        np.testing.assert_array_equal(quantise_roundtrip(x, bits), roundtrip(x, bits))
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_numpy_actor_matches_torch(variant: str, tmp_path: Path) -> None:
+    algo = HybridAC(CFG, variant)
+    algo.iterate()  # a few updates so that the weights are not the initial ones
+    actor = NumpyActor.load(export_actor(algo, tmp_path / "actor.npz"))
+    env = algo.env
+    obs = env.reset(11)
+    for _ in range(4):
+        obs, *_ = env.step(algo.act(env, obs, deterministic=False))
+    B, N, M, d = env.B, env.N, env.M, algo.spec.msg_dim
+    rng = np.random.default_rng(0)
+    flat = obs.flat
+    leader = torch.as_tensor(obs.leader)
+    with torch.no_grad():
+        parts = split_obs(algo.layout, torch.from_numpy(flat))
+        raw, sent = algo.actor.message(gather_leaders(parts, leader), algo.budget.bits)
+        # stale and missing messages: some groups hold an older message, some none at all
+        held = torch.from_numpy(rng.normal(size=(B, M, d)).astype(np.float32))
+        fresh = torch.from_numpy(rng.random((B, M)) < 0.6)
+        msgs = torch.where(fresh[..., None], sent, held)
+        avail = torch.from_numpy(rng.random((B, M)) < 0.8)
+        ages = torch.from_numpy(rng.integers(0, 12, (B, M)).astype(np.float32))
+        logits, _ = algo.actor(parts, msgs, avail, ages, torch.from_numpy(obs.action_mask))
+    # leader half: each group's message from its leader's own observation
+    lflat = flat[np.arange(B)[:, None], obs.leader]
+    np_raw, np_sent = actor.leader_message(lflat)
+    assert np.abs(np_raw - raw.numpy()).max() < TOL
+    assert np.abs(np_sent - sent.numpy()).max() < TOL
+    # action half: batch of agents, and one agent at a time
+    np_msgs = msgs.numpy()[:, None]
+    np_logits = actor.logits(
+        flat, obs.action_mask, np_msgs, avail.numpy()[:, None], ages.numpy()[:, None]
+    )
+    legal = obs.action_mask
+    assert np.all(np_logits[~legal] == -1e10)
+    assert np.abs(np.where(legal, np_logits - logits.numpy(), 0.0)).max() < TOL
+    np.testing.assert_array_equal(
+        actor.act(flat, legal, np_msgs, avail.numpy()[:, None], ages.numpy()[:, None]),
+        logits.argmax(-1).numpy(),
+    )
+    for b, i in [(0, 0), (1, N - 1), (B - 1, 2)]:
+        one = actor.logits(
+            flat[b, i], legal[b, i], msgs.numpy()[b], avail.numpy()[b], ages.numpy()[b]
+        )
+        assert np.abs(np.where(legal[b, i], one - logits.numpy()[b, i], 0.0)).max() < TOL
+
+
+def test_export_file_has_no_pickles(tmp_path: Path) -> None:
+    algo = HybridAC(CFG, "hamrl")
+    path = export_actor(algo, tmp_path / "actor.npz")
+    with np.load(path, allow_pickle=False) as data:
+        assert all(data[k].dtype != object for k in data.files)
+        assert int(data["meta.bits"]) == CFG.budget.bits
