@@ -55,19 +55,22 @@ def test_console_script_run(tmp_path: Path) -> None:
             "-m",
             "agents.cli",
             "run",
-            "--episodes",
-            "2",
+            "--config",
+            "configs/ci.toml",
+            "--set",
+            "swarm.episodes=2",
             "--out",
             str(tmp_path),
-            "--set",
-            "env.n_tasks=30",
         ],  # fmt: skip
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=180,
         check=False,
     )
     assert proc.returncode == 0, proc.stderr
-    assert f"CSV written to {tmp_path / 'compare.csv'}" in proc.stdout
-    assert (tmp_path / "compare.png").is_file()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["episodes"] == 2, summary
+    assert f"hamrl replay info {tmp_path / 'traffic.mcap'}" in proc.stdout
+    assert (tmp_path / "episodes.png").is_file()
+    assert (tmp_path / "traffic.mcap").is_file()
