@@ -171,12 +171,11 @@ def main(cfg: RunConfig, out: str) -> int:
 
 def publish_weights(node: Node, cfg: RunConfig, arrays: dict[str, np.ndarray],
                     version: int) -> None:
-    """Sign (when ``bus.security`` is there) and publish actor weights."""
-    msg = codec.Weights(version=version, arrays=arrays)
-    try:
-        from bus.security import sign_weights
+    """Sign (with the key in ``bus.hmac_key_env``, when it is set) and publish actor weights."""
+    from bus.security import hmac_key_from_env, sign_weights
 
-        msg = sign_weights(msg)
-    except ImportError:
-        pass
+    msg = codec.Weights(version=version, arrays=arrays)
+    key = hmac_key_from_env(cfg.bus.hmac_key_env)
+    if key is not None:
+        msg = sign_weights(msg, key)
     node.publish(keys.weights(cfg.bus.run), msg)

@@ -23,6 +23,8 @@ from agents.node import ALIVE, Node
 from agents.swarm_core import RowCodec
 from bus import codec, keys
 from bus.budget import Budget
+from bus.errors import AuthError
+from bus.security import WeightsGuard, hmac_key_from_env
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +98,8 @@ class Uav:
         self.current: codec.Obs | None = None
         self.episode = -1
         self.weights_version = -1
+        key = hmac_key_from_env(cfg.bus.hmac_key_env)  # set: only weights signed with it load
+        self.guard = WeightsGuard(key) if key is not None else None
         self.stop = False
         self.counters = {
             "reports_skipped": 0,
@@ -141,15 +145,15 @@ class Uav:
             self.msg_t[:] = -1
 
     def _weights(self, msg: codec.Weights) -> None:
-        try:
-            from bus.security import verify_weights
-
-            ok = verify_weights(msg, self.weights_version)
-        except ImportError:
-            ok = msg.version > self.weights_version
+        ok, why = msg.version > self.weights_version, "not newer than the loaded version"
+        if ok and self.guard is not None:
+            try:
+                self.guard.check(msg)
+            except AuthError as exc:
+                ok, why = False, str(exc)
         if not ok:
             self.counters["weights_rejected"] += 1
-            log.warning("uav %d: rejected weights version %d", self.uav, msg.version)
+            log.warning("uav %d: rejected weights version %d: %s", self.uav, msg.version, why)
             return
         self.policy.load(msg.arrays, msg.version)
         self.weights_version = msg.version
