@@ -108,31 +108,48 @@ class LinkCounters:
         return dataclasses.asdict(self)
 
 
+class _Bucket:
+    """One scalar token bucket: the arithmetic of ``TokenBuckets`` on Python floats (fast path)."""
+
+    __slots__ = ("depth", "last", "rate", "tokens")
+
+    def __init__(self, rate: float, depth: float, now: float) -> None:
+        self.rate, self.depth, self.tokens, self.last = rate, depth, depth, now
+
+    def refill(self, dt_s: float) -> None:
+        if dt_s > 0:
+            self.tokens = min(self.tokens + self.rate * dt_s, self.depth)
+
+
 class Budget:
-    """The budget of one process: a bucket per (sender, link class), counters per link class."""
+    """The budget of one process: a bucket per (sender, link class), counters per link class.
+
+    Same arithmetic as ``TokenBuckets``/``choose_bits`` (the trainer's ``BatchBudget``), on
+    Python floats so that a publisher pays microseconds, not numpy's per-call overhead.
+    """
 
     def __init__(self, cfg: BudgetConfig, clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg
         self._clock = clock
-        self._buckets: dict[tuple[str, str], TokenBuckets] = {}
-        self._last: dict[tuple[str, str], float] = {}
+        self._wall = cfg.clock == "wall"
+        self._buckets: dict[tuple[str, str], _Bucket] = {}
         self.counters = {link: LinkCounters() for link in LINKS}
 
     def rate(self, link: str) -> float:
         """Bytes/s of a link class (0 = unlimited)."""
         return self.cfg.intra_bytes_per_s if link == INTRA else self.cfg.inter_bytes_per_s
 
-    def _bucket(self, sender: str, link: str) -> TokenBuckets:
-        key = (sender, link)
-        bucket = self._buckets.get(key)
+    def _bucket(self, sender: str, link: str) -> _Bucket:
+        bucket = self._buckets.get((sender, link))
         if bucket is None:
             rate = self.rate(link)
-            bucket = self._buckets[key] = TokenBuckets(rate, rate * self.cfg.burst_s)
-            self._last[key] = self._clock()
-        elif self.cfg.clock == "wall":
+            bucket = self._buckets[(sender, link)] = _Bucket(
+                rate, rate * self.cfg.burst_s, self._clock()
+            )
+        elif self._wall:
             now = self._clock()
-            bucket.refill(now - self._last[key])
-            self._last[key] = now
+            bucket.refill(now - bucket.last)
+            bucket.last = now
         return bucket
 
     def step(self, n_steps: int = 1) -> None:
@@ -143,7 +160,15 @@ class Budget:
     def tokens(self, sender: str, link: str) -> float:
         """Bytes left in a sender's bucket (inf when unlimited)."""
         bucket = self._bucket(sender, link)
-        return float("inf") if bucket.unlimited else float(bucket.tokens)
+        return float("inf") if bucket.rate == 0.0 else bucket.tokens
+
+    def _take(self, bucket: _Bucket, nbytes: int) -> bool:
+        if bucket.rate == 0.0:
+            return True
+        if bucket.tokens >= nbytes:
+            bucket.tokens -= nbytes
+            return True
+        return False
 
     def admit(self, sender: str, link: str, nbytes: int) -> bool:
         """Charge a message of ``nbytes`` if it fits (counted as sent), else count it skipped."""
@@ -152,9 +177,10 @@ class Budget:
         if link == INTER and self.cfg.no_messages:
             self.skip(link, nbytes)
             return False
-        if bool(self._bucket(sender, link).take(nbytes)):
-            self.counters[link].sent_msgs += 1
-            self.counters[link].sent_bytes += nbytes
+        if self._take(self._bucket(sender, link), nbytes):
+            c = self.counters[link]
+            c.sent_msgs += 1
+            c.sent_bytes += nbytes
             return True
         self.skip(link, nbytes)
         return False
@@ -164,7 +190,7 @@ class Budget:
         if link == INTER and self.cfg.no_messages:
             return 0
         bucket = self._bucket(sender, link)
-        if bucket.unlimited:
+        if bucket.rate == 0.0:
             return self.cfg.bits
         return int(
             choose_bits(
@@ -174,7 +200,7 @@ class Budget:
 
     def charge(self, sender: str, link: str, nbytes: int, full_bytes: int) -> bool:
         """Charge a message sent at ``nbytes`` (``full_bytes`` at full bits) if it fits."""
-        if not bool(self._bucket(sender, link).take(nbytes)):
+        if not self._take(self._bucket(sender, link), nbytes):
             self.skip(link, full_bytes)
             return False
         c = self.counters[link]

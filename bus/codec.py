@@ -196,6 +196,8 @@ class _Bad(Exception):
 
 
 def _int(v: Any, where: str) -> int:
+    if type(v) is int and -(2**63) <= v < 2**64:
+        return v
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
         raise _Bad(f"{where} must be an integer, got {type(v).__name__}")
     v = int(v)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 
 from bus.errors import KeyExprError
@@ -167,6 +168,11 @@ def parse(key: str) -> Key:
     """Parse a concrete key of ARCHITECTURE.md back into its parts, or raise ``KeyExprError``."""
     if not isinstance(key, str):
         raise KeyExprError(f"key {key!r} is not a string")
+    return _parse(key)
+
+
+@functools.lru_cache(maxsize=8192)
+def _parse(key: str) -> Key:
     parts = key.split("/")
     if len(parts) < 4 or parts[0] != ROOT or parts[1] != SCHEMA or not _RUN.match(parts[2]):
         raise KeyExprError(f"key {key!r} is not allowed: expected {PREFIX}/<run>/...")

@@ -1,0 +1,284 @@
+"""Bus throughput and round trip: the bus layer (codec + budget + QoS) vs raw zenoh-python.
+
+Two processes: this one publishes; a child (started with ``spawn``) hosts the router in its
+Python session and receives (throughput) or echoes (round trip). Prints a table, writes
+``results/bench/bus_throughput.csv``, and prints one JSON object as the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import multiprocessing as mp
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from bus import codec, keys  # noqa: E402
+from bus.budget import Budget  # noqa: E402
+from bus.config import BudgetConfig, BusConfig  # noqa: E402
+from bus.pubsub import Publisher, Subscriber  # noqa: E402
+from bus.qos import preset  # noqa: E402
+from bus.session import Router, open_session  # noqa: E402
+
+RUN = "bench"
+SIZES = (100, 1000, 10000)
+# reports: the budgeted link class; BLOCK so neither path drops under load (fair comparison)
+QOS = dataclasses.replace(preset("report"), congestion_control=preset("step").congestion_control)
+KEY = keys.report(RUN, 0, 1)
+PONG = keys.report(RUN, 0, 2)
+BUDGET = BudgetConfig(intra_bytes_per_s=1e12, clock="wall")  # large: charged, never binding
+
+
+def message_of(size: int) -> codec.Report:
+    """A report whose encoded payload is about ``size`` bytes."""
+    empty = len(
+        codec.encode(
+            codec.Report(uav=1, group=0, episode=0, t=0, state=np.zeros(0, np.float32)),
+            seq=10**6,
+            ts=10**18,
+        )
+    )
+    n = max(0, (size - empty) // 4)
+    return codec.Report(uav=1, group=0, episode=0, t=0, state=np.ones(n, np.float32))
+
+
+def child(conn: Any, port: int) -> None:
+    """Host the router, then serve the parent's commands: receive N or echo pings."""
+    with Router(BusConfig(), port=port) as router:
+        session = router.session
+        conn.send(("ready", router.endpoint))
+        while True:
+            cmd = conn.recv()
+            if cmd[0] == "quit":
+                break
+            what, layer, n = cmd
+            if what == "recv":
+                conn.send(_receive(session, layer, n))
+            else:
+                _echo(session, layer, n, conn)
+
+
+def _receive(session: Any, layer: str, n: int) -> dict[str, float]:
+    import threading
+
+    count = 0
+    first = last = 0.0
+    done = threading.Event()
+    if layer == "raw":
+
+        def on_sample(sample: Any) -> None:
+            nonlocal count, first, last
+            sample.payload.to_bytes()
+            count += 1
+            now = time.perf_counter()
+            if count == 1:
+                first = now
+            last = now
+            if count >= n:
+                done.set()
+
+        sub = session.declare_subscriber(KEY, on_sample)
+        _conn_ready()
+        done.wait(timeout=30)
+        sub.undeclare()
+    else:
+        bsub = Subscriber(session, KEY, kind="report", queue_kind="fifo", capacity=10**7)
+        _conn_ready()
+        deadline = time.monotonic() + 30
+        while count < n and time.monotonic() < deadline:
+            got = bsub.recv(timeout=0.5)
+            if got is None:
+                continue
+            count += 1
+            now = time.perf_counter()
+            if count == 1:
+                first = now
+            last = now
+        bsub.close()
+    return {"count": count, "elapsed": last - first}
+
+
+_READY: Any = None
+
+
+def _conn_ready() -> None:
+    if _READY is not None:
+        _READY.send(("subscribed",))
+
+
+def _echo(session: Any, layer: str, n: int, conn: Any) -> None:
+    import zenoh
+
+    if layer == "raw":
+        sub = session.declare_subscriber(KEY, zenoh.handlers.FifoChannel(1024))
+        pub = session.declare_publisher(PONG, **QOS.publisher_kwargs())
+        conn.send(("subscribed",))
+        for _ in range(n):
+            sample = sub.recv()
+            pub.put(sample.payload.to_bytes())
+    else:
+        bsub = Subscriber(session, KEY, kind="report", queue_kind="fifo", capacity=1024)
+        bpub = Publisher(session, PONG, sender="echo", qos=QOS, budget=Budget(BUDGET))
+        conn.send(("subscribed",))
+        for _ in range(n):
+            got = bsub.recv(timeout=10)
+            if got is None:
+                break
+            bpub.put(dataclasses.replace(got.message, uav=2))  # type: ignore[arg-type]
+        bpub.close()
+        bsub.close()
+    sub_closer = locals().get("sub")
+    if sub_closer is not None:
+        sub_closer.undeclare()
+
+
+def _child_entry(conn: Any, port: int) -> None:
+    global _READY
+    _READY = conn
+    child(conn, port)
+
+
+def throughput(session: Any, conn: Any, layer: str, size: int, n: int) -> dict[str, float]:
+    """Messages/s the child receives when this process publishes ``n`` as fast as it can."""
+    msg = message_of(size)
+    payload_len = len(codec.encode(msg))
+    conn.send(("recv", layer, n))
+    assert conn.recv() == ("subscribed",)
+    time.sleep(0.3)  # let the subscription's route reach this session
+    t0 = time.perf_counter()
+    if layer == "raw":
+        pub = session.declare_publisher(KEY, **QOS.publisher_kwargs())
+        data = bytes(payload_len)
+        for _ in range(n):
+            pub.put(data)
+    else:
+        bpub = Publisher(session, KEY, sender="bench", qos=QOS, budget=Budget(BUDGET))
+        for _ in range(n):
+            bpub.put(msg)
+    send_s = time.perf_counter() - t0
+    result = conn.recv()
+    (pub if layer == "raw" else bpub).undeclare() if layer == "raw" else bpub.close()
+    rate = result["count"] / result["elapsed"] if result["elapsed"] > 0 else 0.0
+    return {
+        "msgs_per_s": rate,
+        "received": result["count"],
+        "sent": n,
+        "send_s": send_s,
+        "payload_bytes": payload_len,
+    }
+
+
+def round_trip(session: Any, conn: Any, layer: str, size: int, n: int) -> dict[str, float]:
+    """Round-trip times (ms) of ``n`` sequential pings echoed by the child."""
+    import zenoh
+
+    msg = message_of(size)
+    conn.send(("echo", layer, n + 20))
+    assert conn.recv() == ("subscribed",)
+    time.sleep(0.3)
+    rtts: list[float] = []
+    if layer == "raw":
+        sub = session.declare_subscriber(PONG, zenoh.handlers.FifoChannel(1024))
+        pub = session.declare_publisher(KEY, **QOS.publisher_kwargs())
+        time.sleep(0.2)
+        data = bytes(len(codec.encode(msg)))
+        for i in range(n + 20):
+            t0 = time.perf_counter_ns()
+            pub.put(data)
+            sub.recv()
+            if i >= 20:  # warm-up
+                rtts.append((time.perf_counter_ns() - t0) / 1e6)
+        pub.undeclare()
+        sub.undeclare()
+    else:
+        bsub = Subscriber(session, PONG, kind="report", queue_kind="fifo", capacity=1024)
+        bpub = Publisher(session, KEY, sender="bench", qos=QOS, budget=Budget(BUDGET))
+        time.sleep(0.2)
+        for i in range(n + 20):
+            t0 = time.perf_counter_ns()
+            bpub.put(msg)
+            if bsub.recv(timeout=10) is None:
+                break
+            if i >= 20:
+                rtts.append((time.perf_counter_ns() - t0) / 1e6)
+        bpub.close()
+        bsub.close()
+    q = statistics.quantiles(rtts, n=100) if len(rtts) > 2 else [float("nan")] * 99
+    return {"rtt_p50_ms": statistics.median(rtts), "rtt_p99_ms": q[98], "pings": len(rtts)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; the last printed line is one JSON object."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--messages", type=int, default=20000, help="messages per size")
+    parser.add_argument("--pings", type=int, default=500, help="round trips per size")
+    parser.add_argument("--out", default=str(ROOT / "results" / "bench"), help="CSV folder")
+    args = parser.parse_args(argv)
+    from bus.session import free_port
+
+    ctx = mp.get_context("spawn")
+    parent_conn, child_conn = ctx.Pipe()
+    proc = ctx.Process(target=_child_entry, args=(child_conn, free_port()), daemon=True)
+    proc.start()
+    rows: list[dict[str, Any]] = []
+    try:
+        tag, endpoint = parent_conn.recv()
+        cfg = BusConfig(connect=(endpoint,), run=RUN)
+        with open_session(cfg) as session:
+            for size in SIZES:
+                n = args.messages if size < 10000 else max(1, args.messages // 4)
+                for layer in ("raw", "bus"):
+                    row: dict[str, Any] = {"size": size, "layer": layer}
+                    row.update(throughput(session, parent_conn, layer, size, n))
+                    row.update(round_trip(session, parent_conn, layer, size, args.pings))
+                    rows.append(row)
+                    print(
+                        f"{layer:>3} {size:>6} B: {row['msgs_per_s']:>10.0f} msg/s "
+                        f"(recv {row['received']}/{row['sent']}), rtt p50 "
+                        f"{row['rtt_p50_ms']:.3f} ms p99 {row['rtt_p99_ms']:.3f} ms",
+                        flush=True,
+                    )
+        parent_conn.send(("quit",))
+    finally:
+        proc.join(timeout=10)
+        if proc.is_alive():
+            proc.kill()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "bus_throughput.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    summary: dict[str, Any] = {"bench": "bus_throughput"}
+    for size in SIZES:
+        raw = next(r for r in rows if r["size"] == size and r["layer"] == "raw")
+        bus = next(r for r in rows if r["size"] == size and r["layer"] == "bus")
+        summary[f"{size}B"] = {
+            "raw_msgs_per_s": round(raw["msgs_per_s"]),
+            "bus_msgs_per_s": round(bus["msgs_per_s"]),
+            "ratio": round(bus["msgs_per_s"] / raw["msgs_per_s"], 3) if raw["msgs_per_s"] else None,
+            "raw_rtt_p50_ms": round(raw["rtt_p50_ms"], 4),
+            "bus_rtt_p50_ms": round(bus["rtt_p50_ms"], 4),
+            "raw_rtt_p99_ms": round(raw["rtt_p99_ms"], 4),
+            "bus_rtt_p99_ms": round(bus["rtt_p99_ms"], 4),
+        }
+    one_k = summary["1000B"]
+    summary["target_ratio_1kB_ge_0.5"] = bool(one_k["ratio"] and one_k["ratio"] >= 0.5)
+    summary["target_rtt_p50_lt_1ms"] = bool(one_k["bus_rtt_p50_ms"] < 1.0)
+    summary["csv"] = str(out / "bus_throughput.csv")
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
