@@ -1,0 +1,78 @@
+"""``hamrl bus``: host a router, watch liveliness and stats, or tap a run's traffic."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+
+import msgpack
+
+from agents.cli import add_bus_args, add_config_args, config_from_args
+from bus import codec, keys
+from bus.liveliness import LivelinessWatcher
+from bus.pubsub import Subscriber
+from bus.session import Router, open_session
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hamrl bus", description=__doc__)
+    sub = parser.add_subparsers(dest="action", required=True)
+    router = sub.add_parser("router", help="host a Zenoh router on a loopback port")
+    router.add_argument(
+        "--port", type=int, default=None, help="port (default bus.router_port; 0 = a free one)"
+    )
+    router.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    watch = sub.add_parser("watch", help="print liveliness joins/losses and stats of a run")
+    tap = sub.add_parser("tap", help="print every message header of a run (plain msgpack)")
+    for p in (router, watch, tap):
+        add_config_args(p)
+        add_bus_args(p)
+        p.add_argument(
+            "--seconds", type=float, default=0.0, help="stop after this long (0 = never)"
+        )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one ``hamrl bus`` action until interrupted (or ``--seconds``)."""
+    args = _parser().parse_args(argv)
+    cfg = config_from_args(args).bus
+    stop_at = time.monotonic() + args.seconds if args.seconds > 0 else float("inf")
+    if args.action == "router":
+        with Router(cfg, port=args.port, host=args.host) as router:
+            print(f"router listening on {router.endpoint}", flush=True)
+            while time.monotonic() < stop_at:
+                time.sleep(0.2)
+        return 0
+    with open_session(cfg) as session:
+        if args.action == "watch":
+            with (
+                LivelinessWatcher(session, cfg.run) as watcher,
+                Subscriber(session, keys.all_stats(cfg.run), kind="stats") as stats,
+            ):
+                while time.monotonic() < stop_at:
+                    for event in watcher.poll(timeout=0.2):
+                        print(f"{event.kind:<4} {event.role}/{event.id}", flush=True)
+                    for d in stats.drain():
+                        assert isinstance(d.message, codec.Stats)
+                        totals: dict[str, int] = {}
+                        for key, counters in d.message.per_key.items():
+                            if not key.startswith("budget/"):
+                                for name, value in counters.items():
+                                    totals[name] = totals.get(name, 0) + value
+                        shown = " ".join(f"{k}={v}" for k, v in totals.items() if v)
+                        print(f"stats {d.message.process}: {shown}", flush=True)
+        else:
+            with Subscriber(session, keys.run_prefix(cfg.run)) as tap:
+                while time.monotonic() < stop_at:
+                    raw = tap.recv_sample(timeout=0.2)
+                    if raw is None:
+                        continue
+                    try:
+                        data = msgpack.unpackb(raw.payload, raw=False)
+                        head = {k: data.get(k) for k in ("kind", "seq", "sender", "ts")}
+                    except Exception as exc:  # show, never crash, on foreign payloads
+                        head = {"error": f"{type(exc).__name__}"}
+                    print(f"{raw.key} {len(raw.payload)}B {head}", flush=True)
+    return 0
