@@ -17,7 +17,7 @@ import numpy as np
 
 from sim.config import EnvConfig, RiskConfig
 from sim.errors import SimError
-from sim.obs import Observation, ObsLayout, build_observation, static_parts
+from sim.obs import Observation, ObsLayout, build_observation, obs_plan, static_parts
 from sim.risk import risk_series
 
 METRIC_NAMES = (
@@ -147,6 +147,7 @@ class BatchEnv:
         self._risk_base = (np.arange(B)[:, None] * M + self.group_of[None, :]) * span_r  # [B, N]
         self._leader_key: tuple[np.ndarray, np.ndarray] | None = None
         self._leader: np.ndarray | None = None
+        self.obs_plan = obs_plan(self)
 
     # ----------------------------------------------------------------------------- reset
     def _draw_episode(self, seed: int) -> dict[str, np.ndarray]:

@@ -99,7 +99,14 @@ class Observation:
 
     @property
     def flat(self) -> np.ndarray:
-        """[B, N, D] float32: own, mates, mate_mask, groups, risk concatenated."""
+        """[B, N, D] float32: own, mates, mate_mask, groups, risk concatenated.
+
+        A fresh array on every access. When the parts are views into one float64 buffer (as
+        ``build_observation`` makes them), that buffer already is the concatenation.
+        """
+        buf = self.__dict__.get("_flat64")
+        if buf is not None:
+            return np.asarray(buf.astype(np.float32))
         B, N = self.own.shape[:2]
         return np.concatenate(
             [
@@ -141,53 +148,144 @@ def static_parts(sizes: np.ndarray, group_of: np.ndarray) -> tuple[np.ndarray, .
     return mate_ids, valid, safe, is_self, own_group
 
 
+@dataclasses.dataclass(frozen=True)
+class ObsPlan:
+    """How ``build_observation`` lays out one step: a per-episode source row, then one gather.
+
+    The source row of episode b holds, in this order: the K smallest workloads of every agent
+    (agent-major), five per-agent rows (H, queue length, s, alive, is_leader), t / T, the intra
+    costs of every mate slot, the group cost matrix, the risk window of every group, 0 and 1.
+    ``index`` maps each flat observation entry of every agent to its source column.
+    """
+
+    B: int
+    N: int
+    M: int
+    L: int
+    K: int
+    width: int  # flat_dim
+    src_width: int
+    o_rows: int  # start of the five per-agent rows
+    o_t: int
+    o_intra: int
+    o_gcost: int
+    o_risk: int
+    o_zero: int
+    index: np.ndarray  # [N * D] source column of each flat entry
+    offsets: dict[str, int]  # start column of each part in the flat vector
+    intra_idx: np.ndarray  # [N * G] i * N + mate: intra migration cost in a cost row
+    risk_idx: np.ndarray  # [B, M * L] flat index into risk [B, M, L + T] at step 0
+    mate_mask: np.ndarray  # [B, N, G] bool, read-only broadcast
+    me: np.ndarray  # [N] agent indices
+
+
+def obs_plan(env: BatchEnv) -> ObsPlan:
+    """Build (once per env) the source layout and the gather index of the observations."""
+    B, N, M, L, K = env.B, env.N, env.M, env.L, env.K
+    mate_ids, valid, safe, is_self, own_group = env.static_obs
+    G = mate_ids.shape[1]
+    offsets: dict[str, int] = {}
+    start = 0
+    for name, width in env.layout.sizes.items():
+        offsets[name] = start
+        start += width
+    D = start
+    o_rows = N * K
+    o_t = o_rows + 5 * N
+    o_intra = o_t + 1
+    o_gcost = o_intra + N * G
+    o_risk = o_gcost + M * M
+    o_zero = o_risk + M * L
+    one = o_zero + 1
+    me = np.arange(N)
+    g_of = env.group_of
+    index = np.empty((N, D), dtype=np.intp)
+    index[:, :K] = me[:, None] * K + np.arange(K)
+    index[:, K : K + 5] = o_rows + np.arange(5)[None, :] * N + me[:, None]
+    index[:, K + 5] = o_t
+    mates = np.empty((N, G, MATE_FIELDS), dtype=np.intp)
+    # a mate row: s, H, queue length, alive (the rows of the mate), intra cost, is_self
+    mates[:, :, :4] = o_rows + np.array([2, 0, 1, 3]) * N + safe[:, :, None]
+    mates[:, :, 4] = o_intra + me[:, None] * G + np.arange(G)[None, :]
+    mates[:, :, 5] = np.where(is_self > 0, one, o_zero)
+    mates[~valid] = o_zero
+    o = offsets["mates"]
+    index[:, o : o + G * MATE_FIELDS] = mates.reshape(N, -1)
+    o = offsets["mate_mask"]
+    index[:, o : o + G] = np.where(valid, one, o_zero)
+    groups = np.empty((N, M, GROUP_FIELDS), dtype=np.intp)
+    groups[:, :, 0] = o_gcost + g_of[:, None] * M + np.arange(M)[None, :]
+    groups[:, :, 1] = np.where(own_group > 0, one, o_zero)
+    o = offsets["groups"]
+    index[:, o : o + M * GROUP_FIELDS] = groups.reshape(N, -1)
+    o = offsets["risk"]
+    index[:, o : o + L] = o_risk + g_of[:, None] * L + np.arange(L)[None, :]
+    span = env.L + env.T
+    risk_idx = (
+        (np.arange(B)[:, None, None] * M + np.arange(M)[None, :, None]) * span
+        + np.arange(L)[None, None, :]
+    ).reshape(B, M * L)
+    return ObsPlan(
+        B=B, N=N, M=M, L=L, K=K, width=D, src_width=one + 1, o_rows=o_rows, o_t=o_t,
+        o_intra=o_intra, o_gcost=o_gcost, o_risk=o_risk, o_zero=o_zero,
+        index=index.ravel(), offsets=offsets,
+        intra_idx=(me[:, None] * N + safe).ravel(), risk_idx=risk_idx,
+        mate_mask=np.broadcast_to(valid, (B, N, G)), me=me,
+    )  # fmt: skip
+
+
 def build_observation(env: BatchEnv, action_mask: np.ndarray) -> Observation:
-    """Gather every agent's local view from the full state, vectorised over B and N."""
+    """Gather every agent's local view from the full state, vectorised over B and N.
+
+    Fills a small per-episode source row (see ``ObsPlan``), then one gather makes the [B, N, D]
+    float64 buffer in flat order; the structured fields are views into it and
+    ``Observation.flat`` is that buffer as float32.
+    """
     st, dv, c = env.state, env.derived, env.cfg
     assert st is not None and dv is not None
-    B, N, M, L = env.B, env.N, env.M, env.L
-    mate_ids, valid, safe, is_self, own_group = env.static_obs
-    me = np.arange(N)
-    is_leader = dv.leader[:, env.group_of] == me[None, :]
-    t_frac = np.broadcast_to((st.t / env.T)[:, None], (B, N))
-    own = np.concatenate(
-        [
-            dv.queue_top / c.workload_max,
-            np.stack(
-                [
-                    dv.load / c.h_cap,
-                    dv.qlen / c.q_max,
-                    st.speed / c.speed_max,
-                    st.alive.astype(float),
-                    is_leader.astype(float),
-                    t_frac,
-                ],
-                axis=-1,
-            ),
-        ],
-        axis=-1,
-    )
-    report = report_features(env)  # [B, N, 4]
-    mate_rep = report[:, safe]  # [B, N, G, 4]
-    intra = st.cost[:, me[:, None], safe]  # [B, N, G]
-    mates = np.concatenate(
-        [mate_rep, intra[..., None], np.broadcast_to(is_self, (B, *is_self.shape))[..., None]],
-        axis=-1,
-    )
-    mates = np.where(valid[None, :, :, None], mates, 0.0)
-    gcost = st.group_cost[:, env.group_of, :]  # [B, N, M]
-    groups = np.stack([gcost, np.broadcast_to(own_group, (B, N, M))], axis=-1)
-    cols = np.minimum(st.t, env.T - 1)[:, None] + np.arange(L)[None, :]  # [B, L]
-    risk_g = np.take_along_axis(st.risk, cols[:, None, :].repeat(M, 1), axis=2)  # [B, M, L]
-    risk = risk_g[:, env.group_of, :]
-    return Observation(
-        own=own,
-        mates=mates,
-        mate_mask=np.broadcast_to(valid, (B, N, valid.shape[1])),
-        groups=groups,
-        risk=risk,
+    p = env.obs_plan
+    B, N, M, L, K, D = p.B, p.N, p.M, p.L, p.K, p.width
+    src = np.empty((B, p.src_width))
+    np.divide(dv.queue_top.reshape(B, N * K), c.workload_max, out=src[:, : N * K])
+    rows = src[:, p.o_rows : p.o_t].reshape(B, 5, N)
+    np.divide(dv.load, c.h_cap, out=rows[:, 0])
+    np.divide(dv.qlen, c.q_max, out=rows[:, 1])
+    np.divide(st.speed, c.speed_max, out=rows[:, 2])
+    rows[:, 3] = st.alive
+    np.equal(dv.leader.take(env.group_of, axis=1), p.me, out=rows[:, 4])
+    np.divide(st.t, env.T, out=src[:, p.o_t])
+    np.take(st.cost.reshape(B, N * N), p.intra_idx, axis=1, out=src[:, p.o_intra : p.o_gcost],
+            mode="clip")  # fmt: skip
+    src[:, p.o_gcost : p.o_risk] = st.group_cost.reshape(B, M * M)
+    cols = np.minimum(st.t, env.T - 1)[:, None]
+    np.take(st.risk, p.risk_idx + cols, out=src[:, p.o_risk : p.o_zero], mode="clip")
+    src[:, p.o_zero] = 0.0
+    src[:, p.o_zero + 1] = 1.0
+    buf = np.take(src, p.index, axis=1, mode="clip").reshape(B, N, D)
+    off = p.offsets
+    o = off["mates"]
+    mates = buf[:, :, o : o + p.mate_mask.shape[2] * MATE_FIELDS]
+    o = off["groups"]
+    groups = buf[:, :, o : o + M * GROUP_FIELDS]
+    o = off["risk"]
+    obs = Observation(
+        own=buf[:, :, : K + OWN_FIELDS],
+        mates=_split_last(mates, (p.mate_mask.shape[2], MATE_FIELDS)),
+        mate_mask=p.mate_mask,
+        groups=_split_last(groups, (M, GROUP_FIELDS)),
+        risk=buf[:, :, o : o + L],
         action_mask=action_mask,
-        mate_ids=mate_ids,
+        mate_ids=env.static_obs[0],
         group_of=env.group_of,
         leader=dv.leader,
     )
+    object.__setattr__(obs, "_flat64", buf)
+    return obs
+
+
+def _split_last(part: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A view of ``part`` [B, N, a * b] as [B, N, a, b] (never a copy: it must alias the buffer)."""
+    out = part.reshape(*part.shape[:2], *shape)
+    if not np.may_share_memory(out, part):
+        raise AssertionError("observation part is not a view of the flat buffer")
+    return out
