@@ -61,3 +61,8 @@ def preset(kind: str | None) -> QoS:
         raise ValueError(
             f"kind={kind!r} is not allowed: expected one of {', '.join(PRESETS)}"
         ) from None
+
+
+def publisher_options(kind: str) -> dict[str, object]:
+    """``Session.declare_publisher`` keyword arguments of a kind's preset."""
+    return preset(kind).publisher_kwargs()
