@@ -40,7 +40,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = config_from_args(args).bus
     stop_at = time.monotonic() + args.seconds if args.seconds > 0 else float("inf")
     if args.action == "router":
-        with Router(cfg, port=args.port, host=args.host) as router:
+        # across hosts, routers connect to each other: ``--connect`` names the other routers
+        peers = {"connect": {"endpoints": list(cfg.connect)}} if cfg.connect else None
+        with Router(cfg, port=args.port, host=args.host, extra=peers) as router:
             print(f"router listening on {router.endpoint}", flush=True)
             while time.monotonic() < stop_at:
                 time.sleep(0.2)

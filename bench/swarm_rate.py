@@ -1,0 +1,180 @@
+"""Lock-step rate of the process swarm at 10, 20 and 50 UAV processes, with CPU and memory per UAV.
+
+Each size runs the real swarm in-process through ``agents.launch.Launcher`` (router in this
+process, world and one OS process per UAV, nntm policy, no learner, no recorder, 100 ms phase
+deadline). A sampler thread reads ``/proc/<pid>/status`` (VmRSS) and ``/proc/<pid>/stat``
+(utime + stime) of every UAV child; CPU is measured between the end of the first episode (after
+start-up and imports) and the end of the last. The world reports steps/s and missed deadlines.
+Prints a table, writes ``results/bench/swarm_rate.csv``; the last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_var] = "1"  # one core per process, set before numpy loads
+
+import argparse  # noqa: E402  # after the thread limits above
+import csv  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import tempfile  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+from agents.config import load_config  # noqa: E402
+from agents.launch import Launcher  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+TARGET_STEPS_PER_S = 20.0  # at 50 UAVs, with no missed deadline
+TARGET_RSS_MB = 60.0
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def proc_sample(pid: int) -> tuple[float, float] | None:
+    """(resident MB, CPU seconds) of ``pid``, or None once it is gone."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    rss_kb = next((int(line.split()[1]) for line in status.splitlines()
+                   if line.startswith("VmRSS:")), 0)
+    return rss_kb / 1024.0, (int(stat[11]) + int(stat[12])) / TICK  # fields 14, 15 of stat
+
+
+class Sampler(threading.Thread):
+    """Samples every UAV child of a launcher; marks CPU at episode ends."""
+
+    def __init__(self, launcher: Launcher, period_s: float = 0.25) -> None:
+        super().__init__(daemon=True)
+        self.launcher, self.period_s = launcher, period_s
+        self.rss: dict[str, float] = {}
+        self.marks: list[tuple[float, dict[str, float]]] = []
+        self.stop = threading.Event()
+
+    def uav_pids(self) -> dict[str, int]:
+        return {name: c.proc.pid for name, c in list(self.launcher.children.items())
+                if name.startswith("uav-") and c.proc is not None and c.alive()}
+
+    def cpu_now(self) -> dict[str, float]:
+        out = {}
+        pids = self.uav_pids()
+        world = self.launcher.children.get("world")
+        if world is not None and world.proc is not None:
+            pids["world"] = world.proc.pid
+        pids["router"] = os.getpid()  # the launcher hosts the router (and this sampler)
+        for name, pid in pids.items():
+            got = proc_sample(pid)
+            if got is not None:
+                out[name] = got[1]
+        return out
+
+    def mark(self) -> None:
+        self.marks.append((time.monotonic(), self.cpu_now()))
+
+    def run(self) -> None:
+        while not self.stop.wait(self.period_s):
+            for name, pid in self.uav_pids().items():
+                got = proc_sample(pid)
+                if got is not None:
+                    self.rss[name] = max(self.rss.get(name, 0.0), got[0])
+
+
+def run_size(n_uavs: int, episodes: int, horizon: int, deadline_ms: float) -> dict[str, Any]:
+    groups = max(2, n_uavs // 5)
+    cfg = load_config(ROOT / "configs" / "ci.toml", [
+        f"env.n_uavs={n_uavs}", f"env.n_groups={groups}", f"env.n_tasks={8 * n_uavs}",
+        f"env.horizon={horizon}", f"swarm.episodes={episodes}", "swarm.learn=false",
+        f"swarm.phase_deadline_ms={deadline_ms}", f'bus.run="bench{n_uavs}"',
+    ])
+    with tempfile.TemporaryDirectory(prefix=f"swarm-rate-{n_uavs}-") as tmp:
+        sampler: Sampler | None = None
+
+        def on_episode(row: dict[str, Any]) -> None:
+            assert sampler is not None
+            sampler.mark()
+
+        t0 = time.monotonic()
+        launcher = Launcher(cfg, Path(tmp), policy="nntm", record=False, on_episode=on_episode)
+        sampler = Sampler(launcher)
+        sampler.start()
+        result = launcher.run()
+        total_s = time.monotonic() - t0
+        sampler.stop.set()
+        sampler.join()
+    rows = result.episodes
+    if len(rows) < episodes:
+        raise RuntimeError(f"{n_uavs} UAVs: only {len(rows)} of {episodes} episodes ended")
+    measured = rows[1:]  # the first episode includes warm-up
+    (t_a, cpu_a), (t_b, cpu_b) = sampler.marks[0], sampler.marks[-1]
+    common = set(cpu_a) & set(cpu_b)
+    pct = {n: 100.0 * (cpu_b[n] - cpu_a[n]) / max(t_b - t_a, 1e-9) for n in common}
+    cpu_pct = [v for n, v in pct.items() if n.startswith("uav-")]
+    steps = sum(int(r["steps"]) for r in measured)
+    secs = sum(int(r["steps"]) / float(r["steps_per_s"]) for r in measured)
+    rss = list(sampler.rss.values())
+    return {
+        "n_uavs": n_uavs,
+        "n_groups": groups,
+        "steps": steps,
+        "steps_per_s": round(steps / secs, 2),
+        "missed_deadlines": sum(int(r["missed_actions"]) for r in rows),
+        "uav_cpu_pct_mean": round(sum(cpu_pct) / max(len(cpu_pct), 1), 2),
+        "uav_cpu_pct_max": round(max(cpu_pct, default=0.0), 2),
+        "uav_rss_mb_mean": round(sum(rss) / max(len(rss), 1), 2),
+        "uav_rss_mb_max": round(max(rss, default=0.0), 2),
+        "uav_processes_sampled": len(rss),
+        "uav_cpu_ms_per_step": round(sum(cpu_pct) / max(len(cpu_pct), 1) * 10.0 / (steps / secs),
+                                     3),
+        "world_cpu_pct": round(pct.get("world", float("nan")), 1),
+        "router_cpu_pct": round(pct.get("router", float("nan")), 1),
+        "total_s": round(total_s, 1),
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 50])
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--horizon", type=int, default=40)
+    p.add_argument("--deadline-ms", type=float, default=100.0)
+    p.add_argument("--out", default=str(ROOT / "results" / "bench" / "swarm_rate.csv"))
+    args = p.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    results = []
+    for n in args.sizes:
+        res = run_size(n, args.episodes, args.horizon, args.deadline_ms)
+        results.append(res)
+        print(f"{n:3d} UAVs: {res['steps_per_s']:7.1f} steps/s, missed {res['missed_deadlines']}, "
+              f"UAV CPU {res['uav_cpu_pct_mean']:.1f}% (max {res['uav_cpu_pct_max']:.1f}%), "
+              f"RSS {res['uav_rss_mb_mean']:.1f} MB (max {res['uav_rss_mb_max']:.1f} MB), "
+              f"world CPU {res['world_cpu_pct']}%, router CPU {res['router_cpu_pct']}%",
+              flush=True)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with out.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(results[0]))
+        w.writeheader()
+        w.writerows(results)
+    big = next((r for r in results if r["n_uavs"] == 50), None)
+    summary: dict[str, Any] = {
+        "bench": "swarm_rate",
+        "deadline_ms": args.deadline_ms,
+        "cores": os.cpu_count(),
+        "sizes": results,
+        "csv": str(out),
+    }
+    if big is not None:
+        summary["target_met"] = bool(
+            big["steps_per_s"] >= TARGET_STEPS_PER_S and big["missed_deadlines"] == 0
+            and all(r["uav_rss_mb_max"] < TARGET_RSS_MB for r in results)
+        )
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
