@@ -63,7 +63,7 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--mode", choices=["peer", "client", "router"], default=None,
                        help="Zenoh mode of this process (default: bus.mode of the config)")
     group.add_argument("--run", default=None, metavar="RUN",
-                       help="run id (key prefix hamrl/@v1/<run>/); default: bus.run")
+                       help="run id (key prefix hamrl/v1/<run>/); default: bus.run")
 
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:

@@ -16,7 +16,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``hamrl record`` argument parser."""
     p = argparse.ArgumentParser(
         prog="hamrl record",
-        description="Record hamrl/@v1/<run>/** (or chosen topics) to MCAP until Ctrl-C/SIGTERM.",
+        description="Record hamrl/v1/<run>/** (or chosen topics) to MCAP until Ctrl-C/SIGTERM.",
     )
     p.add_argument("-o", "--output", required=True, metavar="FILE.mcap", help="output file")
     p.add_argument(
@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=[],
         metavar="KEYEXPR",
-        help="only these key expressions (world/step = hamrl/@v1/*/world/step)",
+        help="only these key expressions (world/step = hamrl/v1/*/world/step)",
     )
     p.add_argument("--regex", default=None, help="only keys matching this regular expression")
     p.add_argument("--exclude", default=None, help="drop keys matching this regular expression")

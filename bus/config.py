@@ -26,7 +26,7 @@ class BusConfig:
     )
     timestamping: bool = doc("Enable Zenoh timestamps in peer/client mode.", True)
     lease_ms: int = doc("Transport lease in ms (how fast a dead peer is noticed).", 3000)
-    run: str = doc("Run id: isolates runs under hamrl/@v1/<run>/...", "demo")
+    run: str = doc("Run id: isolates runs under hamrl/v1/<run>/...", "demo")
     user: str = doc("User name for the router's user/password authentication ('' = none).", "")
     password_env: str = doc(
         "Environment variable holding the password of `user` (never put it in a file).",

@@ -9,7 +9,9 @@ import re
 from bus.errors import KeyExprError
 
 ROOT = "hamrl"
-SCHEMA = "@v1"
+# Not "@v1" as ARCHITECTURE.md writes it: Zenoh 1.x never matches wildcards against a chunk that
+# starts with "@" (a verbatim chunk), so an outside subscriber to hamrl/** would see nothing.
+SCHEMA = "v1"
 PREFIX = f"{ROOT}/{SCHEMA}"
 
 # Key kinds (the message kinds plus the liveliness tokens).
@@ -54,12 +56,12 @@ def _check_index(name: str, value: int) -> int:
 
 
 def base(run: str) -> str:
-    """``hamrl/@v1/<run>``: the prefix of every key of a run."""
+    """``hamrl/v1/<run>``: the prefix of every key of a run."""
     return f"{PREFIX}/{_check_run(run)}"
 
 
 def run_prefix(run: str) -> str:
-    """``hamrl/@v1/<run>/**``: every key of a run (what the recorder subscribes to)."""
+    """``hamrl/v1/<run>/**``: every key of a run (what the recorder subscribes to)."""
     return f"{base(run)}/**"
 
 

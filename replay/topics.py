@@ -15,11 +15,11 @@ BUS_ROOT = "hamrl/"
 
 
 def absolute_pattern(pattern: str) -> str:
-    """A pattern as a full key expression: ``world/step`` means ``hamrl/@v1/*/world/step``."""
+    """A pattern as a full key expression: ``world/step`` means ``hamrl/v1/*/world/step``."""
     pattern = pattern.strip().strip("/")
     if not pattern:
         raise ReplayError("an empty topic is not allowed: give a key expression like world/step")
-    return pattern if pattern.startswith(BUS_ROOT) else f"hamrl/@v1/*/{pattern}"
+    return pattern if pattern.startswith(BUS_ROOT) else f"hamrl/v1/*/{pattern}"
 
 
 def _compile(what: str, text: str | None) -> re.Pattern[str] | None:

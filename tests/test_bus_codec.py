@@ -59,7 +59,7 @@ def sample_messages() -> list[codec.Message]:
             command="episode",
             args={"seed": 3, "name": "x", "list": [1, 2.5, None], "nested": {"a": True}},
         ),
-        codec.Stats(process="uav-3", per_key={"hamrl/@v1/r1/uav/3/act": {"sent": 10}}),
+        codec.Stats(process="uav-3", per_key={"hamrl/v1/r1/uav/3/act": {"sent": 10}}),
     ]
 
 
@@ -97,9 +97,9 @@ def test_every_key_builds_and_parses_back() -> None:
         keys.stats(RUN, "world"): keys.Key(RUN, "stats", process="world"),
     }
     for key, want in cases.items():
-        assert key.startswith(f"hamrl/@v1/{RUN}/"), key
+        assert key.startswith(f"hamrl/v1/{RUN}/"), key
         assert keys.parse(key) == want, f"parse({key!r}) should give {want}"
-    assert keys.run_prefix(RUN) == f"hamrl/@v1/{RUN}/**"
+    assert keys.run_prefix(RUN) == f"hamrl/v1/{RUN}/**"
     assert keys.link_class(keys.report(RUN, 0, 1)) == "intra"
     assert keys.link_class(keys.group_msg(RUN, 0)) == "inter"
     assert keys.link_class(keys.act(RUN, 1)) == "other"
@@ -110,11 +110,11 @@ def test_every_key_builds_and_parses_back() -> None:
     [
         "",
         "hamrl/@v2/r/world/step",
-        "hamrl/@v1/r/world/obs/x",
-        "hamrl/@v1/r/world/obs/01",
-        "hamrl/@v1/r/nope",
-        "hamrl/@v1/r/alive/a*/b",
-        "other/@v1/r/world/step",
+        "hamrl/v1/r/world/obs/x",
+        "hamrl/v1/r/world/obs/01",
+        "hamrl/v1/r/nope",
+        "hamrl/v1/r/alive/a*/b",
+        "other/v1/r/world/step",
     ],
 )
 def test_parse_rejects_foreign_keys(bad: str) -> None:

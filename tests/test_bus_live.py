@@ -78,7 +78,7 @@ def test_round_trip_every_kind_through_two_sessions(cfg: BusConfig) -> None:
         plain: list[dict[str, object]] = []
         # an external session the project did not configure, decoding with plain msgpack
         ext_sub = external.declare_subscriber(
-            "hamrl/@v1/**", lambda s: plain.append(msgpack.unpackb(s.payload.to_bytes()))
+            "hamrl/**", lambda s: plain.append(msgpack.unpackb(s.payload.to_bytes()))
         )
         connect(b, a, keys.ctl(cfg.run, "ping"), sub)
         messages = [dataclasses.replace(m) for m in sample_messages()]
