@@ -1,0 +1,236 @@
+"""Logic of ``hamrl experiment``: budgeted training per point, reference lines, CSV, plots."""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.config import RunConfig, replace
+
+LEARNERS = ("hamrl", "maac", "hama", "mappo")
+ABLATIONS = ("hamrl", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
+REFERENCES = ("nntm", "planner", "bound")
+METRICS = ("reward", "completion_rate", "total_cost")
+
+
+def iteration_steps(cfg: RunConfig) -> int:
+    """Environment steps of one trainer iteration (whole episodes of every parallel env)."""
+    return int(cfg.env.horizon * cfg.train.n_envs)
+
+
+def measure_speed(cfg: RunConfig, algo: str) -> float:
+    """Env steps/s of one ``iterate()`` with gradient updates (warm-up skipped), per algorithm."""
+    from learner.train import make_algorithm
+
+    algorithm = make_algorithm(replace(cfg, train={"algo": algo, "warmup_steps": 0}))
+    start = time.monotonic()
+    steps = float(algorithm.iterate()["env_steps"])
+    return steps / max(time.monotonic() - start, 1e-6)
+
+
+def plan_steps(cfg: RunConfig, algos: Sequence[str], runs_per_algo: int, budget_s: float,
+               full: bool, min_iters: int = 2) -> tuple[dict[str, int], dict[str, float]]:
+    """Training env steps per run of each algorithm so all runs fit ``budget_s``.
+
+    ``full`` keeps ``cfg.train.env_steps``. Otherwise every algorithm gets the same env steps
+    (the paper compares at equal env steps), chosen from the measured speeds so that all runs take
+    75% of the budget (the rest is held back for evaluation), rounded down to whole iterations and
+    at least ``min_iters`` (two for a curve).
+    """
+    it = iteration_steps(cfg)
+    if full:
+        return {a: cfg.train.env_steps for a in algos}, {}
+    speeds = {a: measure_speed(cfg, a) for a in dict.fromkeys(algos)}
+    per_step_s = sum(1.0 / max(v, 1e-9) for v in speeds.values()) * max(runs_per_algo, 1)
+    n = max(min_iters, int(0.75 * budget_s / per_step_s // it)) * it
+    steps = {a: n for a in speeds}
+    return steps, speeds
+
+
+def train_run(cfg: RunConfig, algo: str, seed: int, env_steps: int,
+              out: Path) -> tuple[dict[str, Any], list[dict[str, float]]]:
+    """Train one run; its final figures and its learning curve (metrics.csv rows)."""
+    from learner.train import METRICS as METRICS_CSV
+    from learner.train import train
+
+    it = iteration_steps(cfg)
+    every = max(it, (env_steps // 5) // it * it)
+    c = replace(cfg, train={"algo": algo, "seed": seed, "env_steps": env_steps,
+                            "eval_every": every, "checkpoint_every": env_steps,
+                            "warmup_steps": min(cfg.train.warmup_steps, env_steps // 2)})
+    run = out / "runs" / f"{algo}-s{seed}"
+    result = train(c, run, progress=False, export=False)
+    with (run / METRICS_CSV).open(newline="") as f:
+        curve = [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+    return result, curve
+
+
+def references(cfg: RunConfig, episodes: int) -> dict[str, dict[str, float]]:
+    """NNTM, planner and bound means on the held-out seeds ``eval_seed ..`` (the learners' own)."""
+    from sim.bound import bound_episodes
+    from sim.evaluate import run_episodes
+    from sim.policies import make_policy
+
+    seed = cfg.train.eval_seed
+    out: dict[str, dict[str, float]] = {}
+    for name in ("nntm", "planner"):
+        df = run_episodes(cfg.env, cfg.risk, make_policy(name, seed), episodes, seed)
+        out[name] = {m: float(df[m].mean()) for m in METRICS}
+    df = bound_episodes(cfg.env, cfg.risk, episodes, seed)
+    out["bound"] = {"reward": float(df["reward"].mean()),
+                    "completion_rate": float(df["completion_rate"].mean()),
+                    "total_cost": math.nan}
+    return out
+
+
+def convergence_steps(steps: Sequence[float], rewards: Sequence[float]) -> float:
+    """First env step at which the curve covers 90% of its rise from the first to the final value.
+
+    Rewards here are negative costs, so "90% of the final reward" is read as 90% of the way from
+    the first evaluation to the final one; a curve that never rises converges at its first point.
+    """
+    if not len(rewards):
+        return math.nan
+    first, final = rewards[0], rewards[-1]
+    if final <= first:
+        return float(steps[0])
+    target = first + 0.9 * (final - first)
+    return float(next(s for s, r in zip(steps, rewards, strict=True) if r >= target))
+
+
+def run_points(cfg: RunConfig, points: Sequence[tuple[str, RunConfig]], algos: Sequence[str],
+               seeds: int, budget_s: float, full: bool, out: Path,
+               episodes: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Train ``algos`` x ``seeds`` at every point and evaluate the references there.
+
+    Rows: one per (point, method, seed); references have seed -1. Steps are planned on the
+    largest point so every point's runs fit the budget.
+    """
+    from tqdm import tqdm
+
+    big = max((c for _, c in points), key=lambda c: c.env.n_uavs * c.env.n_tasks)
+    steps, speeds = plan_steps(big, algos, seeds * len(points), budget_s, full, min_iters=1)
+    rows: list[dict[str, Any]] = []
+    bar = tqdm(total=len(points) * (len(algos) * seeds + 1), desc=out.name, unit="run")
+    for label, c in points:
+        c = replace(c, train={"eval_episodes": episodes})
+        for name, figs in references(c, episodes).items():
+            rows.append({"point": label, "method": name, "seed": -1, "env_steps": 0, **figs})
+        bar.update(1)
+        for algo in algos:
+            for s in range(seeds):
+                result, _ = train_run(c, algo, c.train.seed + s, steps[algo], out / label)
+                rows.append({"point": label, "method": algo, "seed": s,
+                             "env_steps": result["env_steps"],
+                             **{m: result[f"eval_{m}"] for m in METRICS}})
+                bar.update(1)
+    bar.close()
+    return rows, {"env_steps_per_run": steps, "measured_env_steps_per_s": speeds}
+
+
+def aggregate(rows: Sequence[dict[str, Any]], keys: Sequence[str] = ("point", "method")
+              ) -> list[dict[str, Any]]:
+    """Mean and sample std over seeds of every metric, per ``keys``, in first-seen order."""
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    out = []
+    for key, rs in groups.items():
+        agg: dict[str, Any] = dict(zip(keys, key, strict=True)) | {"n": len(rs)}
+        for m in METRICS:
+            x = np.array([float(r[m]) for r in rs], dtype=float)
+            agg[f"{m}_mean"] = float(x.mean())
+            agg[f"{m}_std"] = float(x.std(ddof=1)) if len(x) > 1 else 0.0
+        out.append(agg)
+    return out
+
+
+def add_ratios(table: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each row's reward and completion relative to the planner and the bound at its point.
+
+    Ratio = method mean / reference mean; read the reward ratio only where both rewards are
+    positive (with negative rewards a ratio > 1 means worse).
+    """
+    ref = {(r["point"], r["method"]): r for r in table}
+    for r in table:
+        for name in ("planner", "bound"):
+            base = ref.get((r["point"], name))
+            if base is None:
+                continue
+            for m in ("reward", "completion_rate"):
+                b = base[f"{m}_mean"]
+                r[f"{m}_over_{name}"] = r[f"{m}_mean"] / b if b else math.nan
+    return table
+
+
+def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    """All rows with the union of their keys as header."""
+    fields: list[str] = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_sweep(table: Sequence[dict[str, Any]], xlabel: str, x_of: Callable[[str], float],
+               path: Path, title: str) -> None:
+    """Completion rate and total cost against the swept variable, one line per method."""
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    methods = list(dict.fromkeys(r["method"] for r in table))
+    for a, m in zip(ax, ("completion_rate", "total_cost"), strict=True):
+        for meth in methods:
+            rs = [r for r in table if r["method"] == meth and math.isfinite(r[f"{m}_mean"])]
+            if not rs:
+                continue
+            x = [x_of(r["point"]) for r in rs]
+            style = "--" if meth in REFERENCES else "-"
+            a.errorbar(x, [r[f"{m}_mean"] for r in rs], yerr=[r[f"{m}_std"] for r in rs],
+                       marker="o", capsize=3, linestyle=style, label=meth)
+        a.set(xlabel=xlabel, ylabel=m.replace("_", " "))
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plot_curves(curves: dict[str, list[tuple[list[float], list[float]]]],
+                refs: dict[str, dict[str, float]], path: Path, title: str) -> None:
+    """Mean eval reward against env steps per learner (band = min..max over seeds) + ref lines."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for algo, runs in curves.items():
+        n = min(len(r[1]) for r in runs)
+        x = np.array(runs[0][0][:n])
+        y = np.array([r[1][:n] for r in runs])
+        ax.plot(x, y.mean(axis=0), marker="o", label=algo)
+        ax.fill_between(x, y.min(axis=0), y.max(axis=0), alpha=0.2)
+    for name, style in zip(REFERENCES, (":", "--", "-."), strict=True):
+        ax.axhline(refs[name]["reward"], color="k", linestyle=style, linewidth=1, label=name)
+    ax.set(xlabel="environment steps", ylabel="evaluation reward")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -1,0 +1,71 @@
+"""Smoke tests of ``hamrl experiment``: a tiny fig2 on configs/ci.toml and the pure helpers."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from agents.cli import main
+from agents.experiments import add_ratios, aggregate, convergence_steps
+
+ROOT = Path(__file__).resolve().parent.parent
+CI = str(ROOT / "configs" / "ci.toml")
+
+
+def test_fig2_tiny_writes_consistent_csv_png_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = main(["experiment", "fig2", "--config", CI, "--algos", "hamrl,mappo", "--seeds", "2",
+               "--budget-minutes", "0.05", "--episodes", "2", "--out", str(tmp_path)])  # fmt: skip
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["experiment"] == "fig2" and summary["seeds"] == 2 and not summary["full"]
+    for p in summary["png"] + summary["csv"]:
+        assert Path(p).is_file() and Path(p).stat().st_size > 0
+    table = pd.read_csv(tmp_path / "fig2.csv")
+    runs = pd.read_csv(tmp_path / "fig2_runs.csv")
+    curves = pd.read_csv(tmp_path / "fig2_curves.csv")
+    assert set(table["method"]) == {"hamrl", "mappo", "nntm", "planner", "bound"}
+    steps = summary["env_steps_per_run"]
+    assert steps["hamrl"] == steps["mappo"] >= 2 * 20 * 4  # two iterations of 4 envs x 20 steps
+    for algo in ("hamrl", "mappo"):
+        r = runs[runs["method"] == algo]
+        assert sorted(r["seed"]) == [0, 1] and (r["env_steps"] == steps[algo]).all()
+        row = table[table["method"] == algo].iloc[0]
+        assert row["reward_mean"] == pytest.approx(r["reward"].mean())
+        assert row["reward_std"] == pytest.approx(r["reward"].std(ddof=1))
+        planner = table[table["method"] == "planner"].iloc[0]
+        assert row["completion_rate_over_planner"] == pytest.approx(
+            row["completion_rate_mean"] / planner["completion_rate_mean"])
+        for s in (0, 1):  # the final curve point is the run's final figure
+            c = curves[(curves["method"] == algo) & (curves["seed"] == s)]
+            assert len(c) >= 2 and c["env_steps"].is_monotonic_increasing
+            final = r[r["seed"] == s].iloc[0]
+            assert c["reward"].iloc[-1] == pytest.approx(final["reward"])
+            assert c["env_steps"].iloc[0] <= final["convergence_steps"] <= c["env_steps"].iloc[-1]
+    bound = table[table["method"] == "bound"].iloc[0]
+    assert (table["completion_rate_mean"] <= bound["completion_rate_mean"] + 1e-9).all()
+    assert [t["method"] for t in summary["table"]] == list(table["method"])
+
+
+def test_convergence_steps() -> None:
+    assert convergence_steps([1, 2, 3, 4], [0.0, 5.0, 9.5, 10.0]) == 3
+    assert convergence_steps([1, 2, 3], [-10.0, -1.0, -0.5]) == 2
+    assert convergence_steps([1, 2], [5.0, 1.0]) == 1  # never rises: first point
+    assert math.isnan(convergence_steps([], []))
+
+
+def test_aggregate_and_ratios() -> None:
+    rows = [{"point": "p", "method": m, "seed": s, "reward": r, "completion_rate": c,
+             "total_cost": 1.0}
+            for m, s, r, c in [("planner", -1, 10.0, 0.8), ("bound", -1, 20.0, 1.0),
+                               ("x", 0, 4.0, 0.4), ("x", 1, 6.0, 0.6)]]  # fmt: skip
+    table = {t["method"]: t for t in add_ratios(aggregate(rows))}
+    assert table["x"]["n"] == 2 and table["x"]["reward_mean"] == 5.0
+    assert table["x"]["reward_std"] == pytest.approx(math.sqrt(2.0))
+    assert table["x"]["reward_over_planner"] == 0.5 and table["x"]["reward_over_bound"] == 0.25
+    assert table["x"]["completion_rate_over_planner"] == pytest.approx(0.625)
