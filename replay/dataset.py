@@ -30,6 +30,8 @@ class Transitions:
     done: np.ndarray  # bool [B]
     msg: np.ndarray  # float32 [B, M, d_msg] group messages as delivered
     msg_age: np.ndarray  # int64 [B, M]
+    next_msg: np.ndarray  # float32 [B, M, d_msg] messages as delivered at the next step
+    next_msg_age: np.ndarray  # int64 [B, M]
 
     def __len__(self) -> int:
         return int(self.reward.shape[0])
@@ -106,6 +108,8 @@ def _stack(pairs: list[tuple[codec.Step, codec.Step]]) -> Transitions:
         done=np.array([s.done for s in cur], dtype=bool),
         msg=np.stack([s.msg for s in cur]).astype(np.float32, copy=False),
         msg_age=np.stack([s.msg_age for s in cur]).astype(np.int64, copy=False),
+        next_msg=np.stack([s.msg for s in nxt]).astype(np.float32, copy=False),
+        next_msg_age=np.stack([s.msg_age for s in nxt]).astype(np.int64, copy=False),
     )
 
 
