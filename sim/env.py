@@ -147,6 +147,7 @@ class BatchEnv:
         self._risk_base = (np.arange(B)[:, None] * M + self.group_of[None, :]) * span_r  # [B, N]
         self._leader_key: tuple[np.ndarray, np.ndarray] | None = None
         self._leader: np.ndarray | None = None
+        self._risk_cols_cache: np.ndarray | None = None
         self.obs_plan = obs_plan(self)
 
     # ----------------------------------------------------------------------------- reset
@@ -159,9 +160,12 @@ class BatchEnv:
         angles = phase + 2 * np.pi * np.arange(M) / M
         mid = c.area_m / 2
         radius = c.centre_radius_m if M > 1 else 0.0
-        centres = mid + radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        unit = np.empty((M, 2))
+        unit[:, 0] = np.cos(angles)
+        unit[:, 1] = np.sin(angles)
+        centres = mid + radius * unit
         pos = centres[self.group_of] + rng.normal(0.0, c.member_std_m, size=(N, 2))
-        pos = np.clip(pos, 0.0, c.area_m)
+        pos = np.minimum(np.maximum(pos, 0.0), c.area_m)
         work = rng.integers(c.workload_min, c.workload_max + 1, size=W).astype(np.float64)
         share = rng.dirichlet(np.full(N, c.dirichlet_alpha))
         owner = rng.choice(N, size=W, p=share)
@@ -170,11 +174,17 @@ class BatchEnv:
         lo = (self.L + (M - 1) * lag) * stride
         hi = len(self.series) - (self.T + 1) * stride
         offset = int(rng.integers(lo, max(hi, lo + 1)))
-        k = np.arange(span) - (self.L - 1)  # step index of each column, history first
-        idx = offset + (k[None, :] - (np.arange(M) * lag)[:, None]) * stride
-        risk = self.series[np.clip(idx, 0, len(self.series) - 1)]
+        idx = offset + self._risk_cols(span, lag, stride)
+        risk = self.series[np.minimum(np.maximum(idx, 0), len(self.series) - 1)]
         return {"speed": speed, "pos": pos, "centres": centres, "work": work, "owner": owner,
                 "risk": risk}
+
+    def _risk_cols(self, span: int, lag: int, stride: int) -> np.ndarray:
+        """[M, span] sample offsets of each group's risk window (history first), cached."""
+        if self._risk_cols_cache is None:
+            k = np.arange(span) - (self.L - 1)  # step index of each column, history first
+            self._risk_cols_cache = (k[None, :] - (np.arange(self.M) * lag)[:, None]) * stride
+        return self._risk_cols_cache
 
     def _group_cost(self, centres: np.ndarray) -> np.ndarray:
         cd = np.linalg.norm(centres[:, :, None, :] - centres[:, None, :, :], axis=-1)
@@ -184,12 +194,19 @@ class BatchEnv:
 
     def _cost_matrix(self, pos: np.ndarray, centres: np.ndarray) -> np.ndarray:
         c = self.cfg
-        d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
+        dx = pos[:, :, None, 0] - pos[:, None, :, 0]
+        dy = pos[:, :, None, 1] - pos[:, None, :, 1]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        d = np.sqrt(dx, out=dx)  # the Euclidean norm, exactly as np.linalg.norm computes it
         g = self.group_of
-        inter = self._group_cost(centres)[:, g][:, :, g]
+        n, M = len(pos), self.M
+        pair = (g[:, None] * M + g[None, :]).ravel()
+        inter = np.take(self._group_cost(centres).reshape(n, M * M), pair, axis=1)
         intra = c.c_intra * d / 50.0
         same = g[:, None] == g[None, :]
-        cost = np.where(same[None], intra, inter)
+        cost = np.where(same[None], intra, inter.reshape(n, self.N, self.N))
         cost[:, np.arange(self.N), np.arange(self.N)] = 0.0
         return cost
 
@@ -228,20 +245,23 @@ class BatchEnv:
         """Auto-reset the finished episodes ``which`` with fresh seeds (seed + B, + 2B, ...)."""
         assert self.state is not None and self._next_seed is not None
         st = self.state
-        for b in np.flatnonzero(which):  # only at episode ends, not per step
-            seed = int(self._next_seed[b])
-            self._next_seed[b] += self.B
-            d = self._draw_episode(seed)
-            st.seed[b], st.t[b], st.done[b] = seed, 0, False
-            st.speed[b], st.pos[b], st.centres[b] = d["speed"], d["pos"], d["centres"]
-            st.cost[b] = self._cost_matrix(d["pos"][None], d["centres"][None])[0]
-            st.group_cost[b] = self._group_cost(d["centres"][None])[0]
-            st.alive[b] = True
-            st.remaining[b], st.owner[b] = d["work"], d["owner"]
-            st.initial_work[b] = d["work"].sum()
-            st.risk[b] = d["risk"]
-            for arr in st.counters.values():
-                arr[b] = 0.0
+        rows = np.flatnonzero(which)
+        seeds = self._next_seed[rows].copy()
+        self._next_seed[rows] += self.B
+        # one generator per episode (only at episode ends, not per step); the rest is batched
+        draws = [self._draw_episode(int(seed)) for seed in seeds]
+        stack = {k: np.stack([d[k] for d in draws]) for k in draws[0]}
+        st.seed[rows], st.t[rows], st.done[rows] = seeds, 0, False
+        st.speed[rows], st.pos[rows] = stack["speed"], stack["pos"]
+        st.centres[rows] = stack["centres"]
+        st.cost[rows] = self._cost_matrix(stack["pos"], stack["centres"])
+        st.group_cost[rows] = self._group_cost(stack["centres"])
+        st.alive[rows] = True
+        st.remaining[rows], st.owner[rows] = stack["work"], stack["owner"]
+        st.initial_work[rows] = stack["work"].sum(axis=1)
+        st.risk[rows] = stack["risk"]
+        for arr in st.counters.values():
+            arr[rows] = 0.0
 
     # ----------------------------------------------------------------------------- derived state
     def _derive(self) -> Derived:
