@@ -8,6 +8,7 @@ import numpy as np
 
 from agents.config import RunConfig
 from learner.np_actor import NumpyActor
+from sim.config import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -17,10 +18,10 @@ class ActorAdapter:
 
     def __init__(self, cfg: RunConfig, weights: str | None) -> None:
         if not weights:
-            raise ValueError("policy 'actor' needs --weights FILE.npz (from `hamrl train`)")
+            raise ConfigError("policy 'actor' needs --weights FILE.npz (from `hamrl train`)")
         self.actor = NumpyActor.load(weights)
         if self.actor.n_uavs != cfg.env.n_uavs or self.actor.n_groups != cfg.env.n_groups:
-            raise ValueError(
+            raise ConfigError(
                 f"actor {weights!r} was trained for {self.actor.n_uavs} UAVs in "
                 f"{self.actor.n_groups} groups; this run has {cfg.env.n_uavs} in {cfg.env.n_groups}"
             )

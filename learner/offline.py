@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from agents.config import RunConfig
+from sim.config import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -81,15 +82,16 @@ def train_offline(paths: Sequence[str | Path], cfg: RunConfig, algo: str) -> dic
     from sim.policies import make_policy
 
     if algo not in OFFLINE_ALGOS:
-        raise ValueError(f"algo={algo!r} cannot train offline: expected {', '.join(OFFLINE_ALGOS)}")
+        allowed = ", ".join(OFFLINE_ALGOS)
+        raise ConfigError(f"algo={algo!r} cannot train offline: expected one of {allowed}")
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, algo=algo))
     counts = DatasetCounts()
     data = load(paths, counts)
     algorithm: Any = make_algorithm(cfg)
     if data.obs.shape[1:] != (algorithm.N, algorithm.layout.flat_dim):
-        raise ValueError(
+        raise ConfigError(
             f"log observations have shape {list(data.obs.shape[1:])}; the config expects "
-            f"[{algorithm.N}, {algorithm.layout.flat_dim}] (use the config the log was recorded with)"
+            f"[{algorithm.N}, {algorithm.layout.flat_dim}] (use the log's own config)"
         )
     algorithm.buffer.add(transition_rows(algorithm, data))
     n_updates = max(200, len(data) * max(cfg.train.updates_per_step, 1))
