@@ -31,19 +31,31 @@ def message_bytes(cfg: RunConfig, bits: int) -> int:
 
 def points(cfg: RunConfig, budgets: list[float], bits: list[int], dmsg: list[int]) -> list[dict]:
     """Every ablation point: (label, budget section changes, nominal bytes/step per leader)."""
-    out: list[dict[str, Any]] = [{"label": "none", "budget": {"no_messages": True},
-                                  "bytes_per_step": 0.0}]
+    out: list[dict[str, Any]] = [
+        {"label": "none", "budget": {"no_messages": True}, "bytes_per_step": 0.0}
+    ]
     for d in dmsg:
         for b in bits:
-            base = {"d_msg": d, "bits": b, "min_bits": min(cfg.budget.min_bits, b),
-                    "no_messages": False}
+            base = {
+                "d_msg": d,
+                "bits": b,
+                "min_bits": min(cfg.budget.min_bits, b),
+                "no_messages": False,
+            }
             full = int(payload_bytes(d, b)) + MSG_OVERHEAD
             for rate in budgets:
                 per_step = full if rate == 0 else min(full, rate * cfg.budget.step_s)
                 label = f"d{d}-b{b}-" + ("unlimited" if rate == 0 else f"{rate:g}Bps")
-                out.append({"label": label, "budget": {**base, "inter_bytes_per_s": rate},
-                            "bytes_per_step": float(per_step), "d_msg": d, "bits": b,
-                            "rate": rate})
+                out.append(
+                    {
+                        "label": label,
+                        "budget": {**base, "inter_bytes_per_s": rate},
+                        "bytes_per_step": float(per_step),
+                        "d_msg": d,
+                        "bits": b,
+                        "rate": rate,
+                    }
+                )
     return out
 
 
@@ -55,8 +67,9 @@ def run_inproc(cfg: RunConfig, point: dict[str, Any], seed: int, out: Path) -> d
     return {"reward": result["eval_reward"], "completion_rate": result["eval_completion_rate"]}
 
 
-def run_swarm_point(cfg: RunConfig, point: dict[str, Any], weights: str,
-                    out: Path) -> dict[str, float]:
+def run_swarm_point(
+    cfg: RunConfig, point: dict[str, Any], weights: str, out: Path
+) -> dict[str, float]:
     from agents.run_swarm import run_swarm
 
     c = replace(cfg, budget=point["budget"], swarm={"learn": False})
@@ -79,8 +92,9 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
     x = stats["bytes_per_step"].to_numpy()
     for a, metric in zip(ax, ["reward", "completion_rate"], strict=True):
-        a.errorbar(x, stats[f"{metric}_mean"], yerr=stats[f"{metric}_std"].fillna(0),
-                   marker="o", capsize=3)
+        a.errorbar(
+            x, stats[f"{metric}_mean"], yerr=stats[f"{metric}_std"].fillna(0), marker="o", capsize=3
+        )
         a.set(xlabel="inter-group bytes per step per leader", ylabel=metric.replace("_", " "))
         a.set_xscale("symlog", linthresh=1.0)
         for xi, yi, lab in zip(x, stats[f"{metric}_mean"], stats["label"], strict=True):
@@ -92,18 +106,31 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 
 
 def main(argv: Sequence[str]) -> int:
-    parser = argparse.ArgumentParser(prog="hamrl ablate", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="hamrl ablate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="what", required=True)
     p = sub.add_parser("bandwidth", help="reward/completion against bytes per step")
     add_config_args(p, default="configs/ci.toml")
-    p.add_argument("--budgets", type=float, nargs="+", default=[0.0, 400.0, 200.0, 100.0],
-                   help="inter-group budgets in bytes/s per leader; 0 = unlimited")
+    p.add_argument(
+        "--budgets",
+        type=float,
+        nargs="+",
+        default=[0.0, 400.0, 200.0, 100.0],
+        help="inter-group budgets in bytes/s per leader; 0 = unlimited",
+    )
     p.add_argument("--bits", type=int, nargs="+", default=None, help="quantisation bits")
     p.add_argument("--dmsg", type=int, nargs="+", default=None, help="message sizes d_msg")
-    p.add_argument("--mode", dest="ablate_mode", choices=["inproc", "swarm"], default="inproc",
-                   help="inproc: train under each budget; swarm: evaluate --checkpoint through "
-                   "the process swarm")
+    p.add_argument(
+        "--mode",
+        dest="ablate_mode",
+        choices=["inproc", "swarm"],
+        default="inproc",
+        help="inproc: train under each budget; swarm: evaluate --checkpoint through "
+        "the process swarm",
+    )
     p.add_argument("--seeds", type=int, default=1, help="training seeds per point (inproc)")
     p.add_argument("--checkpoint", default=None, help="exported actor .npz (--mode swarm)")
     p.add_argument("--out", type=Path, default=Path("results/ablate_bandwidth"))
@@ -129,8 +156,15 @@ def main(argv: Sequence[str]) -> int:
                 res = run_inproc(cfg, point, cfg.train.seed + seed, args.out)
             else:
                 res = run_swarm_point(cfg, point, args.checkpoint, args.out)
-            rows.append({"label": point["label"], "bytes_per_step": point["bytes_per_step"],
-                         "seed": seed, "mode": args.ablate_mode, **res})
+            rows.append(
+                {
+                    "label": point["label"],
+                    "bytes_per_step": point["bytes_per_step"],
+                    "seed": seed,
+                    "mode": args.ablate_mode,
+                    **res,
+                }
+            )
             bar.update(1)
     bar.close()
     csv_path, png_path = args.out / "bandwidth.csv", args.out / "bandwidth.png"
@@ -140,8 +174,10 @@ def main(argv: Sequence[str]) -> int:
         w.writerows(rows)
     plot(rows, png_path)
     for r in rows:
-        print(f"{r['label']:<24} {r['bytes_per_step']:>8.1f} B/step  seed {r['seed']}  "
-              f"reward {r['reward']:>9.2f}  completion {r['completion_rate']:.3f}")
+        print(
+            f"{r['label']:<24} {r['bytes_per_step']:>8.1f} B/step  seed {r['seed']}  "
+            f"reward {r['reward']:>9.2f}  completion {r['completion_rate']:.3f}"
+        )
     print(f"CSV written to {csv_path}\nPNG written to {png_path}")
     if args.json:
         print(json.dumps({"csv": str(csv_path), "png": str(png_path), "points": rows}))

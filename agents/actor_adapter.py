@@ -42,8 +42,9 @@ class ActorAdapter:
         raw, _ = self.actor.leader_message(row)
         return np.asarray(raw, np.float32)
 
-    def act(self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray,
-            mask: np.ndarray) -> int:
+    def act(
+        self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
+    ) -> int:
         avail = ages >= 0
         return int(self.actor.act(row, mask, msgs, avail, np.maximum(ages, 0)))
 

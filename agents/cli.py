@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("agents.eval_cli", "evaluate a trained checkpoint like `hamrl sim eval`"),
     "bus": ("agents.bus_cli", "Zenoh bus tools: host a router, watch liveliness and stats"),
     "record": ("agents.record_cli", "record a run's traffic to MCAP"),
-    "replay": ("agents.replay_cli", "inspect, play, recover, export, verify and train on MCAP logs"),
+    "replay": ("agents.replay_cli", "inspect, play, recover, export, verify, train on MCAP logs"),
     "launch": ("agents.launch_cli", "launch a process swarm over Zenoh"),
     "ablate": ("agents.ablate_cli", "bandwidth ablations in-process or through the swarm"),
     "experiment": ("agents.experiment_cli", "reproduce the paper's experiments"),
@@ -56,14 +56,32 @@ def add_config_args(parser: argparse.ArgumentParser, default: str | None = None)
 def add_bus_args(parser: argparse.ArgumentParser) -> None:
     """The connection flags every bus-touching sub-command shares."""
     group = parser.add_argument_group("bus connection")
-    group.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                       help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                       help="Zenoh endpoint to listen on (repeatable)")
-    group.add_argument("--mode", choices=["peer", "client", "router"], default=None,
-                       help="Zenoh mode of this process (default: bus.mode of the config)")
-    group.add_argument("--run", default=None, metavar="RUN",
-                       help="run id (key prefix hamrl/v1/<run>/); default: bus.run")
+    group.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (repeatable)",
+    )
+    group.add_argument(
+        "--mode",
+        choices=["peer", "client", "router"],
+        default=None,
+        help="Zenoh mode of this process (default: bus.mode of the config)",
+    )
+    group.add_argument(
+        "--run",
+        default=None,
+        metavar="RUN",
+        help="run id (key prefix hamrl/v1/<run>/); default: bus.run",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
@@ -102,8 +120,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     name = args[0]
     if name not in COMMANDS:
-        print(f"hamrl: error: unknown command {name!r}; allowed: {', '.join(COMMANDS)}",
-              file=sys.stderr)
+        print(
+            f"hamrl: error: unknown command {name!r}; allowed: {', '.join(COMMANDS)}",
+            file=sys.stderr,
+        )
         return 2
     module = importlib.import_module(COMMANDS[name][0])
     try:

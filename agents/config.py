@@ -31,14 +31,18 @@ class SwarmConfig:
     phase_deadline_ms: float = doc("Deadline of each lock-step phase in ms.", 100.0)
     learn: bool = doc("Run the learner process (false = act on fixed weights).", True)
     weights_every: int = doc("Learner publishes weights every this many updates.", 50)
-    restart: str = doc("Supervisor restart policy for crashed UAVs/learner: always | never.", "always")
+    restart: str = doc("Restart policy for crashed UAVs and learner: always | never.", "always")
     max_restarts: int = doc("Restarts per process before the supervisor gives up on it.", 5)
 
     def __post_init__(self) -> None:
         require(self.episodes >= 1, "swarm.episodes", self.episodes, ">= 1")
-        require(self.phase_deadline_ms > 0, "swarm.phase_deadline_ms", self.phase_deadline_ms, "> 0")
+        require(
+            self.phase_deadline_ms > 0, "swarm.phase_deadline_ms", self.phase_deadline_ms, "> 0"
+        )
         require(self.weights_every >= 1, "swarm.weights_every", self.weights_every, ">= 1")
-        require(self.restart in ("always", "never"), "swarm.restart", self.restart, "always | never")
+        require(
+            self.restart in ("always", "never"), "swarm.restart", self.restart, "always | never"
+        )
         require(self.max_restarts >= 0, "swarm.max_restarts", self.max_restarts, ">= 0")
 
 

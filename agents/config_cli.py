@@ -14,7 +14,9 @@ from sim.config import describe, dump_toml
 def main(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(prog="hamrl config", description=__doc__)
     add_config_args(parser)
-    parser.add_argument("--fields", action="store_true", help="list every field, default and meaning")
+    parser.add_argument(
+        "--fields", action="store_true", help="list every field, its default and meaning"
+    )
     args = parser.parse_args(argv)
     cfg = config_from_args(args)
     if args.fields:

@@ -1,4 +1,4 @@
-"""``hamrl launch CONFIG``: run a process swarm over Zenoh with a recorder, and write a run folder."""
+"""``hamrl launch CONFIG``: run a process swarm over Zenoh with a recorder; write a run folder."""
 
 from __future__ import annotations
 
@@ -19,17 +19,31 @@ def build_parser() -> argparse.ArgumentParser:
         "into the run folder. Ctrl-C stops every process within 10 s.",
     )
     p.add_argument("config", help="TOML config, e.g. configs/demo.toml")
-    p.add_argument("--set", dest="overrides", action="append", default=[],
-                   metavar="SECTION.FIELD=VALUE", help="override a config field (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override a config field (repeatable)",
+    )
     p.add_argument("--uavs", type=int, default=None, help="number of UAV processes (env.n_uavs)")
     p.add_argument("--groups", type=int, default=None, help="number of groups (env.n_groups)")
     p.add_argument("--episodes", type=int, default=None, help="episodes to run (swarm.episodes)")
     p.add_argument("--algo", default=None, help="algorithm the learner trains (train.algo)")
-    p.add_argument("--budget", type=float, default=None, metavar="BYTES_PER_S",
-                   help="inter-group message budget per leader (budget.inter_bytes_per_s)")
-    p.add_argument("--policy", default=None,
-                   help="UAV policy: actor (default; the learnt HAMRL actor, initial weights from "
-                   "--checkpoint or a freshly initialised learner) or nntm (heuristic, no learner)")
+    p.add_argument(
+        "--budget",
+        type=float,
+        default=None,
+        metavar="BYTES_PER_S",
+        help="inter-group message budget per leader (budget.inter_bytes_per_s)",
+    )
+    p.add_argument(
+        "--policy",
+        default=None,
+        help="UAV policy: actor (default; the learnt HAMRL actor, initial weights from "
+        "--checkpoint or a freshly initialised learner) or nntm (heuristic, no learner)",
+    )
     p.add_argument("--checkpoint", default=None, help="exported actor .npz or a training run")
     p.add_argument("--no-learn", action="store_true", help="do not start the learner process")
     p.add_argument("--no-record", action="store_true", help="do not record traffic.mcap")
@@ -59,7 +73,6 @@ def main(argv: Sequence[str]) -> int:
     out = Path(args.out or f"runs/{cfg.bus.run}-{time.strftime('%Y%m%d-%H%M%S')}")
     from agents.run_swarm import run_swarm
 
-    summary = run_swarm(cfg, out, policy=policy, weights=args.checkpoint,
-                        record=not args.no_record)
+    summary = run_swarm(cfg, out, policy=policy, weights=args.checkpoint, record=not args.no_record)
     print(json.dumps(summary))
     return 0 if not summary.get("interrupted") else 130

@@ -1,4 +1,4 @@
-"""``hamrl proc world|uav``: the swarm's processes, as the launcher starts them (one per OS process)."""
+"""``hamrl proc world|uav|learner``: one swarm process, as the launcher starts it."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from agents.cli import add_bus_args, add_config_args, config_from_args
 def main(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="hamrl proc",
-        description="Run one swarm process (the launcher starts these; useful by hand across hosts).",
+        description="Run one swarm process (the launcher starts these; by hand across hosts).",
     )
     sub = parser.add_subparsers(dest="role", required=True)
     world = sub.add_parser("world", help="the world process hosting the simulator")

@@ -1,4 +1,4 @@
-"""``hamrl run``: the main job — the demo swarm (world, UAVs, learner, recorder) on configs/demo.toml.
+"""``hamrl run``: the main job, the demo swarm (world, UAVs, learner, recorder) on demo.toml.
 
 It launches every UAV as its own process over Zenoh, learns HAMRL online from the recorded steps,
 writes a run folder (config.toml, traffic.mcap, metrics.csv, episodes.csv/png, summary.json,
@@ -20,19 +20,26 @@ from agents.config import DEFAULT_CONFIG
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hamrl run", description=__doc__)
     add_config_args(parser, default=str(DEFAULT_CONFIG))
-    parser.add_argument("--out", type=Path, default=None,
-                        help="run folder (default runs/demo-<time>)")
-    parser.add_argument("--policy", default="actor", choices=["actor", "nntm"],
-                        help="UAV policy: the learnt HAMRL actor (default) or the NNTM heuristic")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="run folder (default runs/demo-<time>)"
+    )
+    parser.add_argument(
+        "--policy",
+        default="actor",
+        choices=["actor", "nntm"],
+        help="UAV policy: the learnt HAMRL actor (default) or the NNTM heuristic",
+    )
     args = parser.parse_args(argv)
     cfg = config_from_args(args)
     out = args.out or Path(f"runs/{cfg.bus.run}-{time.strftime('%Y%m%d-%H%M%S')}")
     from agents.run_swarm import run_swarm
     from replay.info import render, summarise
 
-    print(f"launching {cfg.env.n_uavs} UAV processes in {cfg.env.n_groups} groups for "
-          f"{cfg.swarm.episodes} episodes (policy {args.policy}, learner "
-          f"{'on' if cfg.swarm.learn and args.policy == 'actor' else 'off'}) -> {out}")
+    print(
+        f"launching {cfg.env.n_uavs} UAV processes in {cfg.env.n_groups} groups for "
+        f"{cfg.swarm.episodes} episodes (policy {args.policy}, learner "
+        f"{'on' if cfg.swarm.learn and args.policy == 'actor' else 'off'}) -> {out}"
+    )
     summary = run_swarm(cfg, out, policy=args.policy)
     print()
     print("summary:")

@@ -1,7 +1,7 @@
-"""The contract every learning algorithm implements, so one training loop, CLI and evaluator serve all.
+"""The contract every learning algorithm implements: one training loop, CLI and evaluator for all.
 
-An algorithm owns its networks, its optimiser state and its own training ``BatchEnv`` (``train.n_envs``
-episodes with auto-reset). The shared loop in ``learner/train.py`` calls ``iterate()`` until the
+An algorithm owns its networks, its optimiser state and its own training ``BatchEnv``
+(``train.n_envs`` episodes). The shared loop in ``learner/train.py`` calls ``iterate()`` until the
 environment-step budget is spent, evaluates ``act(..., deterministic=True)`` on held-out seeds every
 ``train.eval_every`` environment steps, writes the metrics CSV and checkpoints through
 ``state_dict``/``load_state_dict``.
@@ -38,7 +38,7 @@ class Algorithm(abc.ABC):
 
     @abc.abstractmethod
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to resume exactly: networks, optimisers, RNG states, buffers' cursor."""
+        """Everything needed to resume exactly: networks, optimisers, RNG states, buffers."""
 
     @abc.abstractmethod
     def load_state_dict(self, state: dict[str, Any]) -> None:
