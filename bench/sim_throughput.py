@@ -23,60 +23,80 @@ TARGET_BATCH = 1_000_000  # agent-steps/s at B = 20, N = 50
 TARGET_RATIO = 30.0  # batch path over the PettingZoo path
 
 
-def random_legal_table(env: BatchEnv, steps: int, seed: int) -> np.ndarray:
-    """Precomputed uniform draws, turned into legal actions with the live mask (cheap)."""
-    return np.random.default_rng(seed).random((steps, env.B, env.N))
+def candidate_actions(steps: int, batch: int, n: int, seed: int) -> np.ndarray:
+    """[steps, batch, n] precomputed random actions: execute with prob. 0.7, else migrate.
+
+    The policy in the timed loop only replaces the illegal ones by standby with the live mask.
+    """
+    rng = np.random.default_rng(seed)
+    draws = rng.random((steps, batch, n))
+    targets = rng.integers(0, n, size=(steps, batch, n))
+    return np.where(draws < 0.7, np.arange(n) + 1, targets + 1)
 
 
-def batch_rate(batch: int, steps: int, cfg: EnvConfig) -> float:
-    env = BatchEnv(cfg, RiskConfig(), batch=batch, auto_reset=True)
-    obs = env.reset(0)
-    draws = random_legal_table(env, steps, 1)
-    n = env.N
-    start = time.monotonic_ns()
-    for k in range(steps):
-        # execute with prob. 0.7 where legal, else migrate to a pseudo-random UAV
-        target = (draws[k] * n).astype(np.int64)
-        execute = np.arange(n) + 1
-        a = np.where(draws[k] < 0.7, execute, target + 1)
-        legal = np.take_along_axis(obs.action_mask, a[:, :, None], 2)[:, :, 0]
-        obs, _, _, _ = env.step(np.where(legal, a, 0))
-        _ = obs.flat
-    seconds = (time.monotonic_ns() - start) / 1e9
-    return batch * n * steps / seconds
+def batch_rate(batch: int, steps: int, cfg: EnvConfig, repeats: int = 3) -> tuple[float, float]:
+    """Best of ``repeats`` runs: step (observations built) and ``obs.flat`` every step.
+
+    Returns agent-steps per second of wall-clock time and per second of this process's CPU time
+    (the same on an idle core; the CPU figure is robust to other processes on a shared machine).
+    """
+    best, best_cpu = float("inf"), float("inf")
+    for _ in range(repeats):
+        env = BatchEnv(cfg, RiskConfig(), batch=batch, auto_reset=True)
+        obs = env.reset(0)
+        table = candidate_actions(steps, batch, env.N, 1)
+        legal_idx = np.arange(batch * env.N).reshape(batch, env.N) * (env.N + 1)
+        start, start_cpu = time.perf_counter_ns(), time.process_time_ns()
+        for k in range(steps):
+            a = table[k]
+            obs, _, _, _ = env.step(np.where(np.take(obs.action_mask, legal_idx + a), a, 0))
+            _ = obs.flat
+        best = min(best, (time.perf_counter_ns() - start) / 1e9)
+        best_cpu = min(best_cpu, (time.process_time_ns() - start_cpu) / 1e9)
+    work = batch * cfg.n_uavs * steps
+    return work / best, work / best_cpu
 
 
-def pettingzoo_rate(steps: int, cfg: EnvConfig) -> float:
-    env = UavParallelEnv(cfg)
-    obs, _ = env.reset(seed=0)
-    rng = np.random.default_rng(2)
-    done_steps = 0
-    start = time.monotonic_ns()
-    while done_steps < steps:
-        if not env.agents:
-            obs, _ = env.reset()
-        actions = {a: int(rng.integers(cfg.n_uavs + 1)) for a in env.agents}
-        obs, *_ = env.step(actions)
-        done_steps += 1
-    seconds = (time.monotonic_ns() - start) / 1e9
-    return cfg.n_uavs * steps / seconds
+def pettingzoo_rate(steps: int, cfg: EnvConfig, repeats: int = 3) -> tuple[float, float]:
+    """Best of ``repeats`` runs of the wrapper with the same policy, as per-agent dict actions."""
+    best, best_cpu = float("inf"), float("inf")
+    for _ in range(repeats):
+        env = UavParallelEnv(cfg)
+        obs, _ = env.reset(seed=0)
+        table = candidate_actions(steps, 1, cfg.n_uavs, 1)[:, 0].tolist()
+        start, start_cpu = time.perf_counter_ns(), time.process_time_ns()
+        for k in range(steps):
+            if not env.agents:
+                obs, _ = env.reset()
+            actions = {
+                ag: (a if obs[ag]["action_mask"][a] else 0)
+                for ag, a in zip(env.agents, table[k], strict=True)
+            }
+            obs, *_ = env.step(actions)
+        best = min(best, (time.perf_counter_ns() - start) / 1e9)
+        best_cpu = min(best_cpu, (time.process_time_ns() - start_cpu) / 1e9)
+    return cfg.n_uavs * steps / best, cfg.n_uavs * steps / best_cpu
 
 
 def main(steps: int, out: Path) -> dict[str, float]:
     cfg = EnvConfig()  # the paper's setting: N = 50, 10 groups, 400 tasks
     batch_rate(20, 20, cfg)  # warm-up
+    b20, b20_cpu = batch_rate(20, steps, cfg)
+    b1, b1_cpu = batch_rate(1, steps, cfg)
+    pz, pz_cpu = pettingzoo_rate(steps, cfg)
     figures = {
-        "batch20_agent_steps_per_s": batch_rate(20, steps, cfg),
-        "batch1_agent_steps_per_s": batch_rate(1, steps, cfg),
-        "pettingzoo_agent_steps_per_s": pettingzoo_rate(max(steps // 4, 50), cfg),
+        "batch20_agent_steps_per_s": b20,
+        "batch1_agent_steps_per_s": b1,
+        "pettingzoo_agent_steps_per_s": pz,
+        "batch_over_pettingzoo": b20 / pz,
+        "batch20_agent_steps_per_cpu_s": b20_cpu,
+        "batch1_agent_steps_per_cpu_s": b1_cpu,
+        "pettingzoo_agent_steps_per_cpu_s": pz_cpu,
+        "batch_over_pettingzoo_cpu": b20_cpu / pz_cpu,
     }
-    figures["batch_over_pettingzoo"] = (
-        figures["batch20_agent_steps_per_s"] / figures["pettingzoo_agent_steps_per_s"]
-    )
-    figures["meets_targets"] = float(
-        figures["batch20_agent_steps_per_s"] >= TARGET_BATCH
-        and figures["batch_over_pettingzoo"] >= TARGET_RATIO
-    )
+    figures["meets_batch_target"] = float(b20 >= TARGET_BATCH)
+    figures["meets_ratio_target"] = float(b20 / pz >= TARGET_RATIO)
+    figures["meets_targets"] = float(b20 >= TARGET_BATCH and b20 / pz >= TARGET_RATIO)
     out.mkdir(parents=True, exist_ok=True)
     with (out / "sim_throughput.csv").open("w", newline="") as f:
         writer = csv.writer(f)

@@ -24,6 +24,7 @@ class UavParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships no 
     def __init__(self, env: EnvConfig | None = None, risk: RiskConfig | None = None) -> None:
         self.sim = BatchEnv(env or EnvConfig(), risk, batch=1)
         self.possible_agents = [f"uav_{i}" for i in range(self.sim.N)]
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self._seed = 0
         self.render_mode = None
@@ -67,10 +68,10 @@ class UavParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships no 
 
     def step(self, actions: dict[str, int]) -> tuple[dict[str, Any], ...]:
         """Agents missing from ``actions`` stand by; everyone shares the team reward."""
-        index = {a: i for i, a in enumerate(self.possible_agents)}
-        a = np.zeros((1, self.sim.N), dtype=np.int64)
+        row = [0] * self.sim.N
         for agent, action in actions.items():
-            a[0, index[agent]] = int(action)
+            row[self._index[agent]] = int(action)
+        a = np.array([row], dtype=np.int64)
         obs, reward, done, info = self.sim.step(a)
         out = self._obs(obs)
         r = float(reward[0])
@@ -82,8 +83,9 @@ class UavParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo ships no 
         rewards = {ag: r for ag in self.agents}
         terms = {ag: all_done for ag in self.agents}
         truncs = {ag: truncated for ag in self.agents}
+        illegal = info["illegal"][0].tolist()
         infos: dict[str, dict[str, Any]] = {
-            ag: {"illegal": bool(info["illegal"][0, i])} for i, ag in enumerate(self.agents)
+            ag: {"illegal": bool(illegal[i])} for i, ag in enumerate(self.agents)
         }
         if finished:
             final = {k: float(v[0]) for k, v in info["final"].items()}
