@@ -1,0 +1,176 @@
+"""The paper's Fig. 2: evaluation reward against environment steps for HAMRL, MAAC, HAMA, MAPPO.
+
+Every (algorithm, seed) run gets the same CPU budget, ``--budget-minutes`` in total split evenly
+over the runs, one after the other on ``train.threads`` threads; each run iterates until its share
+is spent and is evaluated (deterministic actions, held-out seeds ``train.eval_seed ..``) every
+``--eval-every`` environment steps and at the end. NNTM, the centralised planner and the fluid
+bound on the same held-out seeds are the horizontal lines. Writes results/bench/learning_curves.csv
+and .png, prints the final table (mean and spread over seeds, gaps to the planner and the bound)
+and one JSON line.
+
+    .venv/bin/python bench/learning_curves.py --config configs/paper.toml --budget-minutes 120
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from agents.config import load_config, replace
+from learner.train import evaluate, make_algorithm
+from sim.bound import bound_episodes
+from sim.evaluate import run_episodes
+from sim.policies import make_policy
+
+OUT = Path("results") / "bench"
+
+
+def run_one(
+    cfg,
+    algo: str,
+    seed: int,
+    budget_s: float,
+    eval_every: int,  # type: ignore[no-untyped-def]
+    episodes: int,
+) -> list[dict[str, float]]:
+    run_cfg = replace(cfg, train={"algo": algo, "seed": seed})
+    algorithm = make_algorithm(run_cfg)
+    rows, env_steps, next_eval = [], 0, eval_every
+    start = time.monotonic_ns()
+    spent = 0.0
+    while spent < budget_s:
+        env_steps += int(algorithm.iterate()["env_steps"])
+        spent = (time.monotonic_ns() - start) / 1e9
+        if env_steps >= next_eval or spent >= budget_s:
+            figures = evaluate(run_cfg, algorithm, episodes)
+            rows.append(
+                {
+                    "algo": algo,
+                    "seed": seed,
+                    "env_steps": env_steps,
+                    "cpu_s": spent,
+                    "reward": figures["reward"],
+                    "completion_rate": figures["completion_rate"],
+                }
+            )
+            next_eval = (env_steps // eval_every + 1) * eval_every
+    return rows
+
+
+def plot(df: pd.DataFrame, lines: dict[str, float], png: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for algo, part in df.groupby("algo"):
+        grid = np.linspace(0, part["env_steps"].max(), 50)
+        curves = [
+            np.interp(grid, g["env_steps"], g["reward"], left=np.nan)
+            for _, g in part.groupby("seed")
+        ]
+        mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
+        ax.plot(grid, mean, label=algo)
+        ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
+    for (name, value), style in zip(lines.items(), (":", "--", "-."), strict=False):
+        ax.axhline(value, color="gray", linestyle=style, label=name)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation reward per episode")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default="configs/paper.toml")
+    parser.add_argument("--algos", default="hamrl,maac,hama,mappo")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument(
+        "--budget-minutes",
+        type=float,
+        default=120.0,
+        help="total CPU budget, split evenly over algorithms x seeds",
+    )
+    parser.add_argument("--eval-every", type=int, default=8000, help="env steps between evals")
+    parser.add_argument("--eval-episodes", type=int, default=16)
+    parser.add_argument("--set", dest="overrides", action="append", default=[])
+    args = parser.parse_args()
+    cfg = load_config(args.config, args.overrides)
+    algos = args.algos.split(",")
+    per_run = args.budget_minutes * 60 / (len(algos) * args.seeds)
+    rows = []
+    for algo in algos:
+        for seed in range(args.seeds):
+            rows += run_one(cfg, algo, seed, per_run, args.eval_every, args.eval_episodes)
+    df = pd.DataFrame(rows)
+    first, n = cfg.train.eval_seed, args.eval_episodes
+    lines = {
+        name: float(
+            run_episodes(cfg.env, cfg.risk, make_policy(name, 0), n, first)["reward"].mean()
+        )
+        for name in ("nntm", "planner")
+    }
+    lines["bound"] = float(bound_episodes(cfg.env, cfg.risk, n, first)["reward"].mean())
+    OUT.mkdir(parents=True, exist_ok=True)
+    csv = OUT / "learning_curves.csv"
+    df.to_csv(csv, index=False)
+    png = OUT / "learning_curves.png"
+    plot(
+        df,
+        lines,
+        png,
+        f"{cfg.env.n_uavs} UAVs, {cfg.env.n_tasks} tasks, {per_run:.0f} s "
+        f"CPU per run, {args.seeds} seeds",
+    )
+    final = df.sort_values("env_steps").groupby(["algo", "seed"]).tail(1)
+    table = {}
+    print(
+        f"{'algo':<8} {'env steps':>10} {'reward':>16} {'completion':>12} {'gap planner':>12} "
+        f"{'gap bound':>10}"
+    )
+    for algo in algos:
+        f = final[final["algo"] == algo]
+        r = f["reward"]
+        table[algo] = {
+            "reward_mean": float(r.mean()),
+            "reward_std": float(r.std(ddof=0)),
+            "completion_mean": float(f["completion_rate"].mean()),
+            "env_steps_mean": float(f["env_steps"].mean()),
+            "gap_to_planner": float(lines["planner"] - r.mean()),
+            "gap_to_bound": float(lines["bound"] - r.mean()),
+        }
+        t = table[algo]
+        spread = f"{t['reward_mean']:.1f} ±{t['reward_std']:.1f}"
+        print(
+            f"{algo:<8} {t['env_steps_mean']:>10.0f} {spread:>16} {t['completion_mean']:>12.3f} "
+            f"{t['gap_to_planner']:>12.1f} {t['gap_to_bound']:>10.1f}"
+        )
+    for name, value in lines.items():
+        print(f"{name:<8} {'':>10} {value:>9.1f}")
+    print(
+        json.dumps(
+            {
+                "config": args.config,
+                "budget_minutes": args.budget_minutes,
+                "cpu_s_per_run": per_run,
+                "seeds": args.seeds,
+                "final": table,
+                "reference": lines,
+                "csv": str(csv),
+                "png": str(png),
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
