@@ -35,14 +35,16 @@ _R, _BE = zenoh.Reliability.RELIABLE, zenoh.Reliability.BEST_EFFORT
 _BLOCK, _DROP = zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
 _P = zenoh.Priority
 
-# ARCHITECTURE.md: control, step, act and weights are RELIABLE + BLOCK; telemetry may DROP;
-# act and msg are express (sent at once, not batched) because they sit on the step's critical path.
+# ARCHITECTURE.md: control, step, act and weights are RELIABLE + BLOCK; telemetry may DROP.
+# In the lock-step swarm obs, report and msg sit on every step's critical path too: a drop there
+# is invisible to the framework (Zenoh does not report it) and costs a whole phase deadline, so they
+# BLOCK as well and go express (sent at once, not batched). Bandwidth is bounded by the budget.
 PRESETS: dict[str, QoS] = {
     "ctl": QoS(_R, _BLOCK, _P.INTERACTIVE_HIGH, False, FIFO, 256),
     "act": QoS(_R, _BLOCK, _P.INTERACTIVE_LOW, True, FIFO, 4096),
     "obs": QoS(_R, _BLOCK, _P.DATA_HIGH, True, FIFO, 1024),
-    "msg": QoS(_R, _DROP, _P.DATA_HIGH, True, RING, 256),
-    "report": QoS(_R, _DROP, _P.DATA_HIGH, False, RING, 1024),
+    "msg": QoS(_R, _BLOCK, _P.DATA_HIGH, True, RING, 256),
+    "report": QoS(_R, _BLOCK, _P.DATA_HIGH, True, RING, 1024),
     "step": QoS(_R, _BLOCK, _P.DATA, False, FIFO, 4096),
     "weights": QoS(_R, _BLOCK, _P.DATA_LOW, False, RING, 2),
     "stats": QoS(_BE, _DROP, _P.BACKGROUND, False, RING, 256),
