@@ -46,6 +46,9 @@ def _parser() -> argparse.ArgumentParser:
         add_config_args(p, default=None)
         p.add_argument("--budget-minutes", type=float, default=3.0,
                        help="wall-clock budget for all training runs (ignored with --full)")
+        p.add_argument("--env-steps", type=int, default=None,
+                       help="train every run exactly this many env steps (no speed measurement; "
+                       "makes a rerun reproducible)")
         p.add_argument("--seeds", type=int, default=3, help="training seeds per point")
         p.add_argument("--full", action="store_true",
                        help="the paper's scale: configs/paper.toml and its train.env_steps")
@@ -66,8 +69,8 @@ def _config(args: argparse.Namespace) -> RunConfig:
     if args.config is None:
         args.config = "configs/paper.toml" if args.full else DEFAULT_CONFIG[args.what]
     cfg = config_from_args(args)
-    if args.seeds < 1 or args.budget_minutes <= 0:
-        raise ConfigError("--seeds must be >= 1 and --budget-minutes > 0")
+    if args.seeds < 1 or args.budget_minutes <= 0 or (args.env_steps or 1) < 1:
+        raise ConfigError("--seeds and --env-steps must be >= 1 and --budget-minutes > 0")
     if args.episodes is None:
         args.episodes = cfg.train.eval_episodes if args.full else 8
     return cfg
@@ -89,7 +92,8 @@ def fig2(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
 
     algos = _algos(args)
     cfg = replace(cfg, train={"eval_episodes": args.episodes})
-    steps, speeds = ex.plan_steps(cfg, algos, args.seeds, args.budget_minutes * 60, args.full)
+    steps, speeds = ex.plan_steps(cfg, algos, args.seeds, args.budget_minutes * 60, args.full,
+                                  fixed=args.env_steps)
     refs = ex.references(cfg, args.episodes)
     rows: list[dict[str, Any]] = [{"point": "fig2", "method": n, "seed": -1, "env_steps": 0,
                                    "convergence_steps": float("nan"), **f}
@@ -140,7 +144,7 @@ def sweep(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
                                               "group_sizes": ()})) for t in TASKS]
         xlabel, x_of = "tasks (10 groups of 5 UAVs)", lambda p: float(p[1:])
     rows, plan = ex.run_points(cfg, points, _algos(args), args.seeds, args.budget_minutes * 60,
-                               args.full, args.out, args.episodes)
+                               args.full, args.out, args.episodes, args.env_steps)
     table = ex.add_ratios(ex.aggregate(rows))
     png = args.out / f"{args.what}.png"
     ex.plot_sweep(table, xlabel, x_of, png, f"{args.seeds} seeds; steps/run "
@@ -152,7 +156,8 @@ def sweep(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
 def ablations(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
     """HAMRL and its three ablations at one setting, as a bar-style sweep over methods."""
     rows, plan = ex.run_points(cfg, [("ablations", cfg)], list(ex.ABLATIONS), args.seeds,
-                               args.budget_minutes * 60, args.full, args.out, args.episodes)
+                               args.budget_minutes * 60, args.full, args.out, args.episodes,
+                                 args.env_steps)
     table = ex.add_ratios(ex.aggregate(rows))
     plt = ex._plt()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -180,7 +185,8 @@ def bandwidth(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
 
     pts = ablate_cli.points(cfg, args.budgets, [cfg.budget.bits], [cfg.budget.d_msg])
     steps, speeds = ex.plan_steps(cfg, ["hamrl"], len(pts) * args.seeds,
-                                  args.budget_minutes * 60, args.full, min_iters=1)
+                                  args.budget_minutes * 60, args.full, min_iters=1,
+                                  fixed=args.env_steps)
     c = replace(cfg, train={"env_steps": steps["hamrl"], "eval_every": steps["hamrl"],
                             "checkpoint_every": steps["hamrl"], "eval_episodes": args.episodes,
                             "warmup_steps": min(cfg.train.warmup_steps, steps["hamrl"] // 2)})
@@ -232,12 +238,14 @@ def main(argv: Sequence[str]) -> int:
         ex.write_csv(args.out / "fig2_runs.csv", result["runs"])
         result["csv"].append(str(args.out / "fig2_runs.csv"))
     _print_table(result["table"])
-    scale = "full (paper scale)" if args.full else (
+    scale = "full (paper scale)" if args.full and args.env_steps is None else (
+        f"fixed --env-steps {args.env_steps}" if args.env_steps else
         f"reduced: training scaled to --budget-minutes {args.budget_minutes:g}")
     print(f"{args.what}: {scale}; config {args.config}; seeds {args.seeds}; held-out episodes "
           f"{args.episodes} from seed {cfg.train.eval_seed}")
     summary = {"experiment": args.what, "config": args.config, "full": args.full,
-               "budget_minutes": args.budget_minutes, "seeds": args.seeds,
+               "budget_minutes": args.budget_minutes, "fixed_env_steps": args.env_steps,
+               "seeds": args.seeds,
                "episodes": args.episodes, "eval_seed": cfg.train.eval_seed,
                "wall_s": round(time.monotonic() - start, 1),
                **{k: v for k, v in result.items() if k != "runs"}}

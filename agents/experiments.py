@@ -25,30 +25,39 @@ def iteration_steps(cfg: RunConfig) -> int:
 
 
 def measure_speed(cfg: RunConfig, algo: str) -> float:
-    """Env steps/s of one ``iterate()`` with gradient updates (warm-up skipped), per algorithm."""
+    """Env steps/s of the second ``iterate()`` with gradient updates (warm-up skipped).
+
+    The first call pays one-off costs; the second, with a fuller replay buffer, is closer to the
+    steady state (later iterations on a loaded machine are still slower: see the budget margin).
+    """
     from learner.train import make_algorithm
 
     algorithm = make_algorithm(replace(cfg, train={"algo": algo, "warmup_steps": 0}))
+    algorithm.iterate()
     start = time.monotonic()
     steps = float(algorithm.iterate()["env_steps"])
     return steps / max(time.monotonic() - start, 1e-6)
 
 
 def plan_steps(cfg: RunConfig, algos: Sequence[str], runs_per_algo: int, budget_s: float,
-               full: bool, min_iters: int = 2) -> tuple[dict[str, int], dict[str, float]]:
+               full: bool, min_iters: int = 2,
+               fixed: int | None = None) -> tuple[dict[str, int], dict[str, float]]:
     """Training env steps per run of each algorithm so all runs fit ``budget_s``.
 
     ``full`` keeps ``cfg.train.env_steps``. Otherwise every algorithm gets the same env steps
-    (the paper compares at equal env steps), chosen from the measured speeds so that all runs take
-    75% of the budget (the rest is held back for evaluation), rounded down to whole iterations and
-    at least ``min_iters`` (two for a curve).
+    (the paper compares at equal env steps), chosen from the measured speeds so that all runs
+    take half the budget (the rest is held back for evaluation and the slow-down as the buffer
+    fills), rounded down to whole iterations and at least ``min_iters`` (two for a curve).
+    ``fixed`` (``--env-steps``) skips the measurement: reruns then train exactly as long.
     """
     it = iteration_steps(cfg)
+    if fixed is not None:
+        return {a: fixed for a in algos}, {}
     if full:
         return {a: cfg.train.env_steps for a in algos}, {}
     speeds = {a: measure_speed(cfg, a) for a in dict.fromkeys(algos)}
     per_step_s = sum(1.0 / max(v, 1e-9) for v in speeds.values()) * max(runs_per_algo, 1)
-    n = max(min_iters, int(0.75 * budget_s / per_step_s // it)) * it
+    n = max(min_iters, int(0.5 * budget_s / per_step_s // it)) * it
     steps = {a: n for a in speeds}
     return steps, speeds
 
@@ -105,8 +114,8 @@ def convergence_steps(steps: Sequence[float], rewards: Sequence[float]) -> float
 
 
 def run_points(cfg: RunConfig, points: Sequence[tuple[str, RunConfig]], algos: Sequence[str],
-               seeds: int, budget_s: float, full: bool, out: Path,
-               episodes: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+               seeds: int, budget_s: float, full: bool, out: Path, episodes: int,
+               fixed: int | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Train ``algos`` x ``seeds`` at every point and evaluate the references there.
 
     Rows: one per (point, method, seed); references have seed -1. Steps are planned on the
@@ -115,7 +124,8 @@ def run_points(cfg: RunConfig, points: Sequence[tuple[str, RunConfig]], algos: S
     from tqdm import tqdm
 
     big = max((c for _, c in points), key=lambda c: c.env.n_uavs * c.env.n_tasks)
-    steps, speeds = plan_steps(big, algos, seeds * len(points), budget_s, full, min_iters=1)
+    steps, speeds = plan_steps(big, algos, seeds * len(points), budget_s, full, min_iters=1,
+                               fixed=fixed)
     rows: list[dict[str, Any]] = []
     bar = tqdm(total=len(points) * (len(algos) * seeds + 1), desc=out.name, unit="run")
     for label, c in points:
