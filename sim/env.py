@@ -272,7 +272,7 @@ class BatchEnv:
         span, kd = int(self._keyspan), self._key_dtype
         key = np.multiply(st.owner, span, dtype=kd)
         work = st.remaining.astype(kd)
-        work *= W
+        np.multiply(work, W, out=work)
         key += work
         key += self._key_base
         order = np.sort(key, axis=None)
