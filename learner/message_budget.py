@@ -9,8 +9,9 @@ fit, or skips when none do. ``inter_bytes_per_s = 0`` is unlimited; ``no_message
 Whether a message goes out depends only on the bucket and the byte count, never on its values,
 so the decision for step t+1 is known at the end of step t and stored with each transition.
 
-**[interim]** this mirrors the arithmetic specified for ``bus/budget.py`` until that module lands;
-then this class should delegate to it (the tests pin the behaviour).
+The bit choice is ``bus.budget.choose_bits`` and the per-message overhead is what
+``bus.budget.group_msg_overhead`` measures on the wire (key, header and fields of a real encoded
+``GroupMsg``), so the trainer spends its buckets exactly as a swarm leader does.
 """
 
 from __future__ import annotations
@@ -19,10 +20,12 @@ import dataclasses
 
 import numpy as np
 
+from bus.budget import choose_bits, group_msg_overhead
 from bus.config import BudgetConfig
 from bus.quant import payload_bytes
 
-MSG_OVERHEAD_BYTES = 8 + 24  # lo/hi float32 + key/sequence/sender
+# Wire bytes of a group message beyond its codes, as the swarm sends it (run "demo", group 0).
+MSG_OVERHEAD_BYTES = group_msg_overhead("demo", 0)
 
 
 @dataclasses.dataclass
@@ -71,13 +74,11 @@ class MessageChannel:
             self.delivered = has_leader.copy()
             self.bits = np.full(has_leader.shape, c.bits, np.int64)
             return
-        bits = np.full(has_leader.shape, c.bits, np.int64)
-        fits = self.tokens >= self.message_bytes(bits)
-        if c.policy == "degrade":
-            for b in range(c.bits - 1, c.min_bits - 1, -1):  # a few bit widths, not agents
-                better = ~fits & (self.tokens >= self.message_bytes(b))
-                bits = np.where(better, b, bits)
-                fits |= better
+        bits = choose_bits(
+            self.tokens, self.msg_dim, MSG_OVERHEAD_BYTES, c.bits, c.min_bits, c.policy
+        )
+        fits = bits > 0
+        bits = np.where(fits, bits, c.bits)
         send = fits & has_leader
         self.tokens = np.where(send, self.tokens - self.message_bytes(bits), self.tokens)
         self.delivered, self.bits = send, bits

@@ -17,33 +17,36 @@ def _bytes(d: int, bits: int) -> int:
 
 
 def test_skip_policy_hand_computed() -> None:
-    # 8 values at 8 bits = 8 + 32 = 40 bytes; 200 B/s * 0.1 s = 20 B per step; depth 60 B
-    c = BudgetConfig(inter_bytes_per_s=200.0, burst_s=0.3, step_s=0.1, d_msg=8, bits=8)
-    assert _bytes(8, 8) == 40
+    # 8 values at 8 bits = 8 + O bytes (O: the wire overhead of a GroupMsg); the budget refills
+    # half a message per step and holds one and a half: step_s * rate = m / 2, depth = 1.5 m
+    m = _bytes(8, 8)
+    assert m == 8 + MSG_OVERHEAD_BYTES and m % 2 == 0
+    c = BudgetConfig(inter_bytes_per_s=float(m), burst_s=1.5, step_s=0.5, d_msg=8, bits=8)
     ch = MessageChannel(c, batch=1, n_groups=1, msg_dim=8)
     sent = []
     for t in range(6):
         ch.begin_step(np.array([t == 0]), np.ones((1, 1), bool))
         sent.append(bool(ch.delivered[0, 0]))
         ch.receive(np.full((1, 1, 8), float(t), np.float32))
-    # tokens: 60 -> send(20) -> +20=40 send(0) -> 20 skip -> 40 send(0) -> 20 skip -> 40 send
+    # tokens: 1.5m -> send(.5m) -> +.5m=m send(0) -> .5m skip -> m send(0) -> .5m skip -> m send
     assert sent == [True, True, False, True, False, True]
     assert ch.age[0, 0] == 0 and ch.held[0, 0, 0] == 5.0
 
 
 def test_degrade_policy_sends_fewer_bits() -> None:
+    # a bucket of O + 3 bytes: 8 bits need O + 8, the most that fits is 3 bits (3 bytes of codes)
     c = BudgetConfig(
-        inter_bytes_per_s=350.0,
-        burst_s=0.1,
+        inter_bytes_per_s=float(MSG_OVERHEAD_BYTES + 3),
+        burst_s=1.0,
         step_s=0.1,
         d_msg=8,
         bits=8,
         policy="degrade",
         min_bits=2,
     )
-    ch = MessageChannel(c, batch=1, n_groups=1, msg_dim=8)  # 35 B a step, 8 bits need 40
+    ch = MessageChannel(c, batch=1, n_groups=1, msg_dim=8)
     ch.begin_step(np.ones(1, bool), np.ones((1, 1), bool))
-    assert ch.delivered[0, 0] and ch.bits[0, 0] == 3  # 3 bits: 3 + 32 = 35 bytes fits
+    assert ch.delivered[0, 0] and ch.bits[0, 0] == 3
     skip = MessageChannel(replace_policy(c, "skip"), batch=1, n_groups=1, msg_dim=8)
     skip.begin_step(np.ones(1, bool), np.ones((1, 1), bool))
     assert not skip.delivered[0, 0]
@@ -67,7 +70,7 @@ def test_replay_rebuilds_the_messages_agents_saw_under_a_budget() -> None:
     skipped) give the very actions the agents chose while collecting (same Gumbel noise)."""
     cfg = replace(
         load_config("configs/ci.toml"),
-        budget={"inter_bytes_per_s": 150.0, "burst_s": 0.5, "bits": 4},
+        budget={"inter_bytes_per_s": 1000.0, "burst_s": 0.2, "bits": 4},
         train={"n_envs": 2, "warmup_steps": 10_000},
     )
     fresh = HybridAC(cfg, "hamrl")
