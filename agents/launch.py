@@ -1,4 +1,4 @@
-"""The launcher and supervisor: router, recorder, world, learner and N UAV processes, one run folder.
+"""The launcher and supervisor: router, recorder, world, learner and N UAV processes; a run folder.
 
 Every child is a fresh interpreter (``python -m agents.cli proc ...``, spawn semantics) in its own
 session, logging to ``<run>/logs/<name>.log``. The supervisor restarts a crashed UAV or learner by
@@ -8,12 +8,12 @@ policy, shows live progress, and on Ctrl-C (or when the world is done) stops eve
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -24,18 +24,12 @@ from typing import IO, Any
 from agents.config import RunConfig
 from agents.node import Node
 from bus import codec, keys
+from bus.session import free_port
 from sim.config import dump_toml
 
 log = logging.getLogger(__name__)
 
 STOP_GRACE_S = 10.0
-
-
-def free_port() -> int:
-    """A free TCP port on loopback."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclasses.dataclass
@@ -61,10 +55,41 @@ class Child:
     def signal(self, sig: int) -> None:
         if self.alive():
             assert self.proc is not None
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                pass
+
+
+class TrafficMeter:
+    """Bytes/s per link class and skipped messages, from the processes' published stats."""
+
+    def __init__(self) -> None:
+        self.last: dict[str, tuple[float, dict[str, int]]] = {}
+        self.rate: dict[str, dict[str, float]] = {}
+
+    def update(self, msg: codec.Stats) -> None:
+        totals = {"intra": 0, "inter": 0, "skipped": 0}
+        for key, counters in msg.per_key.items():
+            link = keys.link_class(key)
+            if link in ("intra", "inter"):
+                totals[link] += int(counters.get("sent_bytes", 0))
+                totals["skipped"] += int(counters.get("skipped", 0))
+        now = time.monotonic()
+        before = self.last.get(msg.process)
+        if before is not None and now > before[0]:
+            dt = now - before[0]
+            self.rate[msg.process] = {
+                k: (v - before[1][k]) / dt for k, v in totals.items() if k != "skipped"
+            }
+        self.last[msg.process] = (now, totals)
+
+    def rates(self) -> dict[str, float]:
+        """Swarm-wide intra/inter bytes/s and skipped messages so far."""
+        out = {"intra_bytes_per_s": 0.0, "inter_bytes_per_s": 0.0}
+        for r in self.rate.values():
+            out["intra_bytes_per_s"] += r.get("intra", 0.0)
+            out["inter_bytes_per_s"] += r.get("inter", 0.0)
+        out["skipped_msgs"] = float(sum(t[1]["skipped"] for t in self.last.values()))
+        return out
 
 
 @dataclasses.dataclass
@@ -106,6 +131,7 @@ class Launcher:
         self.children: dict[str, Child] = {}
         self.episodes: list[dict[str, Any]] = []
         self.recording = run_dir / "traffic.mcap"
+        self.traffic = TrafficMeter()
 
     def _children(self) -> None:
         cfgp = self.config_path
@@ -141,6 +167,7 @@ class Launcher:
         with Node(self.router_cfg, "launcher") as node:
             run = self.cfg.bus.run
             node.subscribe(keys.ctl(run, "episode"), "ctl")
+            node.subscribe(keys.all_stats(run), "stats")
             self._children()
             try:
                 if "recorder" in self.children:
@@ -164,29 +191,36 @@ class Launcher:
             item = node.next(0.2)
             if item is not None:
                 msg = node.decode(item[1], item[2])
-                if isinstance(msg, codec.Ctl) and msg.command == "episode_end":
-                    self.episodes.append(dict(msg.args))
+                if isinstance(msg, codec.Stats):
+                    self.traffic.update(msg)
+                elif isinstance(msg, codec.Ctl) and msg.command == "episode_end":
+                    row = {**msg.args, **self.traffic.rates(), "restarts": self.restarts}
+                    self.episodes.append(row)
                     if self.on_episode:
-                        self.on_episode(dict(msg.args))
+                        self.on_episode(row)
             if not world.alive():
                 return
             for child in self.children.values():
-                if child.restartable and not child.alive() and child.proc is not None \
-                        and child.proc.returncode != 0:
-                    if self.cfg.swarm.restart == "always" and \
-                            child.restarts < self.cfg.swarm.max_restarts:
-                        child.restarts += 1
-                        log.warning("%s exited (%s): restart %d", child.name,
-                                    child.proc.returncode if child.proc else "?", child.restarts)
-                        child.start(self.log_dir)
+                crashed = child.proc is not None and not child.alive() and child.proc.returncode
+                if not (child.restartable and crashed):
+                    continue
+                if self.cfg.swarm.restart == "always" and \
+                        child.restarts < self.cfg.swarm.max_restarts:
+                    child.restarts += 1
+                    log.warning("%s exited (%s): restart %d", child.name,
+                                child.proc.returncode if child.proc else "?", child.restarts)
+                    child.start(self.log_dir)
+
+    @property
+    def restarts(self) -> int:
+        """Restarts of supervised processes so far."""
+        return sum(c.restarts for c in self.children.values())
 
     def _stop_all(self, node: Node) -> None:
         """Stop everything within STOP_GRACE_S: ask, then SIGTERM, then SIGKILL; recorder last."""
         deadline = time.monotonic() + STOP_GRACE_S
-        try:
+        with contextlib.suppress(Exception):  # the session may be closing; signals follow anyway
             node.publish(keys.ctl(self.cfg.bus.run, "stop"), codec.Ctl(command="stop", args={}))
-        except Exception:  # noqa: BLE001 - the session may be closing; signals follow anyway
-            pass
         others = [c for c in self.children.values() if c.name != "recorder"]
         _wait_exit(others, min(deadline, time.monotonic() + 2.0))
         for c in others:
@@ -201,10 +235,8 @@ class Launcher:
             rec.signal(signal.SIGKILL)
         for c in self.children.values():
             if c.proc is not None:
-                try:
+                with contextlib.suppress(subprocess.TimeoutExpired):
                     c.proc.wait(timeout=1.0)
-                except subprocess.TimeoutExpired:
-                    pass
             if c.log_file:
                 c.log_file.close()
 

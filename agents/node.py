@@ -1,50 +1,32 @@
 """One swarm process's endpoint on the bus: a session, typed publish, and one bounded inbox.
 
-Zenoh callbacks only hand the raw sample to a bounded inbox (drops counted); the process's own
-loop decodes (bad payloads dropped and counted) and acts. Liveliness changes arrive through the
-same inbox, so a process has one place to wait on.
+Built on the bus layer (``bus.session`` for the session, ``bus.qos`` presets per message kind,
+``bus.stats`` counters per key, published every ``bus.stats_period_s``). Zenoh callbacks only hand
+the raw sample to a bounded inbox (a full inbox is a counted drop); the process's own loop decodes
+(bad payloads dropped and counted) and acts. Liveliness changes arrive through the same inbox, so
+a process has one place to wait on.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import time
-from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
-from bus import codec
+from bus import codec, keys
 from bus.config import BusConfig
 from bus.errors import DecodeError
+from bus.qos import publisher_options
+from bus.session import open_session
+from bus.stats import StatsRegistry
 
 log = logging.getLogger(__name__)
 
 ALIVE = "__alive__"
-
-
-def open_session(cfg: BusConfig) -> zenoh.Session:
-    """A Zenoh session from the bus config (multicast scouting off unless asked)."""
-    try:
-        from bus.session import open_session as bus_open  # the bus layer's factory, when present
-
-        return bus_open(cfg)  # type: ignore[no-any-return]
-    except ImportError:
-        pass
-    conf = zenoh.Config()
-    conf.insert_json5("mode", f'"{cfg.mode}"')
-    if cfg.connect:
-        conf.insert_json5("connect/endpoints", str(list(cfg.connect)).replace("'", '"'))
-    if cfg.listen:
-        conf.insert_json5("listen/endpoints", str(list(cfg.listen)).replace("'", '"'))
-    conf.insert_json5("scouting/multicast/enabled", "true" if cfg.multicast_scouting else "false")
-    if cfg.mode != "router":
-        conf.insert_json5("timestamping/enabled", "true" if cfg.timestamping else "false")
-    return zenoh.open(conf)
-
-
-RELIABLE_KINDS = {"ctl", "step", "act", "weights", "obs", "report", "msg"}
 
 
 class Node:
@@ -55,12 +37,11 @@ class Node:
         self.name = name
         self.session = open_session(cfg)
         self.inbox: queue.Queue[tuple[str, str, Any]] = queue.Queue(maxsize=inbox_size)
-        self.dropped = 0
-        self.decode_errors = 0
-        self.sent_bytes: dict[str, int] = {}
+        self.stats = StatsRegistry()
         self._seq: dict[str, int] = {}  # per key, so each topic's sequence is gap-free
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._keep: list[Any] = []
+        self._next_stats = time.monotonic() + cfg.stats_period_s
 
     def __enter__(self) -> Node:
         return self
@@ -71,10 +52,8 @@ class Node:
     def close(self) -> None:
         """Undeclare everything and close the session."""
         for item in self._keep:
-            try:
+            with contextlib.suppress(Exception):  # closing anyway; the session close follows
                 item.undeclare()
-            except Exception:  # noqa: BLE001 - closing anyway; the session close follows
-                pass
         self._keep.clear()
         self._pubs.clear()
         if not self.session.is_closed():
@@ -85,7 +64,7 @@ class Node:
         try:
             self.inbox.put_nowait((tag, key, payload))
         except queue.Full:
-            self.dropped += 1
+            self.stats.get(key).dropped += 1
 
     def subscribe(self, key: str, tag: str) -> None:
         """Deliver samples on ``key`` to the inbox as ``(tag, key, payload bytes)``."""
@@ -101,7 +80,9 @@ class Node:
         def callback(sample: zenoh.Sample) -> None:
             self._hand_off(ALIVE, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        self._keep.append(self.session.liveliness().declare_subscriber(key, callback, history=True))
+        self._keep.append(
+            self.session.liveliness().declare_subscriber(key, callback, history=True)
+        )
 
     def token(self, key: str) -> None:
         """Declare this process's liveliness token."""
@@ -109,15 +90,21 @@ class Node:
 
     def decode(self, key: str, payload: bytes) -> codec.Message | None:
         """Decode or count the error and return None (a bad payload never stops the loop)."""
+        stats = self.stats.get(key)
+        stats.received += 1
+        stats.received_bytes += len(payload)
         try:
             return codec.decode(payload, key=key)
         except DecodeError as exc:
-            self.decode_errors += 1
+            stats.decode_errors += 1
             log.warning("%s: dropped a bad message: %s", self.name, exc)
             return None
 
     def next(self, timeout_s: float) -> tuple[str, str, Any] | None:
-        """The next inbox item, or None after ``timeout_s``."""
+        """The next inbox item, or None after ``timeout_s``; publishes stats when they are due."""
+        if self.cfg.stats_period_s > 0 and time.monotonic() >= self._next_stats:
+            self._next_stats = time.monotonic() + self.cfg.stats_period_s
+            self.publish_stats()
         try:
             return self.inbox.get(timeout=max(timeout_s, 0.0))
         except queue.Empty:
@@ -127,39 +114,34 @@ class Node:
     def _publisher(self, key: str, kind: str) -> zenoh.Publisher:
         pub = self._pubs.get(key)
         if pub is None:
-            try:
-                from bus.qos import publisher_options  # the bus layer's presets, when present
-
-                options = publisher_options(kind)
-            except ImportError:
-                options = {
-                    "congestion_control": zenoh.CongestionControl.BLOCK,
-                    "reliability": zenoh.Reliability.RELIABLE,
-                    "express": kind in ("act", "msg", "obs", "report"),
-                }
-            pub = self._pubs[key] = self.session.declare_publisher(key, **options)
+            pub = self._pubs[key] = self.session.declare_publisher(key, **publisher_options(kind))
             self._keep.append(pub)
         return pub
 
-    def publish(self, key: str, message: codec.Message) -> int:
-        """Encode with this node's sender and the key's sequence number, put, return wire bytes."""
+    def publish(self, key: str, message: codec.Message, notice: bool = False) -> int:
+        """Encode with this node's sender and the key's sequence number, put, return wire bytes.
+
+        ``notice`` marks an announcement that carries no payload (a budget skip): its bytes are
+        counted under ``<key>/notice`` so a link class's bytes are its messages' alone.
+        """
         seq = self._seq[key] = self._seq.get(key, 0) + 1
         payload = codec.encode(message, seq=seq, sender=self.name, ts=time.time_ns())
         self._publisher(key, message.kind).put(payload)
         nbytes = len(payload) + len(key)
-        self.sent_bytes[message.kind] = self.sent_bytes.get(message.kind, 0) + nbytes
+        stats = self.stats.get(f"{key}/notice" if notice else key)
+        stats.sent += 1
+        stats.sent_bytes += nbytes
         return nbytes
 
+    def skipped(self, key: str) -> None:
+        """Count a message the bandwidth budget did not let out."""
+        self.stats.get(key).skipped += 1
 
-def wait_until(
-    node: Node, handle: Callable[[str, str, Any], None], done: Callable[[], bool], deadline: float
-) -> bool:
-    """Feed inbox items to ``handle`` until ``done()`` or the monotonic ``deadline``; True if done."""
-    while not done():
-        left = deadline - time.monotonic()
-        if left <= 0:
-            return False
-        item = node.next(left)
-        if item is not None:
-            handle(*item)
-    return True
+    def publish_stats(self, extra: dict[str, dict[str, int]] | None = None) -> None:
+        """Publish this process's per-key counters (the launcher shows them)."""
+        per_key = self.stats.snapshot()
+        per_key.update(extra or {})
+        with contextlib.suppress(Exception):  # stats are best effort; never stop the process
+            self.publish(keys.stats(self.cfg.run, self.name),
+                         codec.Stats(process=self.name, per_key=per_key))
+

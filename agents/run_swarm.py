@@ -57,7 +57,11 @@ def run_swarm(cfg: RunConfig, out: Path, policy: str = "nntm", weights: str | No
         bar.set_postfix(reward=f"{row.get('reward', 0):.1f}",
                         completion=f"{row.get('completion_rate', 0):.2f}",
                         steps_s=f"{row.get('steps_per_s', 0):.1f}",
-                        missed=int(row.get("missed_actions", 0)))
+                        missed=int(row.get("missed_actions", 0)),
+                        intra_Bps=f"{row.get('intra_bytes_per_s', 0):.0f}",
+                        inter_Bps=f"{row.get('inter_bytes_per_s', 0):.0f}",
+                        skipped=int(row.get("skipped_msgs", 0)),
+                        restarts=int(row.get("restarts", 0)))
 
     if policy != "actor" and cfg.swarm.learn:
         import dataclasses

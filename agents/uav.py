@@ -97,6 +97,7 @@ class Uav:
         self.msg_seen: dict[tuple[int, int], set[int]] = {}
         self.current: codec.Obs | None = None
         self.episode = -1
+        self.steps_taken = 0
         self.weights_version = -1
         key = hmac_key_from_env(cfg.bus.hmac_key_env)  # set: only weights signed with it load
         self.guard = WeightsGuard(key) if key is not None else None
@@ -172,6 +173,9 @@ class Uav:
     def step(self, obs: codec.Obs) -> None:
         phase = self.cfg.swarm.phase_deadline_ms / 1000.0
         ep, t = obs.episode, obs.t
+        if self.steps_taken and self.cfg.budget.clock == "step":
+            self.budget.step()  # the per-step view: one lock step's worth of bytes
+        self.steps_taken += 1
         report = codec.Report(uav=self.uav, group=self.group, episode=ep, t=t, state=obs.obs)
         got = self.reports.setdefault((ep, t), {})
         got[self.uav] = obs.obs
@@ -181,6 +185,7 @@ class Uav:
             self.node.publish(key, report)
         else:
             self.counters["reports_skipped"] += 1
+            self.node.skipped(key)
         members = {int(m) for m in self.members}
         if not self._wait(lambda: (members & self.present) <= set(got), time.monotonic() + phase):
             self.counters["missed_reports"] += 1
@@ -231,6 +236,7 @@ class Uav:
             if planned == 0:
                 self.budget.skip("inter", len(codec.encode(full)) + len(key))
             self.counters["msgs_skipped"] += 1
+            self.node.skipped(key)
             notice = codec.GroupMsg(
                 group=self.group,
                 leader=self.uav,
@@ -242,7 +248,7 @@ class Uav:
                 hi=0.0,
                 codes=b"",
             )
-            self.node.publish(key, notice)
+            self.node.publish(key, notice, notice=True)
 
     def _groups_present(self) -> set[int]:
         """Other groups with a UAV process present (so a leader that will send)."""

@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 
 from agents.config import load_config
-from agents.launch import free_port
 from agents.local_policy import as_policy, nntm_local
+from bus.session import free_port
 from sim.env import METRIC_NAMES
 from sim.evaluate import run_episodes
 
