@@ -206,6 +206,7 @@ def plot_sweep(table: Sequence[dict[str, Any]], xlabel: str, x_of: Callable[[str
     plt = _plt()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     methods = list(dict.fromkeys(r["method"] for r in table))
+    colours = {meth: f"C{i}" for i, meth in enumerate(methods)}  # same colour in both panels
     for a, m in zip(ax, ("completion_rate", "total_cost"), strict=True):
         for meth in methods:
             rs = [r for r in table if r["method"] == meth and math.isfinite(r[f"{m}_mean"])]
@@ -214,7 +215,8 @@ def plot_sweep(table: Sequence[dict[str, Any]], xlabel: str, x_of: Callable[[str
             x = [x_of(r["point"]) for r in rs]
             style = "--" if meth in REFERENCES else "-"
             a.errorbar(x, [r[f"{m}_mean"] for r in rs], yerr=[r[f"{m}_std"] for r in rs],
-                       marker="o", capsize=3, linestyle=style, label=meth)
+                       marker="o", capsize=3, linestyle=style, label=meth,
+                       color=colours[meth])
         a.set(xlabel=xlabel, ylabel=m.replace("_", " "))
         a.grid(alpha=0.3)
     ax[0].legend(fontsize=7)
