@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
+import struct
+import threading
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, NamedTuple
 
@@ -235,26 +238,27 @@ def _bytes(v: Any, where: str) -> bytes:
     return bytes(v)
 
 
+# dtype rule of a field -> the array dtype kinds it accepts, and its name in error messages
+_DTYPE_RULES: dict[str, tuple[str, str]] = {
+    "f4": ("f", "float32"),
+    "b1": ("b", "bool"),
+    "int": ("iu", "an integer dtype"),
+    "num": ("biuf", "a numeric dtype"),
+}
+_F4 = np.dtype(np.float32)
+_NP_DTYPES = {s: np.dtype(s) for s in ALLOWED_DTYPES}
+
+
 def _array_check(a: np.ndarray, where: str, dtype: str, ndim: int | None) -> None:
     if ndim is not None and a.ndim != ndim:
         raise _Bad(f"{where} must have {ndim} dimension(s), got shape {list(a.shape)}")
     if a.ndim > MAX_NDIM:
         raise _Bad(f"{where} has {a.ndim} dimensions, at most {MAX_NDIM} allowed")
-    kind = a.dtype.kind
-    ok = {
-        "f4": a.dtype == np.float32,
-        "b1": kind == "b",
-        "int": kind in "iu",
-        "num": kind in "biuf",
-    }[dtype]
-    if not ok:
-        expected = {
-            "f4": "float32",
-            "b1": "bool",
-            "int": "an integer dtype",
-            "num": "a numeric dtype",
-        }[dtype]
-        raise _Bad(f"{where} has dtype {a.dtype}, expected {expected}")
+    dt = a.dtype
+    kind = dt.kind
+    kinds, expected = _DTYPE_RULES[dtype]
+    if kind not in kinds or (dtype == "f4" and dt != _F4):
+        raise _Bad(f"{where} has dtype {dt}, expected {expected}")
     if kind == "f" and a.size and not np.isfinite(a).all():
         raise _Bad(f"{where} has non-finite values")
 
@@ -266,28 +270,34 @@ def _pack_array(v: Any, where: str, dtype: str, ndim: int | None) -> dict[str, A
     if a.dtype.byteorder == ">":
         a = a.astype(a.dtype.newbyteorder("<"))
     _array_check(a, where, dtype, ndim)
-    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": np.ascontiguousarray(a).data}
+    if not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a)
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.data}
 
 
 def _unpack_array(v: Any, where: str, dtype: str, ndim: int | None) -> np.ndarray:
-    if not isinstance(v, dict) or len(v) != 3:
+    if type(v) is not dict or len(v) != 3:
         raise _Bad(f"{where} must be an array map {{dtype, shape, data}}")
     dt, shape, data = v.get("dtype"), v.get("shape"), v.get("data")
-    if dt not in ALLOWED_DTYPES:
+    np_dtype = _NP_DTYPES.get(dt) if type(dt) is str else None
+    if np_dtype is None:
         raise _Bad(f"{where} dtype {dt!r} is not allowed: expected one of {sorted(ALLOWED_DTYPES)}")
-    if not isinstance(shape, list) or len(shape) > MAX_NDIM:
+    if type(shape) is not list or len(shape) > MAX_NDIM:
         raise _Bad(f"{where} shape must be a list of at most {MAX_NDIM} sizes")
-    if not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s < 2**31 for s in shape):
-        raise _Bad(f"{where} shape {shape!r} must hold non-negative integers")
-    if not isinstance(data, bytes):
+    for s in shape:
+        if type(s) is not int or not 0 <= s < 2**31:
+            raise _Bad(f"{where} shape {shape!r} must hold non-negative integers")
+    if type(data) is not bytes:
         raise _Bad(f"{where} data must be bytes")
-    np_dtype = np.dtype(dt)
-    if math.prod(shape) * np_dtype.itemsize != len(data):
+    count = shape[0] if len(shape) == 1 else math.prod(shape)
+    if count * np_dtype.itemsize != len(data):
         raise _Bad(
             f"{where} has {len(data)} data bytes, shape {shape} of {dt} needs "
-            f"{math.prod(shape) * np_dtype.itemsize}"
+            f"{count * np_dtype.itemsize}"
         )
-    a = np.frombuffer(data, dtype=np_dtype).reshape(shape)
+    a = np.frombuffer(data, dtype=np_dtype)
+    if len(shape) != 1:
+        a = a.reshape(shape)
     _array_check(a, where, dtype, ndim)
     return a
 
@@ -423,27 +433,69 @@ def _validate(kind: str, m: Mapping[str, Any]) -> None:
             )
 
 
+# Per kind, precompiled: the field names (one attrgetter reads them all) and their checks, with
+# the plain-int fields marked so the common case skips a function call.
+_FieldPlan = tuple[str, Check, Check, bool]
+
+
+def _getter(names: tuple[str, ...]) -> Callable[[Any], tuple[Any, ...]]:
+    """A function returning the fields ``names`` of a message as a tuple (one C call)."""
+    get = operator.attrgetter(*names)
+    return get if len(names) > 1 else (lambda m: (get(m),))
+
+
+_PLANS: dict[str, tuple[Callable[[Any], tuple[Any, ...]], tuple[_FieldPlan, ...]]] = {
+    kind: (
+        _getter(tuple(name for name, _ in spec)),
+        tuple((name, pack, unpack, pack is _int) for name, (pack, unpack) in spec),
+    )
+    for kind, spec in SCHEMA.items()
+}
+_N_FIELDS = {kind: len(spec) + len(_HEADER) for kind, spec in SCHEMA.items()}
+_INT_MIN, _INT_END = -(2**63), 2**64
+_local = threading.local()
+
+
+def _packer() -> msgpack.Packer:
+    """This thread's reusable packer (a Packer is not safe to share between threads)."""
+    try:
+        return _local.packer  # type: ignore[no-any-return]
+    except AttributeError:
+        _local.packer = msgpack.Packer(use_bin_type=True)
+        return _local.packer  # type: ignore[no-any-return]
+
+
 def encode(
     message: Message, *, seq: int | None = None, sender: str | None = None, ts: int | None = None
 ) -> bytes:
     """The msgpack payload of ``message``; ``seq``/``sender``/``ts`` override its header."""
     kind = message.kind
-    spec = SCHEMA.get(kind)
-    if spec is None:
+    plan = _PLANS.get(kind)
+    if plan is None or not isinstance(message, Message):
         raise EncodeError(f"cannot encode {type(message).__name__}: not a bus message type")
+    getter, fields = plan
     try:
+        seq = message.seq if seq is None else seq
+        ts = message.ts if ts is None else ts
+        sender = message.sender if sender is None else sender
         out: dict[str, Any] = {
             "v": VERSION,
             "kind": kind,
-            "seq": _int(message.seq if seq is None else seq, "seq"),
-            "sender": _str(message.sender if sender is None else sender, "sender"),
-            "ts": _int(message.ts if ts is None else ts, "ts"),
+            "seq": seq if type(seq) is int and _INT_MIN <= seq < _INT_END else _int(seq, "seq"),
+            "sender": sender
+            if type(sender) is str and len(sender) <= MAX_STR
+            else _str(sender, "sender"),
+            "ts": ts if type(ts) is int and _INT_MIN <= ts < _INT_END else _int(ts, "ts"),
         }
-        for name, (pack, _) in spec:
-            out[name] = pack(getattr(message, name), name)
-        if kind in ("msg", "step"):
-            _validate(kind, {k: (getattr(message, k)) for k, _ in spec})
-        return msgpack.packb(out, use_bin_type=True)
+        values = getter(message)
+        for (name, pack, _, is_int), value in zip(fields, values):  # noqa: B905 - same length
+            if is_int and type(value) is int and _INT_MIN <= value < _INT_END:
+                out[name] = value
+            else:
+                out[name] = pack(value, name)
+        if kind == "msg" or kind == "step":
+            _validate(kind, {f[0]: v for f, v in zip(fields, values)})  # noqa: B905
+        return _packer().pack(out)  # type: ignore[no-any-return]
     except _Bad as exc:
         raise EncodeError(f"cannot encode {kind} message: {exc}") from None
 
@@ -463,16 +515,39 @@ def _unpack(payload: bytes, key: str | None) -> Any:
         raise DecodeError(key, f"not msgpack ({type(exc).__name__}: {exc})") from None
 
 
+# Parsed keys by key string (a subscriber sees the same few keys again and again); bounded.
+_KEY_CACHE: dict[str, keys.Key | KeyExprError] = {}
+_KEY_CACHE_MAX = 4096
+
+
+def _parse_key(key: str) -> keys.Key:
+    got = _KEY_CACHE.get(key)
+    if got is None:
+        try:
+            got = keys.parse(key)
+        except KeyExprError as exc:
+            got = exc
+        if len(_KEY_CACHE) >= _KEY_CACHE_MAX:
+            _KEY_CACHE.clear()
+        _KEY_CACHE[key] = got
+    if isinstance(got, KeyExprError):
+        raise got
+    return got
+
+
 def _expected_kind(key: str | None, kind: str | None) -> tuple[str | None, keys.Key | None]:
     parsed = None
     if key is not None:
         try:
-            parsed = keys.parse(key)
+            parsed = _parse_key(key)
         except KeyExprError as exc:
             raise DecodeError(key, str(exc)) from None
         if kind is None and parsed.kind in SCHEMA:
             kind = parsed.kind
     return kind, parsed
+
+
+_ANY_LIMIT = max(MAX_BYTES.values())
 
 
 def decode(
@@ -490,46 +565,55 @@ def decode(
     if kind is not None and kind not in SCHEMA:
         raise DecodeError(key, f"kind {kind!r} is not allowed: expected one of {', '.join(KINDS)}")
     size = len(payload)
-    limit = max_bytes or MAX_BYTES.get(kind or "", max(MAX_BYTES.values()))
+    limit = max_bytes or MAX_BYTES.get(kind or "", _ANY_LIMIT)
     if size > limit:
         raise DecodeError(key, f"payload of {size} bytes exceeds the {kind or 'any'} limit {limit}")
-    data = _unpack(bytes(payload), key)
-    if not isinstance(data, dict):
+    data = _unpack(payload if type(payload) is bytes else bytes(payload), key)
+    if type(data) is not dict:
         raise DecodeError(key, f"payload is a {type(data).__name__}, expected a map")
     if data.get("v") != VERSION:
         raise DecodeError(key, f"schema version {data.get('v')!r} is not allowed: expected 1")
     got = data.get("kind")
-    if got not in SCHEMA:
+    plan = _PLANS.get(got) if type(got) is str else None
+    if plan is None:
         raise DecodeError(key, f"kind {got!r} is not allowed: expected one of {', '.join(KINDS)}")
     if kind is not None and got != kind:
         raise DecodeError(key, f"message kind {got!r} on a {kind!r} key")
     if size > (max_bytes or MAX_BYTES[got]):
         raise DecodeError(key, f"payload of {size} bytes exceeds the {got} limit {MAX_BYTES[got]}")
-    spec = SCHEMA[got]
-    if len(data) != len(spec) + len(_HEADER):
+    fields_plan = plan[1]
+    if len(data) != _N_FIELDS[got]:
+        spec = SCHEMA[got]
         names = set(data) - set(_HEADER) - {n for n, _ in spec}
         missing = {n for n, _ in spec} - set(data)
         raise DecodeError(
             key, f"{got} fields: unexpected {sorted(names)}, missing {sorted(missing)}"
         )
     try:
+        seq, sender, ts = data["seq"], data["sender"], data["ts"]
         fields = {
-            "seq": _int(data["seq"], "seq"),
-            "sender": _str(data["sender"], "sender"),
-            "ts": _int(data["ts"], "ts"),
+            "seq": seq if type(seq) is int else _int(seq, "seq"),
+            "sender": sender
+            if type(sender) is str and len(sender) <= MAX_STR
+            else _str(sender, "sender"),
+            "ts": ts if type(ts) is int else _int(ts, "ts"),
         }
-        for name, (_, unpack) in spec:
-            if name not in data:
-                raise _Bad(f"field {name!r} is missing")
-            fields[name] = unpack(data[name], name)
-        _validate(got, fields)
+        for name, _, unpack, is_int in fields_plan:
+            value = data[name]
+            # msgpack ints are always in the 64-bit range
+            fields[name] = value if is_int and type(value) is int else unpack(value, name)
+        if got == "msg" or got == "step":
+            _validate(got, fields)
     except _Bad as exc:
         raise DecodeError(key, str(exc)) from None
     except KeyError as exc:
         raise DecodeError(key, f"field {exc} is missing") from None
-    if parsed is not None:
+    if parsed is not None and (parsed.uav is not None or parsed.group is not None):
         _check_key_fields(parsed, fields, key)
-    return MESSAGE_TYPES[got](**fields)
+    # Every field was checked above: build the frozen dataclass without its generated __init__.
+    message = object.__new__(MESSAGE_TYPES[got])
+    message.__dict__.update(fields)
+    return message  # type: ignore[no-any-return]
 
 
 def _check_key_fields(parsed: keys.Key, fields: Mapping[str, Any], key: str | None) -> None:
@@ -540,8 +624,85 @@ def _check_key_fields(parsed: keys.Key, fields: Mapping[str, Any], key: str | No
             raise DecodeError(key, f"{name}={fields[name]} in the message, {want} in the key")
 
 
+# decode_header's fast path: the canonical prefix every encoder here writes (a map whose first
+# entries are "v": 1, "kind", "seq", "sender", "ts" in that order). Anything else goes through a
+# bounded msgpack Unpacker, so both paths accept and reject exactly the same payloads.
+_V1 = b"\xa1v\x01\xa4kind"
+_K_SEQ, _K_SENDER, _K_TS = b"\xa3seq", b"\xa6sender", b"\xa2ts"
+_INT_FORMATS = {
+    0xCC: (1, ">B"),
+    0xCD: (2, ">H"),
+    0xCE: (4, ">I"),
+    0xCF: (8, ">Q"),
+    0xD0: (1, ">b"),
+    0xD1: (2, ">h"),
+    0xD2: (4, ">i"),
+    0xD3: (8, ">q"),
+}
+
+
+def _fast_int(p: bytes, i: int) -> tuple[int, int]:
+    b = p[i]
+    if b < 0x80:
+        return b, i + 1
+    if b >= 0xE0:
+        return b - 0x100, i + 1
+    n, fmt = _INT_FORMATS[b]  # KeyError: not an int
+    return struct.unpack_from(fmt, p, i + 1)[0], i + 1 + n
+
+
+def _fast_str(p: bytes, i: int) -> tuple[str, int]:
+    b = p[i]
+    if 0xA0 <= b <= 0xBF:
+        n, i = b & 0x1F, i + 1
+    elif b == 0xD9:
+        n, i = p[i + 1], i + 2
+    elif b == 0xDA:
+        n, i = struct.unpack_from(">H", p, i + 1)[0], i + 3
+    else:
+        raise ValueError("not a str")
+    if i + n > len(p):
+        raise ValueError("truncated str")
+    return p[i : i + n].decode("utf-8"), i + n
+
+
+def _fast_header(p: bytes) -> Header | None:
+    """The header of a canonical payload, or None (then the general path decides)."""
+    try:
+        b = p[0]
+        if 0x85 <= b <= 0x8F:
+            i = 1
+        elif b == 0xDE and struct.unpack_from(">H", p, 1)[0] >= 5:
+            i = 3
+        else:
+            return None
+        if p[i : i + 8] != _V1:
+            return None
+        kind, i = _fast_str(p, i + 8)
+        if kind not in SCHEMA or p[i : i + 4] != _K_SEQ:
+            return None
+        seq, i = _fast_int(p, i + 4)
+        if p[i : i + 7] != _K_SENDER:
+            return None
+        sender, i = _fast_str(p, i + 7)
+        if len(sender) > MAX_STR or p[i : i + 3] != _K_TS:
+            return None
+        ts, i = _fast_int(p, i + 3)
+        return Header(VERSION, kind, seq, sender, ts)
+    except (IndexError, KeyError, ValueError, struct.error):  # UnicodeDecodeError: a ValueError
+        return None
+
+
 def decode_header(payload: bytes | bytearray | memoryview, key: str | None = None) -> Header:
     """The header only (v, kind, seq, sender, ts), without decoding or checking the body."""
+    if type(payload) is bytes:
+        head = _fast_header(payload)
+        if head is not None:
+            return head
+    return _slow_header(payload, key)
+
+
+def _slow_header(payload: bytes | bytearray | memoryview, key: str | None) -> Header:
     unpacker = msgpack.Unpacker(
         raw=False,
         strict_map_key=True,
@@ -563,7 +724,7 @@ def decode_header(payload: bytes | bytearray | memoryview, key: str | None = Non
     try:
         if head.get("v") != VERSION:
             raise _Bad(f"schema version {head.get('v')!r} is not allowed: expected 1")
-        if head.get("kind") not in SCHEMA:
+        if not isinstance(head.get("kind"), str) or head["kind"] not in SCHEMA:
             raise _Bad(f"kind {head.get('kind')!r} is not allowed")
         return Header(
             VERSION,

@@ -23,6 +23,7 @@ from bus.qos import FIFO, RING, QoS, preset
 from bus.stats import StatsRegistry
 
 log = logging.getLogger(__name__)
+_time_ns = time.time_ns
 
 
 class Publisher:
@@ -58,15 +59,25 @@ class Publisher:
     def _encode(self, message: codec.Message) -> bytes:
         return codec.encode(message, seq=self.seq, sender=self.sender, ts=time.time_ns())
 
+    def _budgeted_fast(self, message: codec.Message, payload: bytes) -> bytes | None:
+        """The skip-policy (or non-degradable message) case of ``_budgeted``: admit or skip."""
+        assert self.budget is not None
+        if self.budget.admit(self.sender, self.link, len(payload) + self._key_bytes):
+            return payload
+        return None
+
     def put(self, message: codec.Message) -> bool:
         """Encode and publish ``message``; False when the budget skipped it."""
         if message.kind != self.kind:
             raise codec.EncodeError(
                 f"a {message.kind} message cannot go on {self.kind} key {self.key}"
             )
-        payload = self._encode(message)
+        payload = codec.encode(message, seq=self.seq, sender=self.sender, ts=time.time_ns())
         if self.budget is not None:
-            sent = self._budgeted(message, payload)
+            if type(message) is not codec.GroupMsg or self.budget.cfg.policy == "skip":
+                sent = self._budgeted_fast(message, payload)
+            else:
+                sent = self._budgeted(message, payload)
             if sent is None:
                 self.stats.skipped += 1
                 self.seq += 1
@@ -175,23 +186,28 @@ class Subscriber:
         self.decode_errors = 0
         self._q: queue.SimpleQueue[tuple[zenoh.Sample, int]] = queue.SimpleQueue()
         self._ring = self.queue_kind == RING
+        # bound once: the callback runs per sample on Zenoh's thread, holding the GIL
+        self._qsize, self._put, self._get_nowait = self._q.qsize, self._q.put, self._q.get_nowait
         self._sub = session.declare_subscriber(key_expr, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         # Zenoh callback: hand-off only (no Zenoh calls, no blocking, no decoding).
-        if self._q.qsize() >= self.capacity:
+        if self._qsize() >= self.capacity:
             self.dropped += 1
             self.stats.dropped += 1
             if not self._ring:
                 return
             with contextlib.suppress(queue.Empty):
-                self._q.get_nowait()
-        self._q.put((sample, time.time_ns()))
+                self._get_nowait()
+        self._put((sample, _time_ns()))
 
     def _get(self, timeout: float | None) -> tuple[zenoh.Sample, int] | None:
         try:
+            return self._get_nowait()
+        except queue.Empty:
             if timeout is not None and timeout <= 0:
-                return self._q.get_nowait()
+                return None
+        try:
             return self._q.get(timeout=timeout)
         except queue.Empty:
             return None
@@ -206,15 +222,16 @@ class Subscriber:
         att = sample.attachment
         attachment = att.to_bytes() if att is not None else None
         key = str(sample.key_expr)
-        self.stats.received += 1
-        self.stats.received_bytes += len(payload) + len(key) + len(attachment or b"")
+        stats = self.stats
+        stats.received += 1
+        stats.received_bytes += len(payload) + len(key) + (len(attachment) if attachment else 0)
         return Received(key, payload, attachment, recv_ns, sample.timestamp)
 
     def recv(self, timeout: float | None = None) -> Delivery | None:
         """The next valid message or None after ``timeout`` s; bad payloads are dropped, counted."""
         deadline = None if timeout is None else time.monotonic() + timeout
+        left = timeout
         while True:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic())
             raw = self.recv_sample(left)
             if raw is None:
                 return None
@@ -227,8 +244,11 @@ class Subscriber:
                 self.stats.decode_errors += 1
                 self.registry.get(raw.key).decode_errors += 1
                 log.warning("%s", exc)
+                if deadline is not None:  # the wait left after a bad payload
+                    left = max(0.0, deadline - time.monotonic())
                 continue
-            size = len(raw.payload) + len(raw.key) + len(raw.attachment or b"")
+            att = raw.attachment
+            size = len(raw.payload) + len(raw.key) + (len(att) if att else 0)
             return Delivery(raw.key, message, raw.recv_ns, size)
 
     def try_recv(self) -> Delivery | None:
