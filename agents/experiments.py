@@ -39,9 +39,15 @@ def measure_speed(cfg: RunConfig, algo: str) -> float:
     return steps / max(time.monotonic() - start, 1e-6)
 
 
-def plan_steps(cfg: RunConfig, algos: Sequence[str], runs_per_algo: int, budget_s: float,
-               full: bool, min_iters: int = 2,
-               fixed: int | None = None) -> tuple[dict[str, int], dict[str, float]]:
+def plan_steps(
+    cfg: RunConfig,
+    algos: Sequence[str],
+    runs_per_algo: int,
+    budget_s: float,
+    full: bool,
+    min_iters: int = 2,
+    fixed: int | None = None,
+) -> tuple[dict[str, int], dict[str, float]]:
     """Training env steps per run of each algorithm so all runs fit ``budget_s``.
 
     ``full`` keeps ``cfg.train.env_steps``. Otherwise every algorithm gets the same env steps
@@ -62,17 +68,26 @@ def plan_steps(cfg: RunConfig, algos: Sequence[str], runs_per_algo: int, budget_
     return steps, speeds
 
 
-def train_run(cfg: RunConfig, algo: str, seed: int, env_steps: int,
-              out: Path) -> tuple[dict[str, Any], list[dict[str, float]]]:
+def train_run(
+    cfg: RunConfig, algo: str, seed: int, env_steps: int, out: Path
+) -> tuple[dict[str, Any], list[dict[str, float]]]:
     """Train one run; its final figures and its learning curve (metrics.csv rows)."""
     from learner.train import METRICS as METRICS_CSV
     from learner.train import train
 
     it = iteration_steps(cfg)
     every = max(it, (env_steps // 5) // it * it)
-    c = replace(cfg, train={"algo": algo, "seed": seed, "env_steps": env_steps,
-                            "eval_every": every, "checkpoint_every": env_steps,
-                            "warmup_steps": min(cfg.train.warmup_steps, env_steps // 2)})
+    c = replace(
+        cfg,
+        train={
+            "algo": algo,
+            "seed": seed,
+            "env_steps": env_steps,
+            "eval_every": every,
+            "checkpoint_every": env_steps,
+            "warmup_steps": min(cfg.train.warmup_steps, env_steps // 2),
+        },
+    )
     run = out / "runs" / f"{algo}-s{seed}"
     result = train(c, run, progress=False, export=False)
     with (run / METRICS_CSV).open(newline="") as f:
@@ -92,9 +107,11 @@ def references(cfg: RunConfig, episodes: int) -> dict[str, dict[str, float]]:
         df = run_episodes(cfg.env, cfg.risk, make_policy(name, seed), episodes, seed)
         out[name] = {m: float(df[m].mean()) for m in METRICS}
     df = bound_episodes(cfg.env, cfg.risk, episodes, seed)
-    out["bound"] = {"reward": float(df["reward"].mean()),
-                    "completion_rate": float(df["completion_rate"].mean()),
-                    "total_cost": math.nan}
+    out["bound"] = {
+        "reward": float(df["reward"].mean()),
+        "completion_rate": float(df["completion_rate"].mean()),
+        "total_cost": math.nan,
+    }
     return out
 
 
@@ -113,9 +130,17 @@ def convergence_steps(steps: Sequence[float], rewards: Sequence[float]) -> float
     return float(next(s for s, r in zip(steps, rewards, strict=True) if r >= target))
 
 
-def run_points(cfg: RunConfig, points: Sequence[tuple[str, RunConfig]], algos: Sequence[str],
-               seeds: int, budget_s: float, full: bool, out: Path, episodes: int,
-               fixed: int | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+def run_points(
+    cfg: RunConfig,
+    points: Sequence[tuple[str, RunConfig]],
+    algos: Sequence[str],
+    seeds: int,
+    budget_s: float,
+    full: bool,
+    out: Path,
+    episodes: int,
+    fixed: int | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Train ``algos`` x ``seeds`` at every point and evaluate the references there.
 
     Rows: one per (point, method, seed); references have seed -1. Steps are planned on the
@@ -124,8 +149,9 @@ def run_points(cfg: RunConfig, points: Sequence[tuple[str, RunConfig]], algos: S
     from tqdm import tqdm
 
     big = max((c for _, c in points), key=lambda c: c.env.n_uavs * c.env.n_tasks)
-    steps, speeds = plan_steps(big, algos, seeds * len(points), budget_s, full, min_iters=1,
-                               fixed=fixed)
+    steps, speeds = plan_steps(
+        big, algos, seeds * len(points), budget_s, full, min_iters=1, fixed=fixed
+    )
     rows: list[dict[str, Any]] = []
     bar = tqdm(total=len(points) * (len(algos) * seeds + 1), desc=out.name, unit="run")
     for label, c in points:
@@ -136,16 +162,23 @@ def run_points(cfg: RunConfig, points: Sequence[tuple[str, RunConfig]], algos: S
         for algo in algos:
             for s in range(seeds):
                 result, _ = train_run(c, algo, c.train.seed + s, steps[algo], out / label)
-                rows.append({"point": label, "method": algo, "seed": s,
-                             "env_steps": result["env_steps"],
-                             **{m: result[f"eval_{m}"] for m in METRICS}})
+                rows.append(
+                    {
+                        "point": label,
+                        "method": algo,
+                        "seed": s,
+                        "env_steps": result["env_steps"],
+                        **{m: result[f"eval_{m}"] for m in METRICS},
+                    }
+                )
                 bar.update(1)
     bar.close()
     return rows, {"env_steps_per_run": steps, "measured_env_steps_per_s": speeds}
 
 
-def aggregate(rows: Sequence[dict[str, Any]], keys: Sequence[str] = ("point", "method")
-              ) -> list[dict[str, Any]]:
+def aggregate(
+    rows: Sequence[dict[str, Any]], keys: Sequence[str] = ("point", "method")
+) -> list[dict[str, Any]]:
     """Mean and sample std over seeds of every metric, per ``keys``, in first-seen order."""
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
@@ -200,8 +233,13 @@ def _plt() -> Any:
     return plt
 
 
-def plot_sweep(table: Sequence[dict[str, Any]], xlabel: str, x_of: Callable[[str], float],
-               path: Path, title: str) -> None:
+def plot_sweep(
+    table: Sequence[dict[str, Any]],
+    xlabel: str,
+    x_of: Callable[[str], float],
+    path: Path,
+    title: str,
+) -> None:
     """Completion rate and total cost against the swept variable, one line per method."""
     plt = _plt()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -214,9 +252,16 @@ def plot_sweep(table: Sequence[dict[str, Any]], xlabel: str, x_of: Callable[[str
                 continue
             x = [x_of(r["point"]) for r in rs]
             style = "--" if meth in REFERENCES else "-"
-            a.errorbar(x, [r[f"{m}_mean"] for r in rs], yerr=[r[f"{m}_std"] for r in rs],
-                       marker="o", capsize=3, linestyle=style, label=meth,
-                       color=colours[meth])
+            a.errorbar(
+                x,
+                [r[f"{m}_mean"] for r in rs],
+                yerr=[r[f"{m}_std"] for r in rs],
+                marker="o",
+                capsize=3,
+                linestyle=style,
+                label=meth,
+                color=colours[meth],
+            )
         a.set(xlabel=xlabel, ylabel=m.replace("_", " "))
         a.grid(alpha=0.3)
     ax[0].legend(fontsize=7)
@@ -226,8 +271,12 @@ def plot_sweep(table: Sequence[dict[str, Any]], xlabel: str, x_of: Callable[[str
     plt.close(fig)
 
 
-def plot_curves(curves: dict[str, list[tuple[list[float], list[float]]]],
-                refs: dict[str, dict[str, float]], path: Path, title: str) -> None:
+def plot_curves(
+    curves: dict[str, list[tuple[list[float], list[float]]]],
+    refs: dict[str, dict[str, float]],
+    path: Path,
+    title: str,
+) -> None:
     """Mean eval reward against env steps per learner (band = min..max over seeds) + ref lines."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4.2))

@@ -40,7 +40,8 @@ def test_fig2_tiny_writes_consistent_csv_png_json(
         assert row["reward_std"] == pytest.approx(r["reward"].std(ddof=1))
         planner = table[table["method"] == "planner"].iloc[0]
         assert row["completion_rate_over_planner"] == pytest.approx(
-            row["completion_rate_mean"] / planner["completion_rate_mean"])
+            row["completion_rate_mean"] / planner["completion_rate_mean"]
+        )
         for s in (0, 1):  # the final curve point is the run's final figure
             c = curves[(curves["method"] == algo) & (curves["seed"] == s)]
             assert len(c) >= 2 and c["env_steps"].is_monotonic_increasing
