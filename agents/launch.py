@@ -112,6 +112,7 @@ class Launcher:
 
     def __init__(self, cfg: RunConfig, run_dir: Path, policy: str = "nntm",
                  weights: str | None = None, record: bool = True,
+                 learner_init: str | None = None,
                  on_episode: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.run_dir = run_dir
         self.log_dir = run_dir / "logs"
@@ -127,6 +128,7 @@ class Launcher:
         self.config_path = run_dir / "config.toml"
         self.config_path.write_text(dump_toml(self.cfg))
         self.policy, self.weights, self.record = policy, weights, record
+        self.learner_init = learner_init
         self.on_episode = on_episode
         self.children: dict[str, Child] = {}
         self.episodes: list[dict[str, Any]] = []
@@ -147,8 +149,10 @@ class Launcher:
                 f"uav-{i}", _proc_argv("uav", cfgp, "--uav", str(i), *extra), restartable=True
             )
         if self.cfg.swarm.learn:
+            init = ["--init", self.learner_init] if self.learner_init else []
             self.children["learner"] = Child(
-                "learner", _proc_argv("learner", cfgp, "--out", str(self.run_dir)), restartable=True
+                "learner", _proc_argv("learner", cfgp, "--out", str(self.run_dir), *init),
+                restartable=True,
             )
         self.children["world"] = Child(
             "world", _proc_argv("world", cfgp, "--out", str(self.run_dir)), restartable=False

@@ -44,7 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="UAV policy: actor (default; the learnt HAMRL actor, initial weights from "
         "--checkpoint or a freshly initialised learner) or nntm (heuristic, no learner)",
     )
-    p.add_argument("--checkpoint", default=None, help="exported actor .npz or a training run")
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        help="an exported actor .npz, or a `hamrl train` run folder (its actor.npz for the UAVs, "
+        "its checkpoint.pt for the learner to continue from)",
+    )
     p.add_argument("--no-learn", action="store_true", help="do not start the learner process")
     p.add_argument("--no-record", action="store_true", help="do not record traffic.mcap")
     p.add_argument("--out", default=None, help="run folder (default runs/<run>-<time>)")
@@ -71,8 +76,11 @@ def main(argv: Sequence[str]) -> int:
     cfg = config_from_args(args)
     policy = args.policy or "actor"
     out = Path(args.out or f"runs/{cfg.bus.run}-{time.strftime('%Y%m%d-%H%M%S')}")
-    from agents.run_swarm import run_swarm
+    from agents.run_swarm import resolve_checkpoint, run_swarm
 
-    summary = run_swarm(cfg, out, policy=policy, weights=args.checkpoint, record=not args.no_record)
+    weights, init = resolve_checkpoint(args.checkpoint)
+    summary = run_swarm(
+        cfg, out, policy=policy, weights=weights, record=not args.no_record, learner_init=init
+    )
     print(json.dumps(summary))
     return 0 if not summary.get("interrupted") else 130

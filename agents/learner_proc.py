@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,7 @@ import numpy as np
 from agents.config import RunConfig
 from agents.node import Node
 from bus import codec, keys
+from sim.config import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -26,21 +28,12 @@ ONLINE_ALGOS = ("hamrl", "hama", "hamrl_nomsg", "hamrl_notemporal", "hamrl_nolea
 CHECKPOINT = "learner.pt"
 
 
-def leaders_from_obs(flat: np.ndarray, layout: Any, group_of: np.ndarray, M: int) -> np.ndarray:
-    """[M] leader of each group from the is_leader column of the observations (-1 if none)."""
-    is_leader = flat[:, layout.queue_obs + 4] > 0.5
-    leader = np.full(M, -1, np.int16)
-    idx = np.flatnonzero(is_leader)
-    leader[group_of[idx]] = idx
-    return leader
-
-
 class OnlineLearner:
     """Transitions from step records into an off-policy algorithm."""
 
-    def __init__(self, cfg: RunConfig, out: Path) -> None:
+    def __init__(self, cfg: RunConfig, out: Path, init: Path | None = None) -> None:
         if cfg.train.algo not in ONLINE_ALGOS:
-            raise ValueError(
+            raise ConfigError(
                 f"train.algo={cfg.train.algo!r} cannot learn online in the swarm: "
                 f"expected one of {', '.join(ONLINE_ALGOS)}"
             )
@@ -56,7 +49,21 @@ class OnlineLearner:
         self.prev: codec.Step | None = None
         if self.path.exists():
             self.resume()
-        self.group_of = self.algo.env.group_of
+        elif init is not None:
+            self.start_from(init)
+
+    def start_from(self, init: Path) -> None:
+        """Begin from an in-process training run's checkpoint (networks, optimisers, buffer)."""
+        from learner.checkpoint import load_checkpoint
+
+        payload = load_checkpoint(init)
+        if payload["algo"] != self.cfg.train.algo:
+            raise ConfigError(
+                f"{init} holds algo={payload['algo']!r}; this learner trains "
+                f"train.algo={self.cfg.train.algo!r}"
+            )
+        self.algo.load_state_dict(payload["state"])
+        log.info("learner starts from %s", init)
 
     def resume(self) -> None:
         from learner.checkpoint import load_checkpoint
@@ -76,51 +83,32 @@ class OnlineLearner:
                         {"updates": self.updates, "transitions": self.transitions,
                          "version": self.version})
 
-    def _msg_fields(self, step: codec.Step, prefix: str) -> dict[str, np.ndarray]:
-        M, d = self.cfg.env.n_groups, self.algo.spec.msg_dim
-        held = np.zeros((M, d), np.float32)
-        if step.msg.size:
-            held[:, : min(d, step.msg.shape[1])] = step.msg[:, :d]
-        age = step.msg_age.astype(np.float32)
-        return {
-            f"{prefix}held": held,
-            f"{prefix}avail": age >= 0,
-            f"{prefix}age": np.maximum(age, 0),
-            f"{prefix}delivered": age == 0,
-            f"{prefix}bits": np.full(M, self.algo.budget.bits, np.int8),
-        }
-
     def add(self, step: codec.Step) -> int:
         """Add the transition that ``step`` completes; return the number added (0 or 1 or 2)."""
         added = 0
         prev = self.prev
-        if prev is not None and prev.episode == step.episode and prev.t + 1 == step.t \
-                and not prev.done:
-            self._push(prev, step.obs, step.mask, step)
+        follows = prev is not None and prev.episode == step.episode and prev.t + 1 == step.t
+        if follows and prev is not None and not prev.done:
+            self._push(prev, step)
             added += 1
         if step.done:
-            self._push(step, step.obs, step.mask, step)
+            self._push(step, step)
             added += 1
         self.prev = step
         return added
 
-    def _push(self, cur: codec.Step, next_obs: np.ndarray, next_mask: np.ndarray,
-              nxt: codec.Step) -> None:
-        layout, M = self.algo.layout, self.cfg.env.n_groups
-        row = {
-            "obs": cur.obs,
-            "mask": cur.mask,
-            "leader": leaders_from_obs(cur.obs, layout, self.group_of, M),
-            "action": cur.action.astype(np.int16),
-            "reward": np.float32(cur.reward),
-            "done": np.float32(cur.done),
-            "next_obs": next_obs,
-            "next_mask": next_mask,
-            "next_leader": leaders_from_obs(next_obs, layout, self.group_of, M),
-            **self._msg_fields(cur, "msg_"),
-            **self._msg_fields(nxt, "next_msg_"),
-        }
-        self.algo.buffer.add({k: np.asarray(v)[None] for k, v in row.items()})
+    def _push(self, cur: codec.Step, nxt: codec.Step) -> None:
+        """One joint transition: ``cur``'s step, followed by ``nxt`` (``cur`` itself when done)."""
+        from learner.offline import transition_rows
+
+        pair = SimpleNamespace(
+            obs=cur.obs[None], mask=cur.mask[None], action=cur.action[None],
+            reward=np.array([cur.reward]), done=np.array([cur.done]),
+            next_obs=nxt.obs[None], next_mask=nxt.mask[None],
+            msg=cur.msg[None], msg_age=cur.msg_age[None],
+            next_msg=nxt.msg[None], next_msg_age=nxt.msg_age[None],
+        )
+        self.algo.buffer.add(transition_rows(self.algo, pair))
         self.transitions += 1
 
     def train(self, n_new: int) -> int:
@@ -135,11 +123,11 @@ class OnlineLearner:
         return n
 
 
-def main(cfg: RunConfig, out: str) -> int:
-    """Run the learner until the world says stop."""
+def main(cfg: RunConfig, out: str, init: str | None = None) -> int:
+    """Run the learner until the world says stop (``init``: a training run's checkpoint.pt)."""
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    learner = OnlineLearner(cfg, out_dir)
+    learner = OnlineLearner(cfg, out_dir, Path(init) if init else None)
     run = cfg.bus.run
     with Node(cfg.bus, "learner") as node:
         node.subscribe(keys.step(run), "step")

@@ -22,6 +22,8 @@ def main(argv: Sequence[str]) -> int:
     uav.add_argument("--weights", default=None, help="exported actor .npz (policy actor)")
     learner = sub.add_parser("learner", help="the online learner process")
     learner.add_argument("--out", required=True, help="folder for checkpoints")
+    learner.add_argument("--init", default=None,
+                         help="start from this training run's checkpoint.pt (hamrl train)")
     for p in (world, uav, learner):
         add_config_args(p)
         add_bus_args(p)
@@ -39,6 +41,6 @@ def main(argv: Sequence[str]) -> int:
         case "learner":
             from agents import learner_proc
 
-            return learner_proc.main(cfg, args.out)
+            return learner_proc.main(cfg, args.out, args.init)
         case _:
             raise ValueError(f"unknown {args.role=}")

@@ -9,6 +9,7 @@ from typing import Any
 
 from agents.config import RunConfig
 from agents.launch import Launcher, write_summary
+from sim.config import ConfigError
 
 
 def _progress(total: int) -> Any:
@@ -44,8 +45,23 @@ def initial_actor(cfg: RunConfig, path: Path) -> Path:
     return export_actor(make_algorithm(cfg), path)
 
 
+def resolve_checkpoint(path: str | None) -> tuple[str | None, str | None]:
+    """(actor .npz, learner checkpoint.pt) of ``--checkpoint``: an .npz or a training run."""
+    if not path:
+        return None, None
+    p = Path(path)
+    if p.is_dir():
+        actor, ckpt = p / "actor.npz", p / "checkpoint.pt"
+        if not actor.is_file():
+            raise ConfigError(f"--checkpoint {path!r}: no actor.npz in that folder (hamrl train)")
+        return str(actor), (str(ckpt) if ckpt.is_file() else None)
+    if p.suffix != ".npz" or not p.is_file():
+        raise ConfigError(f"--checkpoint {path!r}: expected an actor .npz or a training run folder")
+    return str(p), None
+
+
 def run_swarm(cfg: RunConfig, out: Path, policy: str = "nntm", weights: str | None = None,
-              record: bool = True) -> dict[str, Any]:
+              record: bool = True, learner_init: str | None = None) -> dict[str, Any]:
     """Launch the swarm, show progress, and write the run folder; return the summary."""
     out.mkdir(parents=True, exist_ok=True)
     if policy == "actor" and not weights:
@@ -68,6 +84,7 @@ def run_swarm(cfg: RunConfig, out: Path, policy: str = "nntm", weights: str | No
 
         cfg = dataclasses.replace(cfg, swarm=dataclasses.replace(cfg.swarm, learn=False))
     launcher = Launcher(cfg, out, policy=policy, weights=weights, record=record,
+                        learner_init=learner_init,
                         on_episode=on_episode)
     result = launcher.run()
     bar.close()
