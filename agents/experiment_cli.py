@@ -255,22 +255,10 @@ def ablations(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
         args.env_steps,
     )
     table = ex.add_ratios(ex.aggregate(rows))
-    plt = ex._plt()
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
-    for a, m in zip(ax, ("reward", "completion_rate"), strict=True):
-        names = [t["method"] for t in table]
-        a.bar(
-            names, [t[f"{m}_mean"] for t in table], yerr=[t[f"{m}_std"] for t in table], capsize=3
-        )
-        a.set(ylabel=m.replace("_", " "))
-        a.tick_params(axis="x", rotation=30, labelsize=7)
-    fig.suptitle(
-        f"ablations, {args.seeds} seeds; steps/run {plan['env_steps_per_run']}", fontsize=9
-    )
-    fig.tight_layout()
     png = args.out / "ablations.png"
-    fig.savefig(png, dpi=90)
-    plt.close(fig)
+    ex.plot_bars(
+        table, png, f"ablations, {args.seeds} seeds; steps/run {plan['env_steps_per_run']}"
+    )
     return {
         "table": table,
         "runs": rows,
@@ -323,23 +311,7 @@ def bandwidth(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
     bar.close()
     png = args.out / "bandwidth.png"
     ablate_cli.plot(rows, png)
-    table = []
-    for point in pts:
-        rs = [r for r in rows if r["label"] == point["label"]]
-        agg = ex.aggregate(
-            [{"point": r["label"], "method": "hamrl", **r, "total_cost": float("nan")} for r in rs]
-        )[0]
-        table.append(
-            {
-                "label": point["label"],
-                "bytes_per_step": point["bytes_per_step"],
-                **{
-                    k: v
-                    for k, v in agg.items()
-                    if not k.startswith("total_cost") and k not in ("point", "method")
-                },
-            }
-        )
+    table = ex.bandwidth_table(rows, pts)
     return {
         "table": table,
         "runs": rows,

@@ -295,3 +295,41 @@ def plot_curves(
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def plot_bars(table: Sequence[dict[str, Any]], path: Path, title: str) -> None:
+    """Reward and completion per method as bars with the seed std."""
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    names = [t["method"] for t in table]
+    for a, m in zip(ax, ("reward", "completion_rate"), strict=True):
+        a.bar(
+            names, [t[f"{m}_mean"] for t in table], yerr=[t[f"{m}_std"] for t in table], capsize=3
+        )
+        a.set(ylabel=m.replace("_", " "))
+        a.tick_params(axis="x", rotation=30, labelsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def bandwidth_table(
+    rows: Sequence[dict[str, Any]], pts: Sequence[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """Mean and std of reward and completion per bandwidth point, in point order."""
+    table = []
+    for point in pts:
+        rs = [
+            {"point": r["label"], "method": "hamrl", **r, "total_cost": math.nan}
+            for r in rows
+            if r["label"] == point["label"]
+        ]
+        agg = aggregate(rs)[0]
+        keep = {
+            k: v
+            for k, v in agg.items()
+            if not k.startswith("total_cost") and k not in ("point", "method")
+        }
+        table.append({"label": point["label"], "bytes_per_step": point["bytes_per_step"], **keep})
+    return table

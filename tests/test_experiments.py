@@ -70,3 +70,22 @@ def test_aggregate_and_ratios() -> None:
     assert table["x"]["reward_std"] == pytest.approx(math.sqrt(2.0))
     assert table["x"]["reward_over_planner"] == 0.5 and table["x"]["reward_over_bound"] == 0.25
     assert table["x"]["completion_rate_over_planner"] == pytest.approx(0.625)
+
+
+def test_bandwidth_tiny_table_matches_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = main(["experiment", "bandwidth", "--config", CI, "--budgets", "0", "--seeds", "2",
+               "--env-steps", "80", "--episodes", "2", "--out", str(tmp_path)])  # fmt: skip
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["env_steps_per_run"] == {"hamrl": 80} and summary["fixed_env_steps"] == 80
+    table = pd.read_csv(tmp_path / "bandwidth.csv")
+    runs = pd.read_csv(tmp_path / "bandwidth_runs.csv")
+    assert list(table["label"]) == ["none", runs["label"].iloc[-1]] and len(runs) == 4
+    assert table["bytes_per_step"].iloc[0] == 0 and table["bytes_per_step"].iloc[1] > 0
+    for _, row in table.iterrows():
+        r = runs[runs["label"] == row["label"]]
+        assert row["completion_rate_mean"] == pytest.approx(r["completion_rate"].mean())
+        assert 0.0 <= row["completion_rate_mean"] <= 1.0
+    assert (tmp_path / "bandwidth.png").stat().st_size > 0
