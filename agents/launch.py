@@ -155,7 +155,7 @@ class Launcher:
                 restartable=True,
             )
         self.children["world"] = Child(
-            "world", _proc_argv("world", cfgp, "--out", str(self.run_dir)), restartable=False
+            "world", _proc_argv("world", cfgp), restartable=False
         )
 
     def _wait_recorder(self, timeout_s: float = 30.0) -> None:

@@ -4,7 +4,7 @@ First HAMRL trains in-process on the batch simulator for ``train.env_steps`` (se
 config); then every UAV runs as its own process over Zenoh with that actor while the learner
 process continues training online from the world's step records and hot-swaps new weights into
 the UAVs. It writes a run folder (config.toml, pretrain/, traffic.mcap, metrics.csv,
-episodes.csv/png, summary.json, logs/) and ends by printing the summary and the
+episodes.png, summary.json, logs/) and ends by printing the summary and the
 ``hamrl replay info`` of the recording. ``--pretrain-steps 0`` starts the swarm from scratch.
 """
 
@@ -72,5 +72,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"hamrl replay info {recording}")
         print(render(summarise(recording)))
     print()
-    print(f"results are in {out}/ (summary.json, episodes.csv, episodes.png, traffic.mcap, logs/)")
+    print(f"results are in {out}/ (summary.json, metrics.csv, episodes.png, traffic.mcap, logs/)")
     return 0 if not summary.get("interrupted") else 130

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import csv
 import sys
 from pathlib import Path
 from typing import Any
 
 from agents.config import RunConfig
 from agents.launch import Launcher, write_summary
+from agents.world import write_metrics
 from sim.config import ConfigError
 
 
@@ -89,11 +89,7 @@ def run_swarm(cfg: RunConfig, out: Path, policy: str = "nntm", weights: str | No
     result = launcher.run()
     bar.close()
     if result.episodes:
-        names = list(dict.fromkeys(k for r in result.episodes for k in r))
-        with (out / "episodes.csv").open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=names)
-            w.writeheader()
-            w.writerows(result.episodes)
+        write_metrics(out / "metrics.csv", result.episodes)
         plot_episodes(result.episodes, out / "episodes.png")
     path = write_summary(result, {"policy": policy, "n_uavs": cfg.env.n_uavs})
     return dict(__import__("json").loads(path.read_text()))
