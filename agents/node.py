@@ -114,7 +114,8 @@ class Node:
     def _publisher(self, key: str, kind: str) -> zenoh.Publisher:
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self._pubs[key] = self.session.declare_publisher(key, **publisher_options(kind))
+            options: dict[str, Any] = publisher_options(kind)
+            pub = self._pubs[key] = self.session.declare_publisher(key, **options)
             self._keep.append(pub)
         return pub
 

@@ -32,9 +32,15 @@ log = logging.getLogger(__name__)
 class UavPolicy(Protocol):
     """What a UAV process runs: optional group messages, then an action."""
 
-    uses_messages: bool
+    @property
+    def uses_messages(self) -> bool:
+        """Whether leaders send group messages."""
+        ...
 
-    bits: int
+    @property
+    def bits(self) -> int:
+        """Bits a group message is sent at."""
+        ...
 
     def message(self, row: np.ndarray) -> np.ndarray:
         """The leader's raw group message ``[d_msg]`` from its own assembled row."""
