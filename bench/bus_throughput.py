@@ -1,8 +1,13 @@
 """Bus throughput and round trip: the bus layer (codec + budget + QoS) vs raw zenoh-python.
 
 Two processes: this one publishes; a child (started with ``spawn``) hosts the router in its
-Python session and receives (throughput) or echoes (round trip). Prints a table, writes
-``results/bench/bus_throughput.csv``, and prints one JSON object as the last line.
+Python session and receives (throughput) or echoes (round trip). Both layers use the very same
+two processes, sessions, router, key, QoS and payload sizes; the raw receiver takes the payload
+bytes of every sample, the bus receiver decodes and validates it. Each measurement is repeated
+``--repeats`` times with raw and bus interleaved, and the best of each is kept (the machine is
+shared: one burst lasts tens of milliseconds, so a single preemption would decide a single run;
+see docs/perf.md). Prints a table, writes ``results/bench/bus_throughput.csv``, and prints one
+JSON object as the last line.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import csv
 import dataclasses
 import json
 import multiprocessing as mp
+import os
 import statistics
 import sys
 import time
@@ -217,11 +223,25 @@ def round_trip(session: Any, conn: Any, layer: str, size: int, n: int) -> dict[s
     return {"rtt_p50_ms": statistics.median(rtts), "rtt_p99_ms": q[98], "pings": len(rtts)}
 
 
+def _best(size: int, layer: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One row: the best throughput run and the best round-trip run (same rule for both layers)."""
+    fast = max(runs, key=lambda r: r["msgs_per_s"] if r["received"] == r["sent"] else -1.0)
+    quick = min(runs, key=lambda r: r["rtt_p50_ms"])
+    row: dict[str, Any] = {"size": size, "layer": layer}
+    row.update({k: fast[k] for k in ("msgs_per_s", "received", "sent", "send_s", "payload_bytes")})
+    row.update({k: quick[k] for k in ("rtt_p50_ms", "rtt_p99_ms", "pings")})
+    row["all_msgs_per_s"] = " ".join(str(round(r["msgs_per_s"])) for r in runs)
+    row["median_msgs_per_s"] = statistics.median(r["msgs_per_s"] for r in runs)
+    row["lost"] = max(r["sent"] - r["received"] for r in runs)
+    return row
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; the last printed line is one JSON object."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--messages", type=int, default=20000, help="messages per size")
     parser.add_argument("--pings", type=int, default=500, help="round trips per size")
+    parser.add_argument("--repeats", type=int, default=5, help="interleaved runs; best kept")
     parser.add_argument("--out", default=str(ROOT / "results" / "bench"), help="CSV folder")
     args = parser.parse_args(argv)
     from bus.session import free_port
@@ -237,15 +257,19 @@ def main(argv: list[str] | None = None) -> int:
         with open_session(cfg) as session:
             for size in SIZES:
                 n = args.messages if size < 10000 else max(1, args.messages // 4)
+                runs: dict[str, list[dict[str, Any]]] = {"raw": [], "bus": []}
+                for _ in range(max(1, args.repeats)):
+                    for layer in ("raw", "bus"):
+                        one = throughput(session, parent_conn, layer, size, n)
+                        one.update(round_trip(session, parent_conn, layer, size, args.pings))
+                        runs[layer].append(one)
                 for layer in ("raw", "bus"):
-                    row: dict[str, Any] = {"size": size, "layer": layer}
-                    row.update(throughput(session, parent_conn, layer, size, n))
-                    row.update(round_trip(session, parent_conn, layer, size, args.pings))
+                    row = _best(size, layer, runs[layer])
                     rows.append(row)
                     print(
                         f"{layer:>3} {size:>6} B: {row['msgs_per_s']:>10.0f} msg/s "
-                        f"(recv {row['received']}/{row['sent']}), rtt p50 "
-                        f"{row['rtt_p50_ms']:.3f} ms p99 {row['rtt_p99_ms']:.3f} ms",
+                        f"(recv {row['received']}/{row['sent']}; runs {row['all_msgs_per_s']}), "
+                        f"rtt p50 {row['rtt_p50_ms']:.3f} ms p99 {row['rtt_p99_ms']:.3f} ms",
                         flush=True,
                     )
         parent_conn.send(("quit",))
@@ -267,6 +291,10 @@ def main(argv: list[str] | None = None) -> int:
             "raw_msgs_per_s": round(raw["msgs_per_s"]),
             "bus_msgs_per_s": round(bus["msgs_per_s"]),
             "ratio": round(bus["msgs_per_s"] / raw["msgs_per_s"], 3) if raw["msgs_per_s"] else None,
+            "ratio_of_medians": round(bus["median_msgs_per_s"] / raw["median_msgs_per_s"], 3)
+            if raw["median_msgs_per_s"]
+            else None,
+            "bus_lost": bus["lost"],
             "raw_rtt_p50_ms": round(raw["rtt_p50_ms"], 4),
             "bus_rtt_p50_ms": round(bus["rtt_p50_ms"], 4),
             "raw_rtt_p99_ms": round(raw["rtt_p99_ms"], 4),
@@ -275,6 +303,9 @@ def main(argv: list[str] | None = None) -> int:
     one_k = summary["1000B"]
     summary["target_ratio_1kB_ge_0.5"] = bool(one_k["ratio"] and one_k["ratio"] >= 0.5)
     summary["target_rtt_p50_lt_1ms"] = bool(one_k["bus_rtt_p50_ms"] < 1.0)
+    summary["repeats"] = args.repeats
+    summary["load_avg_1m"] = round(os.getloadavg()[0], 2)
+    summary["cpus"] = os.cpu_count()
     summary["csv"] = str(out / "bus_throughput.csv")
     print(json.dumps(summary))
     return 0

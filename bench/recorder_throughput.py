@@ -5,8 +5,12 @@ Prints figures, writes results/bench/recorder_throughput.csv; the last line is J
 1. flood: a publisher process sends ``--count`` act messages flat out through a loopback router
    to a ``hamrl record`` process (zstd); the recorder's rate is written / (last write - first
    receive) inside the recorder, with its drop count.
-2. raw: the same messages (read back from that file) through ``mcap.writer.Writer`` (zstd, same
-   chunk size) in this process; ratio = recorder / raw (target >= 0.8).
+2. raw: the same messages (read back from that file) through ``mcap.writer.Writer.add_message``
+   (zstd, same chunk size) in this process; ratio = recorder / raw (target >= 0.8). Also, for
+   reference, the same messages through the recorder's own file path (``McapSink.write_batch``,
+   no bus): ``ratio_vs_sink`` is what receiving from the live bus costs on top of writing.
+   Floods and raw runs are repeated ``--repeats`` times, interleaved, and the best of each kept
+   (the machine is shared; see docs/perf.md).
 3. swarm rate: step records at the demo swarm's step rate plus act traffic at its per-step
    volume; the recorder must drop nothing.
 4. offline: transitions/s of ``replay.dataset.load`` on a recorded simulator log.
@@ -18,6 +22,7 @@ import argparse
 import csv
 import io
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -34,7 +39,7 @@ from agents.config import load_config  # noqa: E402
 from replay.config import RecordConfig  # noqa: E402
 from replay.dataset import DatasetCounts, load  # noqa: E402
 from replay.reader import McapLog  # noqa: E402
-from replay.sink import STATS_TOPIC  # noqa: E402
+from replay.sink import STATS_TOPIC, McapSink  # noqa: E402
 from replay.testing import Router, kill, python, start, write_sim_log  # noqa: E402
 
 
@@ -88,6 +93,22 @@ def _raw_writer_rate(path: Path, chunk_size: int) -> tuple[float, float, int]:
     return best, best * mean_bytes / 1e6, len(msgs)
 
 
+def _sink_rate(path: Path, chunk_size: int, tmpdir: Path) -> float:
+    """Messages/s of the recorder's file path (``McapSink.write_batch``) on the same messages."""
+    msgs = [m for m in McapLog(path).messages() if m.topic != STATS_TOPIC]
+    records = [(m.topic, m.log_time, m.publish_time, m.sequence, m.data) for m in msgs]
+    cfg = RecordConfig(chunk_size=chunk_size, compression="zstd")
+    best = 0.0
+    for i in range(3):
+        t0 = time.perf_counter()
+        sink = McapSink(tmpdir / f"sink_{i}.mcap", cfg, {})
+        for j in range(0, len(records), 4096):
+            sink.write_batch(records[j : j + 4096])
+        sink.close()
+        best = max(best, len(records) / (time.perf_counter() - t0))
+    return best
+
+
 def main() -> int:
     """Run the four measurements; print a table and a JSON line."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -95,6 +116,7 @@ def main() -> int:
     p.add_argument("--step-count", type=int, default=5_000, help="step records of the big flood")
     p.add_argument("--swarm-seconds", type=float, default=5.0)
     p.add_argument("--episodes", type=int, default=40, help="episodes of the offline log")
+    p.add_argument("--repeats", type=int, default=3, help="floods per kind (best kept)")
     args = p.parse_args()
     cfg = load_config(ROOT / "configs" / "demo.toml")
     chunk = RecordConfig().chunk_size
@@ -103,25 +125,40 @@ def main() -> int:
         tmpdir = Path(tmp)
         floods = {}
         for kind, count in (("act", args.count), ("step", args.step_count)):
-            name = f"flood_{kind}"
-            path = tmpdir / f"{name}.mcap"
-            flood = _record(router, path, f"bench{kind}",
-                            [["--kind", kind, "--count", str(count), "--rate", "0",
-                              "--pre-encode"]])  # fmt: skip
-            span_s = max((flood["last_write_ns"] - flood["first_receive_ns"]) / 1e9, 1e-9)
-            rec_rate = flood["written"] / span_s
-            rec_mb = flood["bytes_received"] / span_s / 1e6
-            raw_rate, raw_mb, n = _raw_writer_rate(path, chunk)
-            lost = flood["dropped"] + (count - flood["received"])
-            floods[kind] = {"recorder_msgs_per_s": round(rec_rate), "recorder_mb_per_s":
-                            round(rec_mb, 2), "raw_writer_msgs_per_s": round(raw_rate),
-                            "raw_writer_mb_per_s": round(raw_mb, 2),
-                            "ratio": round(rec_rate / raw_rate, 3), "lost": lost}  # fmt: skip
-            rows.append({"case": name, "messages": flood["written"], "msgs_per_s": round(rec_rate),
-                         "mb_per_s": round(rec_mb, 2), "dropped": lost})  # fmt: skip
+            best: dict[str, float] = {"rec": 0.0, "mb": 0.0, "raw": 0.0, "raw_mb": 0.0, "sink": 0.0}
+            lost = 0
+            written = n = 0
+            for rep in range(max(1, args.repeats)):
+                name = f"flood_{kind}"
+                path = tmpdir / f"{name}_{rep}.mcap"
+                flood = _record(router, path, f"bench{kind}{rep}",
+                                [["--kind", kind, "--count", str(count), "--rate", "0",
+                                  "--pre-encode"]])  # fmt: skip
+                span_s = max((flood["last_write_ns"] - flood["first_receive_ns"]) / 1e9, 1e-9)
+                lost = max(lost, flood["dropped"] + (count - flood["received"]))
+                if flood["written"] / span_s > best["rec"]:
+                    best["rec"] = flood["written"] / span_s
+                    best["mb"] = flood["bytes_received"] / span_s / 1e6
+                    written = flood["written"]
+                raw_rate, raw_mb, n = _raw_writer_rate(path, chunk)
+                if raw_rate > best["raw"]:
+                    best["raw"], best["raw_mb"] = raw_rate, raw_mb
+                best["sink"] = max(best["sink"], _sink_rate(path, chunk, tmpdir))
+            floods[kind] = {"recorder_msgs_per_s": round(best["rec"]),
+                            "recorder_mb_per_s": round(best["mb"], 2),
+                            "raw_writer_msgs_per_s": round(best["raw"]),
+                            "raw_writer_mb_per_s": round(best["raw_mb"], 2),
+                            "ratio": round(best["rec"] / best["raw"], 3),
+                            "sink_msgs_per_s": round(best["sink"]),
+                            "ratio_vs_sink": round(best["rec"] / best["sink"], 3),
+                            "lost": lost}  # fmt: skip
+            rows.append({"case": name, "messages": written, "msgs_per_s": round(best["rec"]),
+                         "mb_per_s": round(best["mb"], 2), "dropped": lost})  # fmt: skip
             rows.append({"case": f"raw_writer_{kind}", "messages": n,
-                         "msgs_per_s": round(raw_rate), "mb_per_s": round(raw_mb, 2),
+                         "msgs_per_s": round(best["raw"]), "mb_per_s": round(best["raw_mb"], 2),
                          "dropped": 0})  # fmt: skip
+            rows.append({"case": f"sink_{kind}", "messages": n, "msgs_per_s": round(best["sink"]),
+                         "mb_per_s": "", "dropped": 0})  # fmt: skip
 
         # the demo swarm: N UAVs, per step ~ 3N + M + 1 messages (obs, report, act, msg, step);
         # run at 20 steps/s (phase deadlines of 100 ms allow at most ~10; 2x margin)
@@ -164,8 +201,12 @@ def main() -> int:
         "swarm_rate_msgs_per_s": steps_per_s + small_rate,
         "swarm_rate_lost": swarm_loss,
         "offline_transitions_per_s": round(tps),
+        "repeats": args.repeats,
+        "load_avg_1m": round(os.getloadavg()[0], 2),
+        "cpus": os.cpu_count(),
         "ok": bool(
             floods["step"]["ratio"] >= 0.8
+            and floods["act"]["ratio"] >= 0.8
             and swarm_loss == 0
             and all(f["lost"] == 0 for f in floods.values())
         ),

@@ -11,6 +11,7 @@ import dataclasses
 import math
 import operator
 import struct
+import sys
 import threading
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, NamedTuple
@@ -257,10 +258,18 @@ def _array_check(a: np.ndarray, where: str, dtype: str, ndim: int | None) -> Non
     dt = a.dtype
     kind = dt.kind
     kinds, expected = _DTYPE_RULES[dtype]
-    if kind not in kinds or (dtype == "f4" and dt != _F4):
+    if kind not in kinds or (dtype == "f4" and dt is not _F4 and dt != _F4):
         raise _Bad(f"{where} has dtype {dt}, expected {expected}")
     if kind == "f" and a.size and not np.isfinite(a).all():
         raise _Bad(f"{where} has non-finite values")
+
+
+# dtype char -> its wire name, for arrays in this (little-endian) machine's byte order
+_WIRE_DTYPE = (
+    {np.dtype(c).char: np.dtype(c).str for c in "?bBhHiIlLqQefd"}
+    if sys.byteorder == "little"
+    else {}
+)
 
 
 def _pack_array(v: Any, where: str, dtype: str, ndim: int | None) -> dict[str, Any]:
@@ -272,7 +281,9 @@ def _pack_array(v: Any, where: str, dtype: str, ndim: int | None) -> dict[str, A
     _array_check(a, where, dtype, ndim)
     if not a.flags.c_contiguous:
         a = np.ascontiguousarray(a)
-    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.data}
+    dt = a.dtype
+    wire = _WIRE_DTYPE.get(dt.char) if dt.byteorder != ">" else None
+    return {"dtype": wire or dt.str, "shape": list(a.shape), "data": a.data}
 
 
 def _unpack_array(v: Any, where: str, dtype: str, ndim: int | None) -> np.ndarray:

@@ -26,9 +26,10 @@ from replay.sink import McapSink
 from replay.topics import TopicFilter
 
 log = logging.getLogger(__name__)
+_time_ns = time.time_ns
 
 _IDLE_SLEEP_S = 0.001
-_BATCH = 512
+_BATCH = 4096  # samples taken per wake (bounds the time between flush-timer checks)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -63,15 +64,25 @@ class RecorderCounts:
         return {f.name: str(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
 
-def _header(payload: bytes) -> tuple[int, int] | None:
-    """(sequence, sender ns) of a bus message, or None when its header does not decode."""
+def _stamp(
+    batch: list[tuple[str, bytes, int]],
+) -> tuple[list[tuple[str, int, int, int, bytes]], int]:
+    """The sink records ``(key, log, publish, sequence, payload)`` of a batch, and how many
+    headers did not decode (kept with sequence 0 and publish time = receive time)."""
     from bus import codec  # imported late: the codec module pulls numpy
 
-    try:
-        head = codec.decode_header(payload)
-    except Exception:  # any undecodable payload is still recorded; only the header is lost
-        return None
-    return int(head.seq), int(head.ts)
+    decode_header = codec.decode_header
+    out = []
+    unparsed = 0
+    for key, payload, log_time in batch:
+        try:
+            head = decode_header(payload)
+        except Exception:  # any undecodable payload is still recorded; only the header is lost
+            unparsed += 1
+            out.append((key, log_time, log_time, 0, payload))
+            continue
+        out.append((key, log_time, head.ts, head.seq, payload))
+    return out, unparsed
 
 
 class Recorder:
@@ -111,6 +122,7 @@ class Recorder:
             **self.metadata["hamrl.recording"],
         }
         self._queue: collections.deque[tuple[str, bytes, int]] = collections.deque()
+        self._queue_size = self.cfg.queue_size
         self._lock = threading.Lock()
         self._received = self._dropped = self._bytes = 0
         self._written = self._unparsed = self._flushes = self._in_flight = 0
@@ -139,6 +151,8 @@ class Recorder:
         if self._thread is not None:
             raise ReplayError("recorder already started")
         self._sink = McapSink(self.output, self.cfg, self.metadata)
+        from bus import codec  # noqa: F401 - imported now (numpy: ~0.1 s), not by the first sample
+
         self._thread = threading.Thread(target=self._write_loop, name="mcap-writer", daemon=True)
         self._thread.start()
         filtering = self.topics.regex is not None or self.topics.exclude is not None
@@ -191,19 +205,22 @@ class Recorder:
 
     # -- the Zenoh hand-off (never blocks, never calls Zenoh) ---------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        now = time.time_ns()
+        now = _time_ns()
         payload = sample.payload.to_bytes()
+        key = str(sample.key_expr)
+        queue = self._queue
         with self._lock:
             if not self._received:
                 self._first_ns = now
             self._received += 1
             self._bytes += len(payload)
-            if len(self._queue) >= self.cfg.queue_size:
+            depth = len(queue)
+            if depth >= self._queue_size:
                 self._dropped += 1
                 return
-            self._queue.append((str(sample.key_expr), payload, now))
-            if len(self._queue) > self._high_water:
-                self._high_water = len(self._queue)
+            queue.append((key, payload, now))
+            if depth >= self._high_water:
+                self._high_water = depth + 1
 
     def _on_sample_filtered(self, sample: zenoh.Sample) -> None:
         if self.topics(str(sample.key_expr)):
@@ -220,21 +237,20 @@ class Recorder:
         try:
             while True:
                 stopping = self._stopping.is_set()
-                batch = []
                 with self._lock:
-                    for _ in range(min(_BATCH, len(queue))):
-                        batch.append(queue.popleft())
+                    n = len(queue)
+                    if n <= _BATCH:
+                        batch = list(queue)
+                        queue.clear()
+                    else:
+                        popleft = queue.popleft
+                        batch = [popleft() for _ in range(_BATCH)]
                     self._in_flight = len(batch)
                 busy_from = time.monotonic_ns()
-                for key, payload, log_time in batch:
-                    head = _header(payload)
-                    if head is None:
-                        self._unparsed += 1
-                        sequence, publish_time = 0, log_time
-                    else:
-                        sequence, publish_time = head
-                    sink.write(key, log_time, publish_time, sequence, payload)
                 if batch:
+                    records, unparsed = _stamp(batch)
+                    self._unparsed += unparsed
+                    sink.write_batch(records)
                     done_ns = time.time_ns()
                     self._busy_ns += time.monotonic_ns() - busy_from
                     with self._lock:

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
+import struct
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from replay.config import RecordConfig
@@ -27,6 +31,99 @@ COMPRESSION = {
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
 }
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
+_OP_MESSAGE = 0x05
+
+
+class _FastAppend:
+    """Appends Message records to an ``mcap`` Writer's open chunk in a tight loop.
+
+    Does exactly what ``Writer.add_message`` does per message (statistics, chunk times, message
+    index, the record bytes, closing a full chunk) without building a ``Message`` object and five
+    small writes per record. It reaches into the writer's private state, so ``usable()`` checks
+    once per process that it produces byte-identical files to ``add_message``; where it does not
+    (another ``mcap`` version), the sink falls back to ``add_message``.
+    """
+
+    def __init__(self, writer: Writer) -> None:
+        self.stats = writer._Writer__statistics  # type: ignore[attr-defined]
+        self.chunk = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        self.chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
+        self.finalize = writer._Writer__finalize_chunk  # type: ignore[attr-defined]
+        if self.chunk is None:
+            raise TypeError("unchunked writer")
+
+    def add(self, items: Iterable[tuple[int, int, bytes, int, int]]) -> None:
+        """Add ``(channel, log_time, data, publish_time, sequence)`` records in order."""
+        st, cb, chunk_size = self.stats, self.chunk, self.chunk_size
+        counts, indices = st.channel_message_counts, cb.message_indices
+        buf = cb.record_writer._buffer
+        tell, write, head = buf.tell, buf.write, _MESSAGE_HEAD.pack
+        for cid, log_time, data, publish_time, sequence in items:
+            if st.message_count == 0 or log_time < st.message_start_time:
+                st.message_start_time = log_time
+            if log_time > st.message_end_time:
+                st.message_end_time = log_time
+            counts[cid] += 1
+            st.message_count += 1
+            if cb.num_messages == 0 or log_time < cb.message_start_time:
+                cb.message_start_time = log_time
+            if log_time > cb.message_end_time:
+                cb.message_end_time = log_time
+            index = indices.get(cid)
+            if index is None:
+                index = indices[cid] = MessageIndex(channel_id=cid, records=[])
+            pos = tell()
+            index.records.append((log_time, pos))
+            cb.num_messages += 1
+            write(head(_OP_MESSAGE, 22 + len(data), cid, sequence, log_time, publish_time))
+            write(data)
+            if pos + 31 + len(data) > chunk_size:
+                self.finalize()
+                buf = cb.record_writer._buffer
+                tell, write = buf.tell, buf.write
+
+    _usable: bool | None = None
+
+    @classmethod
+    def usable(cls) -> bool:
+        """Whether this ``mcap`` version's writer gives the same bytes both ways (checked once)."""
+        if cls._usable is None:
+            try:
+                cls._usable = _same_bytes_both_ways()
+            except Exception as exc:  # private state not as expected: use add_message
+                log.debug("fast MCAP append unavailable: %s", exc)
+                cls._usable = False
+        return cls._usable
+
+
+def _same_bytes_both_ways() -> bool:
+    records = [
+        (i % 3 + 1, 10**18 + (i * 7919) % 1000, bytes([i % 251]) * (i % 97), 5 * i, i)
+        for i in range(300)
+    ]
+    out = []
+    for fast in (False, True):
+        stream = io.BytesIO()
+        w = Writer(stream, chunk_size=2048, compression=CompressionType.NONE)
+        w.start(profile=PROFILE, library=LIBRARY)
+        for topic in ("a", "b", "c"):
+            w.register_channel(topic, MESSAGE_ENCODING, 0)
+        if fast:
+            _FastAppend(w).add(records[:150])
+            w.add_message(1, 5, b"x", 6, 7)  # interleaved with the library's own path
+            _FastAppend(w).add(records[150:])
+        else:
+            for cid, log_time, data, publish, seq in records[:150]:
+                w.add_message(cid, log_time, data, publish, seq)
+            w.add_message(1, 5, b"x", 6, 7)
+            for cid, log_time, data, publish, seq in records[150:]:
+                w.add_message(cid, log_time, data, publish, seq)
+        w.finish()
+        out.append(stream.getvalue())
+    return out[0] == out[1]
 
 
 def split_path(output: Path, index: int) -> Path:
@@ -77,6 +174,7 @@ class McapSink:
             writer.add_metadata(name, data)
         self._stats_channel = writer.register_channel(STATS_TOPIC, "json", 0)
         self._writer = writer
+        self._fast = _FastAppend(writer) if _FastAppend.usable() else None
         self._channels = {}
         self._file_start_ns = 0
         self.messages_in_file = 0
@@ -113,6 +211,32 @@ class McapSink:
             self._file_start_ns = log_time
         writer.add_message(channel, log_time, data, publish_time, sequence & 0xFFFFFFFF)
         self.messages_in_file += 1
+
+    def write_batch(self, items: Sequence[tuple[str, int, int, int, bytes]]) -> None:
+        """Add ``(topic, log_time, publish_time, sequence, data)`` messages in order.
+
+        The same as ``write`` for each, in one tight loop when the file is not being split.
+        """
+        fast = self._fast
+        if fast is None or self.splitting:
+            for topic, log_time, publish_time, sequence, data in items:
+                self.write(topic, log_time, publish_time, sequence, data)
+            return
+        if not items:
+            return
+        writer = self._writer
+        assert writer is not None, "write after close"
+        channels = self._channels
+        for topic, *_ in items:
+            if topic not in channels:
+                channels[topic] = writer.register_channel(topic, MESSAGE_ENCODING, 0)
+        if not self.messages_in_file:
+            self._file_start_ns = items[0][1]
+        fast.add(
+            (channels[topic], log_time, data, publish_time, sequence & 0xFFFFFFFF)
+            for topic, log_time, publish_time, sequence, data in items
+        )
+        self.messages_in_file += len(items)
 
     def _should_split(self, log_time: int) -> bool:
         cfg = self.cfg
