@@ -43,13 +43,67 @@ from replay.sink import STATS_TOPIC, McapSink  # noqa: E402
 from replay.testing import Router, kill, python, start, write_sim_log  # noqa: E402
 
 
-def _record(router: Router, out: Path, run: str, publishers: list[list[str]]) -> dict[str, int]:
+def _raw_recorder(endpoint: str, run: str, out: str, ready: str) -> None:
+    """A minimal recorder from the raw libraries (own process, like ``hamrl record``).
+
+    The Zenoh callback writes each sample straight into ``mcap.writer.Writer`` (zstd): one
+    thread, no queue, no header decoding (sequence 0, publish time = receive time), no counts.
+    """
+    import threading
+
+    import zenoh
+
+    from bus.config import BusConfig
+    from bus.session import open_session
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    lock = threading.Lock()
+    state = {"received": 0, "first": 0, "last": 0, "bytes": 0}
+    with open(out, "wb") as fh, open_session(BusConfig(connect=(endpoint,))) as session:
+        writer = Writer(fh, chunk_size=RecordConfig().chunk_size, compression=CompressionType.ZSTD)
+        writer.start("hamrl", "raw")
+        channels: dict[str, int] = {}
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            now = time.time_ns()
+            data = sample.payload.to_bytes()
+            topic = str(sample.key_expr)
+            with lock:
+                cid = channels.get(topic)
+                if cid is None:
+                    cid = channels[topic] = writer.register_channel(topic, "msgpack", 0)
+                writer.add_message(cid, now, data, now, 0)
+                if not state["received"]:
+                    state["first"] = now
+                state["received"] += 1
+                state["bytes"] += len(data)
+                state["last"] = time.time_ns()
+
+        sub = session.declare_subscriber(f"hamrl/v1/{run}/**", on_sample)
+        Path(ready).write_text("ready")
+        while not stop.wait(0.1):
+            pass
+        sub.undeclare()
+        with lock:
+            writer.finish()
+    n = state["received"]
+    counts = {"received": n, "written": n, "dropped": 0, "bytes_received": state["bytes"]}
+    counts.update(first_receive_ns=state["first"], last_write_ns=state["last"])
+    print(json.dumps(counts))
+
+
+def _record(
+    router: Router, out: Path, run: str, publishers: list[list[str]], raw: bool = False
+) -> dict[str, int]:
     ready = out.with_suffix(".ready")
-    rec = start(
-        python("-m", "agents.cli", "record", "--run", run, "-o", str(out), "--json",
-               "--connect", router.endpoint, "--ready-file", str(ready)),
-        stdout=subprocess.PIPE,
-    )  # fmt: skip
+    if raw:
+        argv = python(str(Path(__file__).resolve()), "--raw-recorder", router.endpoint, run,
+                      str(out), str(ready))  # fmt: skip
+    else:
+        argv = python("-m", "agents.cli", "record", "--run", run, "-o", str(out), "--json",
+                      "--connect", router.endpoint, "--ready-file", str(ready))  # fmt: skip
+    rec = start(argv, stdout=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 30
         while not ready.exists():
@@ -117,7 +171,12 @@ def main() -> int:
     p.add_argument("--swarm-seconds", type=float, default=5.0)
     p.add_argument("--episodes", type=int, default=40, help="episodes of the offline log")
     p.add_argument("--repeats", type=int, default=3, help="floods per kind (best kept)")
+    p.add_argument("--raw-recorder", nargs=4, metavar=("ENDPOINT", "RUN", "OUT", "READY"),
+                   help=argparse.SUPPRESS)  # fmt: skip
     args = p.parse_args()
+    if args.raw_recorder:
+        _raw_recorder(*args.raw_recorder)
+        return 0
     cfg = load_config(ROOT / "configs" / "demo.toml")
     chunk = RecordConfig().chunk_size
     rows: list[dict[str, object]] = []
@@ -125,7 +184,9 @@ def main() -> int:
         tmpdir = Path(tmp)
         floods = {}
         for kind, count in (("act", args.count), ("step", args.step_count)):
-            best: dict[str, float] = {"rec": 0.0, "mb": 0.0, "raw": 0.0, "raw_mb": 0.0, "sink": 0.0}
+            best: dict[str, float] = {
+                "rec": 0.0, "mb": 0.0, "raw": 0.0, "raw_mb": 0.0, "sink": 0.0, "raw_rec": 0.0
+            }  # fmt: skip
             lost = 0
             written = n = 0
             for rep in range(max(1, args.repeats)):
@@ -144,6 +205,13 @@ def main() -> int:
                 if raw_rate > best["raw"]:
                     best["raw"], best["raw_mb"] = raw_rate, raw_mb
                 best["sink"] = max(best["sink"], _sink_rate(path, chunk, tmpdir))
+                raw_path = tmpdir / f"raw_{kind}_{rep}.mcap"
+                raw_rec = _record(router, raw_path, f"benchraw{kind}{rep}",
+                                  [["--kind", kind, "--count", str(count), "--rate", "0",
+                                    "--pre-encode"]], raw=True)  # fmt: skip
+                raw_span = max((raw_rec["last_write_ns"] - raw_rec["first_receive_ns"]) / 1e9, 1e-9)
+                if raw_rec["received"] == count:
+                    best["raw_rec"] = max(best["raw_rec"], raw_rec["received"] / raw_span)
             floods[kind] = {"recorder_msgs_per_s": round(best["rec"]),
                             "recorder_mb_per_s": round(best["mb"], 2),
                             "raw_writer_msgs_per_s": round(best["raw"]),
@@ -151,6 +219,9 @@ def main() -> int:
                             "ratio": round(best["rec"] / best["raw"], 3),
                             "sink_msgs_per_s": round(best["sink"]),
                             "ratio_vs_sink": round(best["rec"] / best["sink"], 3),
+                            "raw_recorder_msgs_per_s": round(best["raw_rec"]),
+                            "ratio_vs_raw_recorder": round(best["rec"] / best["raw_rec"], 3)
+                            if best["raw_rec"] else None,
                             "lost": lost}  # fmt: skip
             rows.append({"case": name, "messages": written, "msgs_per_s": round(best["rec"]),
                          "mb_per_s": round(best["mb"], 2), "dropped": lost})  # fmt: skip
@@ -159,6 +230,9 @@ def main() -> int:
                          "dropped": 0})  # fmt: skip
             rows.append({"case": f"sink_{kind}", "messages": n, "msgs_per_s": round(best["sink"]),
                          "mb_per_s": "", "dropped": 0})  # fmt: skip
+            rows.append({"case": f"raw_recorder_{kind}", "messages": n,
+                         "msgs_per_s": round(best["raw_rec"]), "mb_per_s": "",
+                         "dropped": 0})  # fmt: skip
 
         # the demo swarm: N UAVs, per step ~ 3N + M + 1 messages (obs, report, act, msg, step);
         # run at 20 steps/s (phase deadlines of 100 ms allow at most ~10; 2x margin)
