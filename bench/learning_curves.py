@@ -1,21 +1,26 @@
 """The paper's Fig. 2: evaluation reward against environment steps for HAMRL, MAAC, HAMA, MAPPO.
 
 Every (algorithm, seed) run gets the same CPU budget, ``--budget-minutes`` in total split evenly
-over the runs, one after the other on ``train.threads`` threads; each run iterates until its share
+over the runs, on ``train.threads`` threads, ``--jobs`` runs at a time in separate processes; the
+budget is the run's own process CPU time spent training (``time.process_time``, evaluations not
+counted), so runs sharing a loaded machine stay comparable. Each run iterates until its share
 is spent and is evaluated (deterministic actions, held-out seeds ``train.eval_seed ..``) every
 ``--eval-every`` environment steps and at the end. NNTM, the centralised planner and the fluid
 bound on the same held-out seeds are the horizontal lines. Writes results/bench/learning_curves.csv
 and .png, prints the final table (mean and spread over seeds, gaps to the planner and the bound)
 and one JSON line.
 
-    .venv/bin/python bench/learning_curves.py --config configs/paper.toml --budget-minutes 120
+    .venv/bin/python bench/learning_curves.py --config configs/paper.toml --budget-minutes 120 \
+        --jobs 2
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -41,11 +46,11 @@ def run_one(
     run_cfg = replace(cfg, train={"algo": algo, "seed": seed})
     algorithm = make_algorithm(run_cfg)
     rows, env_steps, next_eval = [], 0, eval_every
-    start = time.monotonic_ns()
     spent = 0.0
     while spent < budget_s:
+        start = time.process_time()
         env_steps += int(algorithm.iterate()["env_steps"])
-        spent = (time.monotonic_ns() - start) / 1e9
+        spent += time.process_time() - start
         if env_steps >= next_eval or spent >= budget_s:
             figures = evaluate(run_cfg, algorithm, episodes)
             rows.append(
@@ -102,14 +107,25 @@ def main() -> None:
     )
     parser.add_argument("--eval-every", type=int, default=8000, help="env steps between evals")
     parser.add_argument("--eval-episodes", type=int, default=16)
+    parser.add_argument("--jobs", type=int, default=1, help="runs at a time (processes)")
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     args = parser.parse_args()
     cfg = load_config(args.config, args.overrides)
     algos = args.algos.split(",")
     per_run = args.budget_minutes * 60 / (len(algos) * args.seeds)
+    runs = [(algo, seed) for algo in algos for seed in range(args.seeds)]
     rows = []
-    for algo in algos:
-        for seed in range(args.seeds):
+    if args.jobs > 1:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(args.jobs, mp_context=ctx) as pool:
+            futures = [
+                pool.submit(run_one, cfg, a, s, per_run, args.eval_every, args.eval_episodes)
+                for a, s in runs
+            ]
+            for fut in futures:
+                rows += fut.result()
+    else:
+        for algo, seed in runs:
             rows += run_one(cfg, algo, seed, per_run, args.eval_every, args.eval_episodes)
     df = pd.DataFrame(rows)
     first, n = cfg.train.eval_seed, args.eval_episodes
@@ -163,6 +179,7 @@ def main() -> None:
                 "budget_minutes": args.budget_minutes,
                 "cpu_s_per_run": per_run,
                 "seeds": args.seeds,
+                "jobs": args.jobs,
                 "final": table,
                 "reference": lines,
                 "csv": str(csv),

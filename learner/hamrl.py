@@ -27,7 +27,7 @@ from bus.config import BudgetConfig
 from learner.base import Algorithm
 from learner.message_budget import MessageChannel
 from learner.networks import GroupCritic, HybridActor, NetSpec, action_features
-from learner.policy_ops import numpy_rng_state, set_threads, soft_update, train_seeds
+from learner.policy_ops import numpy_rng_state, set_threads, train_seeds
 from learner.replay_buffer import ReplayBuffer
 from sim.env import BatchEnv
 from sim.obs import Observation, ObsLayout
@@ -132,8 +132,11 @@ class HybridAC(Algorithm):
             self.critic = GroupCritic(self.spec)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.tc.lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.tc.lr)
+        self._target_params = [*self.target_critic.parameters(), *self.target_actor.parameters()]
+        self._source_params = [*self.critic.parameters(), *self.actor.parameters()]
+        self._actor_params = list(self.actor.parameters())
+        self.actor_opt = torch.optim.Adam(self._actor_params, lr=self.tc.lr, foreach=True)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.tc.lr, foreach=True)
         mate_ids, valid = self.env.static_obs[0], self.env.static_obs[1]
         self.mate_ids = torch.as_tensor(np.where(valid, mate_ids, 0))
         table = np.full((self.M, self.layout.max_group), -1)
@@ -187,16 +190,31 @@ class HybridAC(Algorithm):
         parts: dict[str, torch.Tensor],
         leader: torch.Tensor,
         snap: dict[str, torch.Tensor],
-    ) -> tuple[torch.Tensor, ...]:
-        """(received msgs [S, M, d], avail [S, M], ages [S, M], sent [S, M, d]) of a step."""
-        _, sent = actor.message(gather_leaders(parts, leader), snap["bits"].long())
+    ) -> tuple[Any, ...]:
+        """(received msgs [S, M, d], avail [S, M], ages [S, M], sent [S, M, d], summaries) of a
+        step; the leaders' messages come out of the agents' own embedding pass (``summaries``)."""
+        summ = actor.summaries(parts)
+        _, sent = actor.leader_messages(summ[2], leader, snap["bits"].long())
         delivered = snap["delivered"] & (leader >= 0)
         msgs = torch.where(delivered[..., None], sent, snap["held"])
         ages = torch.where(delivered, torch.zeros_like(snap["age"]), snap["age"] + 1.0)
-        return msgs, snap["avail"] | delivered, ages, sent
+        return msgs, snap["avail"] | delivered, ages, sent, summ
+
+    def _logits(
+        self,
+        actor: HybridActor,
+        parts: dict[str, torch.Tensor],
+        leader: torch.Tensor,
+        snap: dict[str, torch.Tensor],
+        mask: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(masked logits [S, N, N+1], context [S, N, H], messages sent [S, M, d]) of a step."""
+        msgs, avail, ages, sent, summ = self.messages(actor, parts, leader, snap)
+        logits, ctx = actor.policy(parts, *summ, msgs, avail, ages, mask)
+        return logits, ctx, sent
 
     # ----------------------------------------------------------------------------- acting
-    @torch.no_grad()
+    @torch.inference_mode()
     def _policy_step(
         self, obs: Observation, snap: dict[str, np.ndarray], deterministic: bool
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -204,8 +222,8 @@ class HybridAC(Algorithm):
         parts = split_obs(self.layout, torch.from_numpy(obs.flat))
         leader = torch.as_tensor(obs.leader, dtype=torch.long)
         snap_t = {k: torch.as_tensor(v) for k, v in snap.items()}
-        msgs, avail, ages, sent = self.messages(self.actor, parts, leader, snap_t)
-        logits, _ = self.actor(parts, msgs, avail, ages, torch.as_tensor(obs.action_mask))
+        mask = torch.as_tensor(obs.action_mask)
+        logits, _, sent = self._logits(self.actor, parts, leader, snap_t, mask)
         if deterministic:
             actions = logits.argmax(-1)
         else:
@@ -288,15 +306,15 @@ class HybridAC(Algorithm):
         reward = b["reward"] * tc.reward_scale / self.N
         parts, nparts = split_obs(self.layout, b["obs"]), split_obs(self.layout, b["next_obs"])
         with torch.no_grad():
-            nmsg, navail, nages, _ = self.messages(
-                self.target_actor, nparts, b["next_leader"], self._snap(b, "next_msg_")
+            nsnap = self._snap(b, "next_msg_")
+            nlogits, nctx, _ = self._logits(
+                self.target_actor, nparts, b["next_leader"], nsnap, b["next_mask"]
             )
-            nlogits, nctx = self.target_actor(nparts, nmsg, navail, nages, b["next_mask"])
             naf = self._features(gumbel_st(nlogits, self.generator), nparts)
             nq = self._q(self.target_critic, b["next_obs"], nparts, naf, naf, nctx)
             target = reward[:, None] + tc.gamma * (1.0 - b["done"])[:, None] * nq
-        msgs, avail, ages, _ = self.messages(self.actor, parts, b["leader"], self._snap(b, "msg_"))
-        logits, ctx = self.actor(parts, msgs, avail, ages, b["mask"])
+        snap = self._snap(b, "msg_")
+        logits, ctx, _ = self._logits(self.actor, parts, b["leader"], snap, b["mask"])
         buf_af = self._features(F.one_hot(b["action"].long(), self.N + 1).float(), parts)
         q = self._q(self.critic, b["obs"], parts, buf_af, buf_af, ctx.detach())
         q_loss = F.mse_loss(q, target)
@@ -312,12 +330,14 @@ class HybridAC(Algorithm):
         log_probs = torch.log_softmax(logits, -1)
         entropy = -(log_probs.exp() * torch.where(b["mask"], log_probs, 0.0)).sum(-1).mean()
         pi_loss = -q_pi.mean() + reg - tc.entropy_coef * entropy
-        self.actor_opt.zero_grad(set_to_none=True)
-        pi_loss.backward()
+        # gradients of the actor only (the critic's weights get none from the policy loss)
+        grads = torch.autograd.grad(pi_loss, self._actor_params, allow_unused=True)
+        for param, grad in zip(self._actor_params, grads, strict=True):
+            param.grad = grad
         nn.utils.clip_grad_norm_(self.actor.parameters(), GRAD_CLIP)
         self.actor_opt.step()
-        soft_update(self.target_critic, self.critic, tc.tau)
-        soft_update(self.target_actor, self.actor, tc.tau)
+        with torch.no_grad():  # Polyak averaging of both targets in one fused op
+            torch._foreach_lerp_(self._target_params, self._source_params, tc.tau)
         return {
             "q_loss": q_loss.item(),
             "pi_loss": pi_loss.item(),

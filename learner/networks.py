@@ -19,6 +19,14 @@ Actor, per agent i (e_i is Eq. 13, the rest of the naming follows the paper):
 - ``h = relu(W_h [e_i, M_i])``; logits: standby ``w_s . h``; a target in the own group
   ``q . W_ko m_j / sqrt(H)`` (the self slot is execute); a target in group m, slot j
   ``(q . W_kg u_m + q . s_j) / sqrt(H)``, ``q = W_qa h``; illegal actions get -1e10.
+
+Computed factorised (same values as the formulas, far fewer flops): a score ``(W_q a) . (W_k b)``
+is ``a . (W_q^T W_k b)`` with the keys never materialised; an attention-weighted value ``sum_l
+w_l (W_v x_l + b)`` is ``W_v (sum_l w_l x_l) + b sum_l w_l``; the token encoder's linear part
+is computed per piece (messages once per group, the own summary once per agent, the per-agent
+cost as one fused multiply-add); the temporal attention runs once per episode when all its
+agents share one risk history (``risk.group_lag = 0``); the leaders' messages are the leaders' rows
+of the agents' own summaries (``HybridActor.summaries`` / ``leader_messages``), one embedding pass.
 """
 
 from __future__ import annotations
@@ -125,15 +133,25 @@ class HybridActor(nn.Module):
         self.slot_emb = nn.Parameter(torch.randn(G, H) * 0.1)
         self.register_buffer("slot_of_uav", torch.as_tensor(spec.slot_of_uav()), persistent=False)
         self.register_buffer("group_of", torch.as_tensor(spec.group_of()), persistent=False)
+        self._equal_groups = all(s == G for s in spec.sizes)
 
     # ------------------------------------------------------------------ embedding (Eq. 13)
     def embed_obs(self, p: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """``e [..., H]`` of the observation and ``m [..., G, H]`` of its mate rows."""
+        """``e [..., H]`` of the observation and ``m [..., G, H]`` of its mate rows.
+
+        The temporal attention is factorised: ``q . W_k x_l = (W_k^T q) . x_l`` and, softmax
+        weights summing to one, ``sum_l a_l (W_v x_l + b) = W_v (sum_l a_l x_l) + b``; no
+        ``[..., L, H] x [H, H]`` product is formed.
+        """
         if self.spec.temporal:
-            x = torch.relu(self.risk_in(p["risk"][..., None]) + self.risk_pos)  # [..., L, H]
-            q = self.risk_q(x[..., -1, :])
-            s = (q[..., None, :] * self.risk_k(x)).sum(-1) * self.scale
-            z = (torch.softmax(s, dim=-1)[..., None] * self.risk_v(x)).sum(-2)
+            risk = p["risk"]
+            first = risk[..., :1, :]
+            shared = risk.dim() > 2 and not risk.requires_grad
+            if shared and torch.equal(risk, first.expand_as(risk)):
+                # every agent of an episode sees the same history (group_lag = 0): attend once
+                z = self.temporal(first).expand(*risk.shape[:-1], -1)
+            else:
+                z = self.temporal(risk)
         else:
             z = p["risk"]
         parts = [p["own"], p["mates"].flatten(-2), p["mate_mask"], p["groups"].flatten(-2), z]
@@ -141,17 +159,30 @@ class HybridActor(nn.Module):
         m = torch.relu(self.mate_enc(p["mates"]))
         return e, m
 
+    def temporal(self, risk: torch.Tensor) -> torch.Tensor:
+        """``z [..., H]`` of risk histories ``[..., L]``: ``sum_l softmax_l(q . k_l) W_v x_l``."""
+        w_in = self.risk_in.weight[:, 0]
+        x = torch.relu(risk[..., None] * w_in + (self.risk_in.bias + self.risk_pos))  # [.., L, H]
+        qk = x[..., -1, :] @ (self.risk_q.weight.T @ self.risk_k.weight)  # [..., H]
+        s = (x @ qk[..., None]).squeeze(-1) * self.scale  # [..., L]
+        out: torch.Tensor = self.risk_v((torch.softmax(s, dim=-1)[..., None, :] @ x).squeeze(-2))
+        return out
+
     def pool(
-        self, e: torch.Tensor, m: torch.Tensor, mask: torch.Tensor, values: torch.Tensor
+        self, e: torch.Tensor, m: torch.Tensor, mask: torch.Tensor, values: torch.Tensor | None
     ) -> torch.Tensor:
-        """``V^k sum_j alpha_j m_j`` (Eqs. 14-15); ``values [K, H, H]`` for lead dim K."""
+        """``V^k sum_j alpha_j m_j`` (Eqs. 14-15); ``values [K, H, H]`` for lead dim K.
+
+        Scores ``W_q e . W_k m_j = (W_k^T W_q e) . m_j`` (keys never materialised)."""
         valid = mask > 0.5
         if self.spec.leader_attention:
-            s = (self.group_q(e)[..., None, :] * self.group_k(m)).sum(-1) * self.scale
+            qk = e @ (self.group_q.weight.T @ self.group_k.weight)
+            s = (m * qk[..., None, :]).sum(-1) * self.scale
             w = masked_softmax(s, valid)
         else:
             w = valid.to(m.dtype) / valid.sum(-1, keepdim=True).clamp(min=1).to(m.dtype)
-        return apply_values((w[..., None] * m).sum(-2), values)
+        pooled = (w[..., None, :] @ m).squeeze(-2)
+        return pooled if values is None else apply_values(pooled, values)
 
     def _values_for(self, groups: torch.Tensor) -> torch.Tensor:
         return (
@@ -172,6 +203,31 @@ class HybridActor(nn.Module):
         return raw, sent
 
     # ------------------------------------------------------------------ policy (Eqs. 16-18)
+    def summaries(
+        self, p: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(e, m, c)`` of agents ``[..., N]``: Eq. 13 embedding, mate rows, own summary ``c_i``
+        (Eq. 17, before quantisation). A leader's ``c_i`` is its group's raw message (Eq. 15)."""
+        e, m = self.embed_obs(p)
+        pooled = self.pool(e, m, p["mate_mask"], None)
+        if self.spec.per_group_values and self._equal_groups:  # [.., M, G, H] x V^m per group
+            lead, M, G, H = pooled.shape[:-2], self.spec.n_groups, self.spec.max_group, e.shape[-1]
+            grouped = pooled.reshape(-1, M, G, H).transpose(0, 1).reshape(M, -1, H)
+            out = (grouped @ self.values.transpose(-1, -2)).reshape(M, -1, G, H).transpose(0, 1)
+            pooled = out.reshape(*lead, -1, H)
+        else:
+            pooled = apply_values(pooled, self._values_for(self.group_of))
+        return e, m, self.proj(pooled)
+
+    def leader_messages(
+        self, own_sum: torch.Tensor, leader: torch.Tensor, bits: torch.Tensor | int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``message`` from the agents' summaries ``[S, N, d]`` at the leaders ``[S, M]`` (-1 ->
+        agent 0, never delivered): the leaders' embedding pass is the agents' one."""
+        rows = torch.arange(own_sum.shape[0], device=own_sum.device)[:, None]
+        raw = own_sum[rows, leader.clamp(min=0)]
+        return raw, quantise_ste(raw, bits) if self.spec.quantise else raw
+
     def forward(
         self,
         p: dict[str, torch.Tensor],
@@ -185,27 +241,49 @@ class HybridActor(nn.Module):
         ``msgs [..., M, d]`` are the messages as received (the own group's is ignored),
         ``avail [..., M]`` whether one was ever delivered, ``ages [..., M]`` steps since.
         """
-        e, m = self.embed_obs(p)
-        own_sum = self.proj(self.pool(e, m, p["mate_mask"], self._values_for(self.group_of)))
-        is_own = p["groups"][..., 1]  # [..., N, M]
-        recv = msgs[..., None, :, :].expand(*own_sum.shape[:-1], *msgs.shape[-2:])
-        have = avail[..., None, :].expand_as(is_own) > 0.5  # never delivered: zeros, masked
-        recv = torch.where(have[..., None], recv, torch.zeros_like(recv))
-        tok_msg = torch.where(is_own[..., None] > 0.5, own_sum[..., None, :], recv)
-        age = torch.clamp(ages, max=AGE_CAP)[..., None, :].expand_as(is_own) / AGE_CAP
-        age = torch.where(is_own > 0.5, torch.zeros_like(age), age)
-        tok = torch.cat([tok_msg, p["groups"][..., :1], age[..., None], is_own[..., None]], -1)
-        u = torch.relu(self.tok_enc(tok))  # [..., N, M, H]
-        seen = have | (is_own > 0.5)
-        s = (self.inter_q(e)[..., None, :] * self.inter_k(u)).sum(-1) * self.scale
-        ctx = (masked_softmax(s, seen)[..., None] * self.inter_v(u)).sum(-2)
+        return self.policy(p, *self.summaries(p), msgs, avail, ages, action_mask)
+
+    def policy(
+        self,
+        p: dict[str, torch.Tensor],
+        e: torch.Tensor,
+        m: torch.Tensor,
+        own_sum: torch.Tensor,
+        msgs: torch.Tensor,
+        avail: torch.Tensor,
+        ages: torch.Tensor,
+        action_mask: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``forward`` given ``summaries(p)``."""
+        is_own = p["groups"][..., 1] > 0.5  # [..., N, M]
+        have = avail > 0.5  # [..., M] never delivered: zeros, masked
+        # u_m = relu(W_u [msg_m, cost_im, age_m, is_own] + b), linear part per piece: received
+        # messages once per group [..., M, H], the own summary once per agent [..., N, H]; the
+        # [..., N, M, H] tokens are then one fused multiply-add (the per-agent cost) and a relu
+        d, w_tok, b_tok = self.spec.msg_dim, self.tok_enc.weight, self.tok_enc.bias
+        w_msg, w_cost, w_age, w_own = w_tok[:, :d], w_tok[:, d], w_tok[:, d + 1], w_tok[:, d + 2]
+        recv = torch.where(have[..., None], msgs, torch.zeros_like(msgs)) @ w_msg.T
+        other = recv + (torch.clamp(ages, max=AGE_CAP) / AGE_CAP)[..., None] * w_age + b_tok
+        cost = p["groups"][..., :1]  # [..., N, M, 1]
+        u = torch.relu(torch.addcmul(other[..., None, :, :], cost, w_cost))  # [..., N, M, H]
+        own_cost = (cost[..., 0] * is_own).sum(-1, keepdim=True)  # [..., N, 1]
+        u_own = torch.relu(own_sum @ w_msg.T + own_cost * w_cost + (w_own + b_tok))  # [..., N, H]
+        # scores (W_q e) . (W_k u_m) = (W_q^T W_k e) . u_m, the own group's from u_own;
+        # sum_m a_m (W_v u_m + b) = W_v (sum_m a_m u_m) + b sum_m a_m
+        qk = e @ (self.inter_q.weight.T @ self.inter_k.weight)
+        s_other = (u @ qk[..., None]).squeeze(-1)  # [..., N, M]
+        s = torch.where(is_own, (u_own * qk).sum(-1, keepdim=True), s_other) * self.scale
+        a = masked_softmax(s, have[..., None, :] | is_own)
+        a_own = (a * is_own).sum(-1, keepdim=True)
+        pooled = (torch.where(is_own, 0.0, a)[..., None, :] @ u).squeeze(-2) + a_own * u_own
+        ctx = pooled @ self.inter_v.weight.T + a.sum(-1, keepdim=True) * self.inter_v.bias
         h = torch.relu(self.head(torch.cat([e, ctx], dim=-1)))
         q = self.act_q(h)
-        own_slot = (q[..., None, :] * self.key_own(m)).sum(-1) * self.scale  # [..., N, G]
-        grp = (q[..., None, :] * self.key_group(u)).sum(-1) * self.scale  # [..., N, M]
-        slot = (q @ self.slot_emb.T) * self.scale  # [..., N, G]
-        other = grp[..., :, None] + slot[..., None, :]
-        slots = torch.where(is_own[..., None] > 0.5, own_slot[..., None, :], other)
+        own_slot = (m * (q @ self.key_own.weight)[..., None, :]).sum(-1)  # [..., N, G]
+        grp = (u @ (q @ self.key_group.weight)[..., None]).squeeze(-1)  # [..., N, M]
+        slot = q @ self.slot_emb.T  # [..., N, G]
+        other_slot = grp[..., :, None] + slot[..., None, :]
+        slots = torch.where(is_own[..., None], own_slot[..., None, :], other_slot) * self.scale
         targets = slots.flatten(-2)[..., self.slot_of_uav]
         logits = torch.cat([self.standby(h), targets], dim=-1)
         return torch.where(action_mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
@@ -272,10 +350,14 @@ class GroupCritic(nn.Module):
         mates' slots use), ``mate_ids [N, G]`` (padding -> 0), actor context ``ctx [S, N, H]``."""
         enc = torch.relu(self.obs_enc(flat))
         me = torch.relu(self.self_in(torch.cat([enc, own_af], -1)))
-        mate_x = torch.cat([enc[:, mate_ids], mates_af[:, mate_ids]], -1)  # [S, N, G, H + F]
-        x = torch.relu(self.mate_in(mate_x))
+        # mate_in [enc_j, a_j] per agent j once, then gathered into each agent's mate slots
+        H, w_in = enc.shape[-1], self.mate_in.weight
+        per_agent = enc @ w_in[:, :H].T + mates_af @ w_in[:, H:].T + self.mate_in.bias
+        x = torch.relu(per_agent[:, mate_ids])  # [S, N, G, H]
         valid = (mate_mask > 0.5) & (mates[..., 5] < 0.5)
-        s = (self.att_q(me)[..., None, :] * self.att_k(x)).sum(-1) * self.scale
-        summary = (masked_softmax(s, valid)[..., None] * self.att_v(x)).sum(-2)
+        qk = me @ (self.att_q.weight.T @ self.att_k.weight)  # att_k(x) . att_q(me)
+        a = masked_softmax((x * qk[..., None, :]).sum(-1) * self.scale, valid)
+        pooled = (a[..., None, :] @ x).squeeze(-2)
+        summary = pooled @ self.att_v.weight.T + a.sum(-1, keepdim=True) * self.att_v.bias
         hidden = torch.relu(self.out1(torch.cat([me, summary, ctx], -1)))
         return self.out2(hidden).squeeze(-1)

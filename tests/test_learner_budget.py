@@ -87,7 +87,7 @@ def test_replay_rebuilds_the_messages_agents_saw_under_a_budget() -> None:
     parts = split_obs(fresh.layout, data["obs"])
     snap = {k: data[f"msg_{k}"] for k in ("held", "avail", "age", "delivered", "bits")}
     with torch.no_grad():
-        msgs, avail, ages, _ = fresh.messages(fresh.actor, parts, data["leader"].long(), snap)
+        msgs, avail, ages, _, _ = fresh.messages(fresh.actor, parts, data["leader"].long(), snap)
         logits, _ = fresh.actor(parts, msgs, avail, ages, data["mask"])
     u = torch.stack(
         [torch.rand((B, N, N + 1), generator=noise_gen).clamp_(1e-20, 1.0 - 1e-7) for _ in range(T)]
