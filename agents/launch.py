@@ -30,6 +30,14 @@ from sim.config import dump_toml
 log = logging.getLogger(__name__)
 
 STOP_GRACE_S = 10.0
+# A UAV process exchanges a few small messages per step: one worker thread per Zenoh pool (and
+# the receive, accept and network pools handed over to the application pool) instead of Zenoh's
+# defaults, which start several threads per pool in each of the N processes.
+UAV_ZENOH_RUNTIME = os.environ.get(
+    "HAMRL_UAV_ZENOH_RUNTIME",
+    "(rx: (handover: app), net: (handover: app), acc: (handover: app), "
+    "app: (worker_threads: 1), tx: (worker_threads: 1))",
+)
 
 
 @dataclasses.dataclass
@@ -42,10 +50,13 @@ class Child:
     proc: subprocess.Popen[bytes] | None = None
     restarts: int = 0
     log_file: IO[bytes] | None = None
+    zenoh_runtime: str = ""  # ZENOH_RUNTIME for the child (thread pools), unless the user set one
 
     def start(self, log_dir: Path) -> None:
         self.log_file = open(log_dir / f"{self.name}.log", "ab")  # noqa: SIM115 - kept open
         env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        if self.zenoh_runtime and "ZENOH_RUNTIME" not in os.environ:
+            env["ZENOH_RUNTIME"] = self.zenoh_runtime
         self.proc = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
                                      start_new_session=True, env=env)
 
@@ -146,7 +157,8 @@ class Launcher:
         extra = ["--policy", self.policy] + (["--weights", self.weights] if self.weights else [])
         for i in range(self.cfg.env.n_uavs):
             self.children[f"uav-{i}"] = Child(
-                f"uav-{i}", _proc_argv("uav", cfgp, "--uav", str(i), *extra), restartable=True
+                f"uav-{i}", _proc_argv("uav", cfgp, "--uav", str(i), *extra), restartable=True,
+                zenoh_runtime=UAV_ZENOH_RUNTIME,
             )
         if self.cfg.swarm.learn:
             init = ["--init", self.learner_init] if self.learner_init else []
