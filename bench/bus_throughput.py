@@ -148,9 +148,10 @@ def _echo(session: Any, layer: str, n: int, conn: Any) -> None:
         sub_closer.undeclare()
 
 
-def _child_entry(conn: Any, port: int) -> None:
-    global _READY
+def _child_entry(conn: Any, port: int, express: bool) -> None:
+    global _READY, QOS
     _READY = conn
+    QOS = dataclasses.replace(QOS, express=express)
     child(conn, port)
 
 
@@ -243,12 +244,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pings", type=int, default=500, help="round trips per size")
     parser.add_argument("--repeats", type=int, default=5, help="interleaved runs; best kept")
     parser.add_argument("--out", default=str(ROOT / "results" / "bench"), help="CSV folder")
+    parser.add_argument(
+        "--express",
+        choices=("preset", "on", "off"),
+        default="preset",
+        help="Zenoh express flag of both layers (preset: the report preset's; off: batched)",
+    )
     args = parser.parse_args(argv)
+    global QOS
+    if args.express != "preset":
+        QOS = dataclasses.replace(QOS, express=args.express == "on")
     from bus.session import free_port
 
     ctx = mp.get_context("spawn")
     parent_conn, child_conn = ctx.Pipe()
-    proc = ctx.Process(target=_child_entry, args=(child_conn, free_port()), daemon=True)
+    proc = ctx.Process(
+        target=_child_entry, args=(child_conn, free_port(), QOS.express), daemon=True
+    )
     proc.start()
     rows: list[dict[str, Any]] = []
     try:
@@ -304,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
     summary["target_ratio_1kB_ge_0.5"] = bool(one_k["ratio"] and one_k["ratio"] >= 0.5)
     summary["target_rtt_p50_lt_1ms"] = bool(one_k["bus_rtt_p50_ms"] < 1.0)
     summary["repeats"] = args.repeats
+    summary["express"] = QOS.express
+    summary["express"] = QOS.express
     summary["load_avg_1m"] = round(os.getloadavg()[0], 2)
     summary["cpus"] = os.cpu_count()
     summary["csv"] = str(out / "bus_throughput.csv")
