@@ -57,8 +57,13 @@ class Child:
         env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
         if self.zenoh_runtime and "ZENOH_RUNTIME" not in os.environ:
             env["ZENOH_RUNTIME"] = self.zenoh_runtime
-        self.proc = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
-                                     start_new_session=True, env=env)
+        self.proc = subprocess.Popen(
+            self.argv,
+            stdout=self.log_file,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env=env,
+        )
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -121,20 +126,26 @@ def _proc_argv(role: str, config: Path, *extra: str) -> list[str]:
 class Launcher:
     """Starts and supervises one swarm run."""
 
-    def __init__(self, cfg: RunConfig, run_dir: Path, policy: str = "nntm",
-                 weights: str | None = None, record: bool = True,
-                 learner_init: str | None = None,
-                 on_episode: Callable[[dict[str, Any]], None] | None = None) -> None:
+    def __init__(
+        self,
+        cfg: RunConfig,
+        run_dir: Path,
+        policy: str = "nntm",
+        weights: str | None = None,
+        record: bool = True,
+        learner_init: str | None = None,
+        on_episode: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
         self.run_dir = run_dir
         self.log_dir = run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
         port = cfg.bus.router_port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{port}"
-        router_bus = dataclasses.replace(cfg.bus, mode="router", listen=(self.endpoint,),
-                                         connect=())
+        router_bus = dataclasses.replace(
+            cfg.bus, mode="router", listen=(self.endpoint,), connect=()
+        )
         self.router_cfg = router_bus
-        child_bus = dataclasses.replace(cfg.bus, mode="client", connect=(self.endpoint,),
-                                        listen=())
+        child_bus = dataclasses.replace(cfg.bus, mode="client", connect=(self.endpoint,), listen=())
         self.cfg = dataclasses.replace(cfg, bus=child_bus)
         self.config_path = run_dir / "config.toml"
         self.config_path.write_text(dump_toml(self.cfg))
@@ -157,18 +168,19 @@ class Launcher:
         extra = ["--policy", self.policy] + (["--weights", self.weights] if self.weights else [])
         for i in range(self.cfg.env.n_uavs):
             self.children[f"uav-{i}"] = Child(
-                f"uav-{i}", _proc_argv("uav", cfgp, "--uav", str(i), *extra), restartable=True,
+                f"uav-{i}",
+                _proc_argv("uav", cfgp, "--uav", str(i), *extra),
+                restartable=True,
                 zenoh_runtime=UAV_ZENOH_RUNTIME,
             )
         if self.cfg.swarm.learn:
             init = ["--init", self.learner_init] if self.learner_init else []
             self.children["learner"] = Child(
-                "learner", _proc_argv("learner", cfgp, "--out", str(self.run_dir), *init),
+                "learner",
+                _proc_argv("learner", cfgp, "--out", str(self.run_dir), *init),
                 restartable=True,
             )
-        self.children["world"] = Child(
-            "world", _proc_argv("world", cfgp), restartable=False
-        )
+        self.children["world"] = Child("world", _proc_argv("world", cfgp), restartable=False)
 
     def _wait_recorder(self, timeout_s: float = 30.0) -> None:
         ready = self.run_dir / ".recorder-ready"
@@ -220,11 +232,17 @@ class Launcher:
                 crashed = child.proc is not None and not child.alive() and child.proc.returncode
                 if not (child.restartable and crashed):
                     continue
-                if self.cfg.swarm.restart == "always" and \
-                        child.restarts < self.cfg.swarm.max_restarts:
+                if (
+                    self.cfg.swarm.restart == "always"
+                    and child.restarts < self.cfg.swarm.max_restarts
+                ):
                     child.restarts += 1
-                    log.warning("%s exited (%s): restart %d", child.name,
-                                child.proc.returncode if child.proc else "?", child.restarts)
+                    log.warning(
+                        "%s exited (%s): restart %d",
+                        child.name,
+                        child.proc.returncode if child.proc else "?",
+                        child.restarts,
+                    )
                     child.start(self.log_dir)
 
     @property
@@ -265,6 +283,7 @@ def _wait_exit(children: list[Child], deadline: float) -> None:
 def write_summary(result: LaunchResult, extra: dict[str, Any]) -> Path:
     """``summary.json`` of the run folder."""
     eps = result.episodes
+
     def mean(name: str) -> float | None:
         vals = [float(e[name]) for e in eps if name in e]
         return sum(vals) / len(vals) if vals else None

@@ -73,15 +73,19 @@ class OnlineLearner:
         extra = payload["extra"]
         self.updates, self.transitions = int(extra["updates"]), int(extra["transitions"])
         self.version = int(extra["version"])
-        log.info("learner resumed from %s: %d updates, version %d", self.path, self.updates,
-                 self.version)
+        log.info(
+            "learner resumed from %s: %d updates, version %d", self.path, self.updates, self.version
+        )
 
     def checkpoint(self) -> None:
         from learner.checkpoint import save_checkpoint
 
-        save_checkpoint(self.path, self.algo, self.cfg,
-                        {"updates": self.updates, "transitions": self.transitions,
-                         "version": self.version})
+        save_checkpoint(
+            self.path,
+            self.algo,
+            self.cfg,
+            {"updates": self.updates, "transitions": self.transitions, "version": self.version},
+        )
 
     def add(self, step: codec.Step) -> int:
         """Add the transition that ``step`` completes; return the number added (0 or 1 or 2)."""
@@ -102,11 +106,17 @@ class OnlineLearner:
         from learner.offline import transition_rows
 
         pair = SimpleNamespace(
-            obs=cur.obs[None], mask=cur.mask[None], action=cur.action[None],
-            reward=np.array([cur.reward]), done=np.array([cur.done]),
-            next_obs=nxt.obs[None], next_mask=nxt.mask[None],
-            msg=cur.msg[None], msg_age=cur.msg_age[None],
-            next_msg=nxt.msg[None], next_msg_age=nxt.msg_age[None],
+            obs=cur.obs[None],
+            mask=cur.mask[None],
+            action=cur.action[None],
+            reward=np.array([cur.reward]),
+            done=np.array([cur.done]),
+            next_obs=nxt.obs[None],
+            next_mask=nxt.mask[None],
+            msg=cur.msg[None],
+            msg_age=cur.msg_age[None],
+            next_msg=nxt.msg[None],
+            next_msg_age=nxt.msg_age[None],
         )
         self.algo.buffer.add(transition_rows(self.algo, pair))
         self.transitions += 1
@@ -152,13 +162,18 @@ def main(cfg: RunConfig, out: str, init: str | None = None) -> int:
             if msg.done:
                 learner.checkpoint()
     learner.checkpoint()
-    log.info("learner stopping: %d transitions, %d updates, version %d", learner.transitions,
-             learner.updates, learner.version)
+    log.info(
+        "learner stopping: %d transitions, %d updates, version %d",
+        learner.transitions,
+        learner.updates,
+        learner.version,
+    )
     return 0
 
 
-def publish_weights(node: Node, cfg: RunConfig, arrays: dict[str, np.ndarray],
-                    version: int) -> None:
+def publish_weights(
+    node: Node, cfg: RunConfig, arrays: dict[str, np.ndarray], version: int
+) -> None:
     """Sign (with the key in ``bus.hmac_key_env``, when it is set) and publish actor weights."""
     from bus.security import hmac_key_from_env, sign_weights
 

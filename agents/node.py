@@ -80,9 +80,7 @@ class Node:
         def callback(sample: zenoh.Sample) -> None:
             self._hand_off(ALIVE, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        self._keep.append(
-            self.session.liveliness().declare_subscriber(key, callback, history=True)
-        )
+        self._keep.append(self.session.liveliness().declare_subscriber(key, callback, history=True))
 
     def token(self, key: str) -> None:
         """Declare this process's liveliness token."""
@@ -143,6 +141,6 @@ class Node:
         per_key = self.stats.snapshot()
         per_key.update(extra or {})
         with contextlib.suppress(Exception):  # stats are best effort; never stop the process
-            self.publish(keys.stats(self.cfg.run, self.name),
-                         codec.Stats(process=self.name, per_key=per_key))
-
+            self.publish(
+                keys.stats(self.cfg.run, self.name), codec.Stats(process=self.name, per_key=per_key)
+            )

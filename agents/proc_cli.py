@@ -22,8 +22,9 @@ def main(argv: Sequence[str]) -> int:
     uav.add_argument("--weights", default=None, help="exported actor .npz (policy actor)")
     learner = sub.add_parser("learner", help="the online learner process")
     learner.add_argument("--out", required=True, help="folder for checkpoints")
-    learner.add_argument("--init", default=None,
-                         help="start from this training run's checkpoint.pt (hamrl train)")
+    learner.add_argument(
+        "--init", default=None, help="start from this training run's checkpoint.pt (hamrl train)"
+    )
     for p in (world, uav, learner):
         add_config_args(p)
         add_bus_args(p)

@@ -59,8 +59,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         print(f"training {cfg.train.algo} in-process for {steps} env steps -> {out / 'pretrain'}")
         result = train(replace(cfg, train={"env_steps": steps}), out / "pretrain")
-        print(f"in-process evaluation: reward {result['eval_reward']:.2f}, completion "
-              f"{result['eval_completion_rate']:.3f} on {cfg.train.eval_episodes} held-out seeds")
+        print(
+            f"in-process evaluation: reward {result['eval_reward']:.2f}, completion "
+            f"{result['eval_completion_rate']:.3f} on {cfg.train.eval_episodes} held-out seeds"
+        )
         weights, init = result["actor"], str(out / "pretrain" / "checkpoint.pt")
     summary = run_swarm(cfg, out, policy=args.policy, weights=weights, learner_init=init)
     print()

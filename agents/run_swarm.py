@@ -30,8 +30,9 @@ def plot_episodes(rows: list[dict[str, Any]], path: Path) -> None:
     ax[0].plot(eps, [float(r.get("reward", float("nan"))) for r in rows], marker="o")
     ax[0].set(xlabel="episode", ylabel="team reward", title="reward per episode")
     ax[1].plot(eps, [float(r.get("completion_rate", float("nan"))) for r in rows], marker="o")
-    ax[1].set(xlabel="episode", ylabel="completion rate", ylim=(0, 1.05),
-              title="completion per episode")
+    ax[1].set(
+        xlabel="episode", ylabel="completion rate", ylim=(0, 1.05), title="completion per episode"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -60,8 +61,14 @@ def resolve_checkpoint(path: str | None) -> tuple[str | None, str | None]:
     return str(p), None
 
 
-def run_swarm(cfg: RunConfig, out: Path, policy: str = "nntm", weights: str | None = None,
-              record: bool = True, learner_init: str | None = None) -> dict[str, Any]:
+def run_swarm(
+    cfg: RunConfig,
+    out: Path,
+    policy: str = "nntm",
+    weights: str | None = None,
+    record: bool = True,
+    learner_init: str | None = None,
+) -> dict[str, Any]:
     """Launch the swarm, show progress, and write the run folder; return the summary."""
     out.mkdir(parents=True, exist_ok=True)
     if policy == "actor" and not weights:
@@ -70,22 +77,30 @@ def run_swarm(cfg: RunConfig, out: Path, policy: str = "nntm", weights: str | No
 
     def on_episode(row: dict[str, Any]) -> None:
         bar.update(1)
-        bar.set_postfix(reward=f"{row.get('reward', 0):.1f}",
-                        completion=f"{row.get('completion_rate', 0):.2f}",
-                        steps_s=f"{row.get('steps_per_s', 0):.1f}",
-                        missed=int(row.get("missed_actions", 0)),
-                        intra_Bps=f"{row.get('intra_bytes_per_s', 0):.0f}",
-                        inter_Bps=f"{row.get('inter_bytes_per_s', 0):.0f}",
-                        skipped=int(row.get("skipped_msgs", 0)),
-                        restarts=int(row.get("restarts", 0)))
+        bar.set_postfix(
+            reward=f"{row.get('reward', 0):.1f}",
+            completion=f"{row.get('completion_rate', 0):.2f}",
+            steps_s=f"{row.get('steps_per_s', 0):.1f}",
+            missed=int(row.get("missed_actions", 0)),
+            intra_Bps=f"{row.get('intra_bytes_per_s', 0):.0f}",
+            inter_Bps=f"{row.get('inter_bytes_per_s', 0):.0f}",
+            skipped=int(row.get("skipped_msgs", 0)),
+            restarts=int(row.get("restarts", 0)),
+        )
 
     if policy != "actor" and cfg.swarm.learn:
         import dataclasses
 
         cfg = dataclasses.replace(cfg, swarm=dataclasses.replace(cfg.swarm, learn=False))
-    launcher = Launcher(cfg, out, policy=policy, weights=weights, record=record,
-                        learner_init=learner_init,
-                        on_episode=on_episode)
+    launcher = Launcher(
+        cfg,
+        out,
+        policy=policy,
+        weights=weights,
+        record=record,
+        learner_init=learner_init,
+        on_episode=on_episode,
+    )
     result = launcher.run()
     bar.close()
     if result.episodes:

@@ -46,8 +46,9 @@ class UavPolicy(Protocol):
         """The leader's raw group message ``[d_msg]`` from its own assembled row."""
         ...
 
-    def act(self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray,
-            mask: np.ndarray) -> int:
+    def act(
+        self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
+    ) -> int:
         """The action of ``uav`` from its row, the latest messages ``[M, d]`` and their ages."""
         ...
 
@@ -68,8 +69,9 @@ class LocalAdapter:
     def message(self, row: np.ndarray) -> np.ndarray:
         return np.zeros(0, np.float32)
 
-    def act(self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray,
-            mask: np.ndarray) -> int:
+    def act(
+        self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
+    ) -> int:
         return int(self.local(row[None], np.array([uav]))[0])
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:

@@ -41,8 +41,9 @@ def proc_sample(pid: int) -> tuple[float, float] | None:
         stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except (OSError, IndexError):
         return None
-    rss_kb = next((int(line.split()[1]) for line in status.splitlines()
-                   if line.startswith("VmRSS:")), 0)
+    rss_kb = next(
+        (int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS:")), 0
+    )
     return rss_kb / 1024.0, (int(stat[11]) + int(stat[12])) / TICK  # fields 14, 15 of stat
 
 
@@ -57,8 +58,11 @@ class Sampler(threading.Thread):
         self.stop = threading.Event()
 
     def uav_pids(self) -> dict[str, int]:
-        return {name: c.proc.pid for name, c in list(self.launcher.children.items())
-                if name.startswith("uav-") and c.proc is not None and c.alive()}
+        return {
+            name: c.proc.pid
+            for name, c in list(self.launcher.children.items())
+            if name.startswith("uav-") and c.proc is not None and c.alive()
+        }
 
     def cpu_now(self) -> dict[str, float]:
         out = {}
@@ -86,11 +90,19 @@ class Sampler(threading.Thread):
 
 def run_size(n_uavs: int, episodes: int, horizon: int, deadline_ms: float) -> dict[str, Any]:
     groups = max(2, n_uavs // 5)
-    cfg = load_config(ROOT / "configs" / "ci.toml", [
-        f"env.n_uavs={n_uavs}", f"env.n_groups={groups}", f"env.n_tasks={8 * n_uavs}",
-        f"env.horizon={horizon}", f"swarm.episodes={episodes}", "swarm.learn=false",
-        f"swarm.phase_deadline_ms={deadline_ms}", f'bus.run="bench{n_uavs}"',
-    ])
+    cfg = load_config(
+        ROOT / "configs" / "ci.toml",
+        [
+            f"env.n_uavs={n_uavs}",
+            f"env.n_groups={groups}",
+            f"env.n_tasks={8 * n_uavs}",
+            f"env.horizon={horizon}",
+            f"swarm.episodes={episodes}",
+            "swarm.learn=false",
+            f"swarm.phase_deadline_ms={deadline_ms}",
+            f'bus.run="bench{n_uavs}"',
+        ],
+    )
     with tempfile.TemporaryDirectory(prefix=f"swarm-rate-{n_uavs}-") as tmp:
         sampler: Sampler | None = None
 
@@ -128,8 +140,9 @@ def run_size(n_uavs: int, episodes: int, horizon: int, deadline_ms: float) -> di
         "uav_rss_mb_mean": round(sum(rss) / max(len(rss), 1), 2),
         "uav_rss_mb_max": round(max(rss, default=0.0), 2),
         "uav_processes_sampled": len(rss),
-        "uav_cpu_ms_per_step": round(sum(cpu_pct) / max(len(cpu_pct), 1) * 10.0 / (steps / secs),
-                                     3),
+        "uav_cpu_ms_per_step": round(
+            sum(cpu_pct) / max(len(cpu_pct), 1) * 10.0 / (steps / secs), 3
+        ),
         "world_cpu_pct": round(pct.get("world", float("nan")), 1),
         "router_cpu_pct": round(pct.get("router", float("nan")), 1),
         "total_s": round(total_s, 1),
@@ -149,11 +162,13 @@ def main() -> None:
     for n in args.sizes:
         res = run_size(n, args.episodes, args.horizon, args.deadline_ms)
         results.append(res)
-        print(f"{n:3d} UAVs: {res['steps_per_s']:7.1f} steps/s, missed {res['missed_deadlines']}, "
-              f"UAV CPU {res['uav_cpu_pct_mean']:.1f}% (max {res['uav_cpu_pct_max']:.1f}%), "
-              f"RSS {res['uav_rss_mb_mean']:.1f} MB (max {res['uav_rss_mb_max']:.1f} MB), "
-              f"world CPU {res['world_cpu_pct']}%, router CPU {res['router_cpu_pct']}%",
-              flush=True)
+        print(
+            f"{n:3d} UAVs: {res['steps_per_s']:7.1f} steps/s, missed {res['missed_deadlines']}, "
+            f"UAV CPU {res['uav_cpu_pct_mean']:.1f}% (max {res['uav_cpu_pct_max']:.1f}%), "
+            f"RSS {res['uav_rss_mb_mean']:.1f} MB (max {res['uav_rss_mb_max']:.1f} MB), "
+            f"world CPU {res['world_cpu_pct']}%, router CPU {res['router_cpu_pct']}%",
+            flush=True,
+        )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("w", newline="") as f:
@@ -170,7 +185,8 @@ def main() -> None:
     }
     if big is not None:
         summary["target_met"] = bool(
-            big["steps_per_s"] >= TARGET_STEPS_PER_S and big["missed_deadlines"] == 0
+            big["steps_per_s"] >= TARGET_STEPS_PER_S
+            and big["missed_deadlines"] == 0
             and all(r["uav_rss_mb_max"] < TARGET_RSS_MB for r in results)
         )
     print(json.dumps(summary))

@@ -229,10 +229,18 @@ class EnvConfig:
             )
         require(self.n_tasks >= 1, "env.n_tasks", self.n_tasks, "an integer >= 1")
         require(self.horizon >= 1, "env.horizon", self.horizon, "an integer >= 1")
-        require(1 <= self.speed_min <= self.speed_max, "env.speed_min", self.speed_min,
-                f"1..speed_max ({self.speed_max})")
-        require(1 <= self.workload_min <= self.workload_max, "env.workload_min", self.workload_min,
-                f"1..workload_max ({self.workload_max})")
+        require(
+            1 <= self.speed_min <= self.speed_max,
+            "env.speed_min",
+            self.speed_min,
+            f"1..speed_max ({self.speed_max})",
+        )
+        require(
+            1 <= self.workload_min <= self.workload_max,
+            "env.workload_min",
+            self.workload_min,
+            f"1..workload_max ({self.workload_max})",
+        )
         require(self.dirichlet_alpha > 0, "env.dirichlet_alpha", self.dirichlet_alpha, "> 0")
         require(self.h_cap > 0, "env.h_cap", self.h_cap, "> 0")
         require(self.kappa >= 0, "env.kappa", self.kappa, ">= 0")

@@ -176,8 +176,14 @@ class BatchEnv:
         offset = int(rng.integers(lo, max(hi, lo + 1)))
         idx = offset + self._risk_cols(span, lag, stride)
         risk = self.series[np.minimum(np.maximum(idx, 0), len(self.series) - 1)]
-        return {"speed": speed, "pos": pos, "centres": centres, "work": work, "owner": owner,
-                "risk": risk}
+        return {
+            "speed": speed,
+            "pos": pos,
+            "centres": centres,
+            "work": work,
+            "owner": owner,
+            "risk": risk,
+        }
 
     def _risk_cols(self, span: int, lag: int, stride: int) -> np.ndarray:
         """[M, span] sample offsets of each group's risk window (history first), cached."""

@@ -77,18 +77,28 @@ class Swarm:
         self.run_dir = run_dir
         self.config = run_dir / "config.toml"
         run_dir.mkdir(parents=True, exist_ok=True)
-        argv = [sys.executable, "-m", "agents.cli", "launch", str(config), "--out", str(run_dir),
-                *args]
+        argv = [
+            sys.executable,
+            "-m",
+            "agents.cli",
+            "launch",
+            str(config),
+            "--out",
+            str(run_dir),
+            *args,
+        ]
         self.out = open(run_dir.parent / f"{run_dir.name}.launch.log", "wb")  # noqa: SIM115
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen(argv, cwd=ROOT, stdout=self.out, stderr=subprocess.STDOUT,
-                                     env=env)
+        self.proc = subprocess.Popen(
+            argv, cwd=ROOT, stdout=self.out, stderr=subprocess.STDOUT, env=env
+        )
         self.node: Node | None = None
         self.episodes: list[dict[str, Any]] = []
 
     # -------------------------------------------------------------- setup
-    def connect(self, subscriptions: dict[str, str], timeout_s: float = 60.0,
-                alive: str | None = None) -> Node:
+    def connect(
+        self, subscriptions: dict[str, str], timeout_s: float = 60.0, alive: str | None = None
+    ) -> Node:
         """Wait for the children to start, then open a client session on the launcher's router."""
         deadline = time.monotonic() + timeout_s
         world_log = self.run_dir / "logs" / "world.log"
@@ -108,24 +118,33 @@ class Swarm:
 
     def check_running(self) -> None:
         if self.proc.poll() is not None:
-            raise AssertionError(f"hamrl launch exited early with {self.proc.returncode}:\n"
-                                 + self.launch_log())
+            raise AssertionError(
+                f"hamrl launch exited early with {self.proc.returncode}:\n" + self.launch_log()
+            )
 
     def launch_log(self) -> str:
         self.out.flush()
         return (self.run_dir.parent / f"{self.run_dir.name}.launch.log").read_text(
-            errors="replace")[-4000:]
+            errors="replace"
+        )[-4000:]
 
     # -------------------------------------------------------------- reading the bus
-    def pump(self, handle: Callable[[str, str, Any], None], until: Callable[[], bool],
-             timeout_s: float, what: str) -> None:
+    def pump(
+        self,
+        handle: Callable[[str, str, Any], None],
+        until: Callable[[], bool],
+        timeout_s: float,
+        what: str,
+    ) -> None:
         """Feed probe messages to ``handle`` until ``until()``; fail after ``timeout_s``."""
         assert self.node is not None
         deadline = time.monotonic() + timeout_s
         while not until():
             if time.monotonic() > deadline:
-                raise AssertionError(f"timed out waiting for {what}; episodes so far: "
-                                     f"{self.episodes}\n{self.launch_log()}")
+                raise AssertionError(
+                    f"timed out waiting for {what}; episodes so far: "
+                    f"{self.episodes}\n{self.launch_log()}"
+                )
             self.check_running()
             item = self.node.next(0.2)
             if item is None:
@@ -199,7 +218,9 @@ def actor_reference(actor: Any) -> Callable[[BatchEnv, Observation], np.ndarray]
                     state["last"][b, m] = t[b]
         avail = state["last"] >= 0
         ages = np.where(avail, t[:, None] - state["last"], 0).astype(np.float32)
-        return np.asarray(actor.act(flat, obs.action_mask, state["held"][:, None],
-                                    avail[:, None], ages[:, None]), np.int64)
+        return np.asarray(
+            actor.act(flat, obs.action_mask, state["held"][:, None], avail[:, None], ages[:, None]),
+            np.int64,
+        )
 
     return policy

@@ -76,8 +76,9 @@ def test_nntm_swarm_runs_episodes_equal_to_inprocess(tmp_path: Path, swarms: lis
 @pytest.mark.timeout(150)
 def test_actor_swarm_equals_inprocess_numpy_actor(tmp_path: Path, swarms: list[Swarm]) -> None:
     """The freshly initialised HAMRL actor, messages through the (unlimited) budget."""
-    s = Swarm(tmp_path / "run", ["--episodes", "2", "--no-record", "--policy", "actor",
-                                 "--no-learn"])
+    s = Swarm(
+        tmp_path / "run", ["--episodes", "2", "--no-record", "--policy", "actor", "--no-learn"]
+    )
     swarms.append(s)
     s.wait(140)
     cfg = load_config(s.config)
@@ -102,12 +103,14 @@ def test_sigkill_uav_is_lost_rescued_restarted_and_rejoins(
     def pick(tag: str, key: str, msg: Any) -> None:
         # a member (not a leader) with at least 2 tasks queued: it cannot empty its queue
         # before the world notices it is gone (missing actions are standby)
-        if victim or not isinstance(msg, codec.Step) or msg.episode < 1 or msg.t < 4 \
-                or msg.t > 20:
+        if victim or not isinstance(msg, codec.Step) or msg.episode < 1 or msg.t < 4 or msg.t > 20:
             return
         own = msg.obs
-        cand = [i for i in range(6) if own[i, Q + ALIVE_COL] > 0.5
-                and own[i, Q + IS_LEADER] < 0.5 and qlen(own[i]) >= 2]
+        cand = [
+            i
+            for i in range(6)
+            if own[i, Q + ALIVE_COL] > 0.5 and own[i, Q + IS_LEADER] < 0.5 and qlen(own[i]) >= 2
+        ]
         if cand:
             victim.update(uav=cand[0], episode=msg.episode, t=msg.t)
 
@@ -124,8 +127,11 @@ def test_sigkill_uav_is_lost_rescued_restarted_and_rejoins(
     os.kill(old, signal.SIGKILL)
 
     def rejoined() -> bool:
-        return bool(s.episodes) and s.episodes[-1]["rejoins"] >= 1 \
+        return (
+            bool(s.episodes)
+            and s.episodes[-1]["rejoins"] >= 1
             and s.episodes[-1]["episode"] > victim["episode"]
+        )
 
     s.pump(lambda *_: None, rejoined, 90, "the killed UAV to rejoin")
     new = find_pid(s.config, "uav", uav)
@@ -200,11 +206,18 @@ def test_sigkill_learner_uavs_keep_acting_and_learner_resumes(
     ckpt = s.run_dir / "learner.pt"
 
     def loaded_weights() -> list[Path]:
-        return [p for p in (s.run_dir / "logs").glob("uav-*.log")
-                if "loaded actor weights version" in p.read_text(errors="replace")]
+        return [
+            p
+            for p in (s.run_dir / "logs").glob("uav-*.log")
+            if "loaded actor weights version" in p.read_text(errors="replace")
+        ]
 
-    s.pump(lambda *_: None, lambda: ckpt.exists() and bool(loaded_weights()), 150,
-           "the learner's first weights and checkpoint")
+    s.pump(
+        lambda *_: None,
+        lambda: ckpt.exists() and bool(loaded_weights()),
+        150,
+        "the learner's first weights and checkpoint",
+    )
     pid = find_pid(s.config, "learner")
     assert pid is not None
     n_before = len(s.episodes)
@@ -212,8 +225,10 @@ def test_sigkill_learner_uavs_keep_acting_and_learner_resumes(
     log = s.run_dir / "logs" / "learner.log"
 
     def resumed_and_going() -> bool:
-        return "learner resumed from" in log.read_text(errors="replace") \
+        return (
+            "learner resumed from" in log.read_text(errors="replace")
             and len(s.episodes) >= n_before + 3
+        )
 
     s.pump(lambda *_: None, resumed_and_going, 150, "the learner to resume")
     after = s.episodes[n_before:]
@@ -236,8 +251,9 @@ def test_ctrl_c_stops_everything_and_the_recording_is_complete(
 ) -> None:
     from replay.info import summarise
 
-    s = Swarm(tmp_path / "run", ["--set", "env.horizon=40", "--episodes", "400",
-                                 "--policy", "nntm"])
+    s = Swarm(
+        tmp_path / "run", ["--set", "env.horizon=40", "--episodes", "400", "--policy", "nntm"]
+    )
     swarms.append(s)
     s.connect({keys.ctl("demo", "episode"): "ctl"})
     s.pump(lambda *_: None, lambda: len(s.episodes) >= 2, 60, "two episodes")

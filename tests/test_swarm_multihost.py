@@ -30,8 +30,14 @@ SETTINGS = ["--set", "swarm.episodes=2", "--set", "swarm.learn=false", "--run", 
 def _start(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
     env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
     with log.open("wb") as f:
-        return subprocess.Popen([sys.executable, "-m", "agents.cli", *argv], cwd=ROOT, stdout=f,
-                                stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        return subprocess.Popen(
+            [sys.executable, "-m", "agents.cli", *argv],
+            cwd=ROOT,
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+        )
 
 
 def _wait_line(log: Path, text: str, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
@@ -58,11 +64,42 @@ def test_two_routers_one_swarm_equal_to_inprocess(tmp_path: Path) -> None:
         group_of = [g for g, size in enumerate(cfg.env.sizes) for _ in range(size)]
         for i, g in enumerate(group_of):
             endpoint = a if g == 0 else b
-            procs.append(_start(["proc", "uav", "--config", str(cfg_path), *SETTINGS,
-                                 "--uav", str(i), "--policy", "nntm", "--mode", "client",
-                                 "--connect", endpoint], tmp_path / f"uav-{i}.log"))
-        world = _start(["proc", "world", "--config", str(cfg_path), *SETTINGS, "--mode", "client",
-                        "--connect", a, "--out", str(tmp_path)], tmp_path / "world.log")
+            procs.append(
+                _start(
+                    [
+                        "proc",
+                        "uav",
+                        "--config",
+                        str(cfg_path),
+                        *SETTINGS,
+                        "--uav",
+                        str(i),
+                        "--policy",
+                        "nntm",
+                        "--mode",
+                        "client",
+                        "--connect",
+                        endpoint,
+                    ],
+                    tmp_path / f"uav-{i}.log",
+                )
+            )
+        world = _start(
+            [
+                "proc",
+                "world",
+                "--config",
+                str(cfg_path),
+                *SETTINGS,
+                "--mode",
+                "client",
+                "--connect",
+                a,
+                "--out",
+                str(tmp_path),
+            ],
+            tmp_path / "world.log",
+        )
         procs.append(world)
         assert set(group_of) == {0, 1}
         try:
@@ -74,8 +111,9 @@ def test_two_routers_one_swarm_equal_to_inprocess(tmp_path: Path) -> None:
         assert "starting with" not in world_log  # every UAV, from both routers, was there
         with (tmp_path / "metrics.csv").open() as f:
             rows = list(csv.DictReader(f))
-        ref = run_episodes(cfg.env, cfg.risk, as_policy(nntm_local(cfg.env)), episodes=2,
-                           seed=cfg.swarm.seed)
+        ref = run_episodes(
+            cfg.env, cfg.risk, as_policy(nntm_local(cfg.env)), episodes=2, seed=cfg.swarm.seed
+        )
         assert len(rows) == 2
         for row, (_, want) in zip(rows, ref.iterrows(), strict=True):
             assert int(row["missed_actions"]) == 0
