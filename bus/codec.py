@@ -585,8 +585,7 @@ def decode(
     if data.get("v") != VERSION:
         raise DecodeError(key, f"schema version {data.get('v')!r} is not allowed: expected 1")
     got = data.get("kind")
-    plan = _PLANS.get(got) if type(got) is str else None
-    if plan is None:
+    if type(got) is not str or (plan := _PLANS.get(got)) is None:
         raise DecodeError(key, f"kind {got!r} is not allowed: expected one of {', '.join(KINDS)}")
     if kind is not None and got != kind:
         raise DecodeError(key, f"message kind {got!r} on a {kind!r} key")

@@ -121,7 +121,7 @@ def weights_digest(weights: codec.Weights, key: bytes) -> bytes:
     """HMAC-SHA256 over the version and every array (name, dtype, shape, bytes) in name order."""
     if not key:
         raise AuthError("the weights HMAC key is empty")
-    body = [weights.version]
+    body: list[object] = [weights.version]
     for name in sorted(weights.arrays):
         a = weights.arrays[name]
         packed = codec.encode(codec.Weights(version=0, arrays={name: a}))

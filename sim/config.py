@@ -49,10 +49,10 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
             return None
         return _coerce(value, args[0], where)
     if origin is tuple:
-        args = typing.get_args(tp)
+        elems = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}={value!r} is not allowed: expected a list")
-        inner = args[0] if args else Any
+        inner = elems[0] if elems else Any
         return tuple(_coerce(v, inner, f"{where}[{i}]") for i, v in enumerate(value))
     if tp is bool:
         if not isinstance(value, bool):

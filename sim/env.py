@@ -216,13 +216,13 @@ class BatchEnv:
         cost[:, np.arange(self.N), np.arange(self.N)] = 0.0
         return cost
 
-    def reset(self, seed: int | Sequence[int] = 0) -> Observation:
-        """Start B episodes; an int seeds episode b with ``seed + b``."""
-        seeds = (
-            np.arange(self.B, dtype=np.int64) + int(seed)
-            if np.isscalar(seed)
-            else np.asarray(seed, dtype=np.int64)
-        )
+    def reset(self, seed: int | np.integer[Any] | Sequence[int] | np.ndarray = 0) -> Observation:
+        """Start B episodes; an int seeds episode b with ``seed + b``, a sequence or integer
+        array of B seeds with ``seed[b]``."""
+        if isinstance(seed, (Sequence, np.ndarray)):
+            seeds = np.asarray(seed, dtype=np.int64)
+        else:
+            seeds = np.arange(self.B, dtype=np.int64) + int(seed)
         if seeds.shape != (self.B,):
             raise SimError(f"reset got {seeds.size} seeds for a batch of {self.B}")
         draws = [self._draw_episode(int(s)) for s in seeds]

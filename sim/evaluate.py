@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
+from typing import Protocol
 
 import numpy as np
 import pandas as pd
@@ -17,6 +18,15 @@ Policy = Callable[[BatchEnv, Observation], np.ndarray]
 """A batched policy: full env access (for planners) and the observation; returns actions [B, N]."""
 
 DEFAULT_BATCH = 32
+
+
+class _ProgressBar(Protocol):
+    """The part of ``tqdm.tqdm`` that ``run_episodes`` uses."""
+
+    def update(self, n: int = 1) -> object: ...
+
+    def close(self) -> None: ...
+
 
 # t-distribution 97.5% quantiles for small samples (df = 1..30); normal beyond
 _T975 = (
@@ -95,7 +105,7 @@ def _run_chunk(env: BatchEnv, policy: Policy, seeds: np.ndarray) -> list[dict[st
     return [{k: float(v[b]) for k, v in final.items()} for b in range(env.B)]
 
 
-def _progress(total: int, enabled: bool) -> object | None:
+def _progress(total: int, enabled: bool) -> _ProgressBar | None:
     if not enabled:
         return None
     from tqdm import tqdm
