@@ -109,6 +109,13 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=16)
     parser.add_argument("--jobs", type=int, default=1, help="runs at a time (processes)")
     parser.add_argument("--set", dest="overrides", action="append", default=[])
+    parser.add_argument(
+        "--keep",
+        default=None,
+        help="CSV of an earlier run at the same config and budget: its rows of the algorithms"
+        " that did not run now are kept (rerun one algorithm, then merge)",
+    )
+    parser.add_argument("--show", default=None, help="algorithms of the table (default --algos)")
     args = parser.parse_args()
     cfg = load_config(args.config, args.overrides)
     algos = args.algos.split(",")
@@ -128,6 +135,13 @@ def main() -> None:
         for algo, seed in runs:
             rows += run_one(cfg, algo, seed, per_run, args.eval_every, args.eval_episodes)
     df = pd.DataFrame(rows)
+    if args.keep:  # earlier rows of every algorithm not run now (--budget-minutes 0: none run)
+        earlier = pd.read_csv(args.keep)
+        ran = set(df["algo"]) if len(df) else set()
+        df = pd.concat([earlier[~earlier["algo"].isin(ran)], df], ignore_index=True)
+    algos = args.show.split(",") if args.show else algos
+    final = df.sort_values("env_steps").groupby(["algo", "seed"]).tail(1)
+    per_run = float(final["cpu_s"].mean())  # what the runs spent (the last iteration overshoots)
     first, n = cfg.train.eval_seed, args.eval_episodes
     lines = {
         name: float(
@@ -147,7 +161,6 @@ def main() -> None:
         f"{cfg.env.n_uavs} UAVs, {cfg.env.n_tasks} tasks, {per_run:.0f} s "
         f"CPU per run, {args.seeds} seeds",
     )
-    final = df.sort_values("env_steps").groupby(["algo", "seed"]).tail(1)
     table = {}
     print(
         f"{'algo':<8} {'env steps':>10} {'reward':>16} {'completion':>12} {'gap planner':>12} "
@@ -178,6 +191,9 @@ def main() -> None:
                 "config": args.config,
                 "budget_minutes": args.budget_minutes,
                 "cpu_s_per_run": per_run,
+                "seeds_per_algo": {
+                    a: int(final[final["algo"] == a]["seed"].nunique()) for a in algos
+                },
                 "seeds": args.seeds,
                 "jobs": args.jobs,
                 "final": table,

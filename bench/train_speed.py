@@ -4,6 +4,8 @@ One paper "training step" is, in our trainer, one batched environment step of th
 episodes (20 env steps) followed by ``updates_per_step`` = 1 gradient update on a minibatch of
 1024 agent transitions: the paper trains on 20 parallel episodes and updates after each step. An
 ``iterate()`` runs whole episodes (40 steps of 20 episodes = 800 env steps) and then 40 updates.
+Measured at 1 update per step for every algorithm; HAMRL/HAMA train with
+``train.hybrid_updates_per_step`` = 2, so their training step costs one more update.
 We time one collection-only iteration (warm-up not reached) and one with updates, per algorithm;
 updates/s = updates / (time with updates - collection time). Prints a table and one JSON line;
 CSV in results/bench/train_speed.csv.
@@ -32,7 +34,9 @@ def measure(cfg, algo: str, reps: int) -> dict[str, float]:  # type: ignore[no-u
     start = time.monotonic_ns()
     steps = sum(algorithm.iterate()["env_steps"] for _ in range(reps))
     collect_s = (time.monotonic_ns() - start) / 1e9 / reps
-    train_cfg = replace(cfg, train={"algo": algo, "warmup_steps": 0})
+    # one update per batched step, the paper's (HAMRL/HAMA train with 2 by default)
+    train = {"algo": algo, "warmup_steps": 0, "updates_per_step": 1, "hybrid_updates_per_step": 1}
+    train_cfg = replace(cfg, train=train)
     algorithm = make_algorithm(train_cfg)
     algorithm.iterate()
     start = time.monotonic_ns()

@@ -27,7 +27,14 @@ class TrainConfig:
     )
     n_envs: int = doc("Parallel episodes (paper: 20).", 20)
     env_steps: int = doc("Total environment steps (batched steps x n_envs) to train for.", 200_000)
-    updates_per_step: int = doc("Gradient updates per batched environment step.", 1)
+    updates_per_step: int = doc(
+        "Gradient updates per batched environment step (MAAC; the swarm's online learner).", 1
+    )
+    hybrid_updates_per_step: int = doc(
+        "HAMRL/HAMA/ablations: gradient updates per batched environment step in training (2: at 1"
+        " the critic lags and some seeds collapse on configs/ci.toml).",
+        2,
+    )
     warmup_steps: int = doc("Environment steps collected before the first update.", 2_000)
     eval_every: int = doc("Evaluate every this many environment steps.", 20_000)
     eval_episodes: int = doc("Episodes per evaluation (fixed held-out seeds).", 16)
@@ -53,6 +60,12 @@ class TrainConfig:
         require(self.n_envs >= 1, "train.n_envs", self.n_envs, ">= 1")
         require(self.env_steps >= 1, "train.env_steps", self.env_steps, ">= 1")
         require(self.updates_per_step >= 0, "train.updates_per_step", self.updates_per_step, ">= 0")
+        require(
+            self.hybrid_updates_per_step >= 0,
+            "train.hybrid_updates_per_step",
+            self.hybrid_updates_per_step,
+            ">= 0",
+        )
         require(self.eval_every >= 1, "train.eval_every", self.eval_every, ">= 1")
         require(self.eval_episodes >= 1, "train.eval_episodes", self.eval_episodes, ">= 1")
         require(self.threads >= 0, "train.threads", self.threads, ">= 0")

@@ -26,7 +26,7 @@ from torch import nn
 from bus.config import BudgetConfig
 from learner.base import Algorithm
 from learner.message_budget import MessageChannel
-from learner.networks import GroupCritic, HybridActor, NetSpec, action_features
+from learner.networks import ILLEGAL_LOGIT, GroupCritic, HybridActor, NetSpec, action_features
 from learner.policy_ops import numpy_rng_state, set_threads, train_seeds
 from learner.replay_buffer import ReplayBuffer
 from sim.env import BatchEnv
@@ -326,10 +326,18 @@ class HybridAC(Algorithm):
         pi_af = self._features(gumbel_st(logits, self.generator), parts)
         q_pi = self._q(self.critic, b["obs"], parts, pi_af, buf_af, ctx.detach())
         legal = b["mask"].float()
-        reg = LOGIT_REG * (torch.where(b["mask"], logits, 0.0).pow(2) * legal).sum() / legal.sum()
+        # squared-logit penalty on the scores, not on the fixed -log(count) part of the prior
+        prior = self.actor.type_prior(parts, b["mask"], learnt=False)
+        scores = logits - prior
+        reg = LOGIT_REG * (torch.where(b["mask"], scores, 0.0).pow(2) * legal).sum() / legal.sum()
         log_probs = torch.log_softmax(logits, -1)
-        entropy = -(log_probs.exp() * torch.where(b["mask"], log_probs, 0.0)).sum(-1).mean()
-        pi_loss = -q_pi.mean() + reg - tc.entropy_coef * entropy
+        probs = log_probs.exp()
+        entropy = -(probs * torch.where(b["mask"], log_probs, 0.0)).sum(-1).mean()
+        # the bonus is -KL(pi || q), q the type-balanced prior: it spreads the policy over the
+        # action types, not over the many migration targets as a plain entropy bonus would
+        log_q = torch.log_softmax(torch.where(b["mask"], prior, ILLEGAL_LOGIT), -1)
+        bonus = -(probs * torch.where(b["mask"], log_probs - log_q, 0.0)).sum(-1).mean()
+        pi_loss = -q_pi.mean() + reg - tc.entropy_coef * bonus
         # gradients of the actor only (the critic's weights get none from the policy loss)
         grads = torch.autograd.grad(pi_loss, self._actor_params, allow_unused=True)
         for param, grad in zip(self._actor_params, grads, strict=True):
@@ -346,14 +354,14 @@ class HybridAC(Algorithm):
         }
 
     def iterate(self) -> dict[str, float]:
-        """n_envs full training episodes, then updates_per_step updates per batched step."""
+        """n_envs full training episodes, then hybrid_updates_per_step updates per batched step."""
         batched, env_steps, episode_reward = self._collect()
         self.iteration += 1
         self.total_env_steps += env_steps
         stats = {"env_steps": float(env_steps), "updates": 0.0, "train_reward": episode_reward}
         if self.total_env_steps < self.tc.warmup_steps:
             return stats
-        n_updates = batched * self.tc.updates_per_step
+        n_updates = batched * self.tc.hybrid_updates_per_step
         sums: dict[str, float] = {}
         for _ in range(n_updates):
             for key, value in self._update().items():

@@ -36,6 +36,7 @@ import math
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from learner.quant_ste import quantise_ste
@@ -45,6 +46,7 @@ ILLEGAL_LOGIT = -1e10
 MASKED_SCORE = -1e9
 AGE_CAP = 8.0
 ACTION_FEATURES = 8
+N_TYPES = 4  # action types: standby, execute, intra-group migrate, inter-group migrate
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -131,6 +133,7 @@ class HybridActor(nn.Module):
         self.key_own = nn.Linear(H, H, bias=False)
         self.key_group = nn.Linear(H, H, bias=False)
         self.slot_emb = nn.Parameter(torch.randn(G, H) * 0.1)
+        self.type_bias = nn.Parameter(torch.zeros(N_TYPES))
         self.register_buffer("slot_of_uav", torch.as_tensor(spec.slot_of_uav()), persistent=False)
         self.register_buffer("group_of", torch.as_tensor(spec.group_of()), persistent=False)
         self._equal_groups = all(s == G for s in spec.sizes)
@@ -285,8 +288,28 @@ class HybridActor(nn.Module):
         other_slot = grp[..., :, None] + slot[..., None, :]
         slots = torch.where(is_own[..., None], own_slot[..., None, :], other_slot) * self.scale
         targets = slots.flatten(-2)[..., self.slot_of_uav]
-        logits = torch.cat([self.standby(h), targets], dim=-1)
+        logits = torch.cat([self.standby(h), targets], dim=-1) + self.type_prior(p, action_mask)
         return torch.where(action_mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
+
+    def action_types(self, p: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``[..., N, N+1]`` type of each action: 0 standby, 1 execute, 2 intra, 3 inter."""
+        is_own = p["groups"][..., 1] > 0.5  # [..., N, M]
+        is_self = p["mates"][..., 5] > 0.5  # [..., N, G]
+        grid_own = is_own[..., :, None].expand(*is_own.shape, self.spec.max_group)
+        execute = grid_own & is_self[..., None, :]
+        kind = (3 - grid_own.long() - execute.long()).flatten(-2)[..., self.slot_of_uav]
+        return torch.cat([torch.zeros_like(kind[..., :1]), kind], dim=-1)
+
+    def type_prior(
+        self, p: dict[str, torch.Tensor], action_mask: torch.Tensor, learnt: bool = True
+    ) -> torch.Tensor:
+        """Type-balanced action prior ``[..., N, N+1]``: ``-log(#legal actions of the type) +
+        b_type`` so that every legal type starts with the same probability mass."""
+        kind = self.action_types(p)
+        onehot = F.one_hot(kind, N_TYPES) * action_mask[..., None]
+        counts = onehot.sum(-2).clamp(min=1).to(self.type_bias.dtype)  # [..., N, 4]
+        prior = -torch.log(counts).gather(-1, kind)
+        return prior + self.type_bias[kind] if learnt else prior
 
 
 def action_features(

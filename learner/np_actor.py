@@ -220,7 +220,25 @@ class NumpyActor:
         lead = slots.shape[:-2]
         targets = slots.reshape(*lead, -1)[..., self.slot_of_uav]
         out = np.concatenate([self._lin("standby", h), targets], -1).astype(np.float32)
+        if "type_bias" in self.p:  # actors exported before the type prior have none
+            out = out + self.type_prior(p, action_mask)
         return np.where(np.asarray(action_mask, bool), out, ILLEGAL_LOGIT)
+
+    def type_prior(self, p: dict[str, np.ndarray], action_mask: np.ndarray) -> np.ndarray:
+        """``-log(#legal actions of the type) + b_type`` per action (0 standby, 1 execute,
+        2 intra-group, 3 inter-group migrate), as ``HybridActor.type_prior``."""
+        is_own = p["groups"][..., 1] > 0.5
+        is_self = p["mates"][..., 5] > 0.5
+        grid_own = np.broadcast_to(is_own[..., :, None], (*is_own.shape, self.max_group))
+        execute = grid_own & is_self[..., None, :]
+        kind = (3 - grid_own.astype(np.int64) - execute).reshape(*is_own.shape[:-1], -1)
+        kind = kind[..., self.slot_of_uav]
+        kind = np.concatenate([np.zeros_like(kind[..., :1]), kind], -1)
+        mask = np.broadcast_to(np.asarray(action_mask, bool), kind.shape)
+        onehot = (kind[..., None] == np.arange(4)) & mask[..., None]
+        counts = np.maximum(onehot.sum(-2), 1).astype(np.float32)
+        prior = -np.log(np.take_along_axis(counts, kind, -1))
+        return (prior + self.p["type_bias"][kind]).astype(np.float32)
 
     def act(
         self,

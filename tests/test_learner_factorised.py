@@ -6,6 +6,8 @@ equations read; the networks never form them. Same parameters -> same logits, co
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -16,6 +18,28 @@ from learner.networks import AGE_CAP, ILLEGAL_LOGIT, apply_values, masked_softma
 
 CFG = load_config("configs/ci.toml", [])
 TOL = 1e-5
+
+
+def reference_prior(a, p, mask):  # type: ignore[no-untyped-def]
+    """Type-balanced prior by explicit loops over agents and actions."""
+    lead = mask.shape[:-1]
+    flat_mask = mask.reshape(-1, mask.shape[-1])
+    is_own = (p["groups"][..., 1] > 0.5).reshape(-1, p["groups"].shape[-2])
+    is_self = (p["mates"][..., 5] > 0.5).reshape(-1, p["mates"].shape[-2])
+    out = torch.zeros(flat_mask.shape)
+    slots = a.slot_of_uav.tolist()
+    for r in range(flat_mask.shape[0]):
+        kinds = [0]
+        for j in range(len(slots)):
+            m, g = divmod(slots[j], a.spec.max_group)
+            kinds.append((1 if is_self[r, g] else 2) if is_own[r, m] else 3)
+        counts = [
+            sum(1 for k, ok in zip(kinds, flat_mask[r], strict=True) if ok and k == t)
+            for t in range(4)
+        ]
+        for col, k in enumerate(kinds):
+            out[r, col] = -math.log(max(counts[k], 1)) + a.type_bias[k]
+    return out.reshape(*lead, -1)
 
 
 def reference_actor(a, p, msgs, avail, ages, mask):  # type: ignore[no-untyped-def]
@@ -52,6 +76,7 @@ def reference_actor(a, p, msgs, avail, ages, mask):  # type: ignore[no-untyped-d
     other = grp[..., :, None] + ((q @ a.slot_emb.T) * sc)[..., None, :]
     slots = torch.where(is_own[..., None] > 0.5, own_slot[..., None, :], other)
     logits = torch.cat([a.standby(h), slots.flatten(-2)[..., a.slot_of_uav]], -1)
+    logits = logits + reference_prior(a, p, mask)
     return torch.where(mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
 
 
@@ -69,6 +94,8 @@ def reference_critic(c, flat, mates, mate_mask, mate_ids, own_af, mates_af, ctx)
 def test_factorised_networks_equal_the_materialised_formulas(variant: str) -> None:
     algo = HybridAC(CFG, variant)
     algo.iterate()  # trained a little: weights are not the initial ones
+    with torch.no_grad():  # a learnt type bias, not the zero init
+        algo.actor.type_bias.copy_(torch.tensor([0.3, -0.2, 0.1, -0.4]))
     env = algo.env
     obs = env.reset(3)
     for _ in range(3):

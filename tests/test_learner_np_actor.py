@@ -41,6 +41,8 @@ def test_numpy_quantiser_equals_bus_quant() -> None:
 def test_numpy_actor_matches_torch(variant: str, tmp_path: Path) -> None:
     algo = HybridAC(CFG, variant)
     algo.iterate()  # a few updates so that the weights are not the initial ones
+    with torch.no_grad():  # a learnt type bias, not the zero init
+        algo.actor.type_bias.copy_(torch.tensor([0.3, -0.2, 0.1, -0.4]))
     actor = NumpyActor.load(export_actor(algo, tmp_path / "actor.npz"))
     env = algo.env
     obs = env.reset(11)
