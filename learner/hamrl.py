@@ -7,8 +7,9 @@ fresh ones (recomputed with gradient, quantised with a straight-through estimato
 delivered them, the stale held ones otherwise. Updates: the TD loss of Eq. 19 on ``Q(o_i, a_i,
 M_i)`` against target networks with target-policy actions, then the policy gradient of Eq. 20
 through the Gumbel-softmax straight-through sample of the agent's own action (mates' actions from
-the buffer), then soft target updates. ``batch_size`` and ``buffer_size`` count agent transitions
-(as the MAAC learner does); a joint transition holds N of them.
+the buffer; exploration bonus ``-KL(pi || type-balanced prior)``), then soft target updates,
+``train.hybrid_updates_per_step`` updates per batched step. ``batch_size`` and ``buffer_size``
+count agent transitions (as the MAAC learner does); a joint transition holds N of them.
 """
 
 from __future__ import annotations

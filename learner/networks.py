@@ -18,7 +18,9 @@ Actor, per agent i (e_i is Eq. 13, the rest of the naming follows the paper):
   16, 18);
 - ``h = relu(W_h [e_i, M_i])``; logits: standby ``w_s . h``; a target in the own group
   ``q . W_ko m_j / sqrt(H)`` (the self slot is execute); a target in group m, slot j
-  ``(q . W_kg u_m + q . s_j) / sqrt(H)``, ``q = W_qa h``; illegal actions get -1e10.
+  ``(q . W_kg u_m + q . s_j) / sqrt(H)``, ``q = W_qa h``; plus the type-balanced prior ``-log(#legal
+  actions of the type) + b_type`` (types standby / execute / intra / inter, ``type_prior``);
+  illegal actions get -1e10.
 
 Computed factorised (same values as the formulas, far fewer flops): a score ``(W_q a) . (W_k b)``
 is ``a . (W_q^T W_k b)`` with the keys never materialised; an attention-weighted value ``sum_l
