@@ -36,13 +36,53 @@ class Algorithm(abc.ABC):
     def act(self, env: BatchEnv, obs: Observation, deterministic: bool = True) -> np.ndarray:
         """Actions ``[B, N]`` for ``obs``; never an action the mask forbids."""
 
-    @abc.abstractmethod
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to resume exactly: networks, optimisers, RNG states, buffers."""
+    # ------------------------------------------------------------------ shared checkpoint state
+    #: attributes with ``state_dict()``/``load_state_dict()`` (networks, optimisers, buffers)
+    stateful: tuple[str, ...] = ()
+    rng: np.random.Generator
+    generator: Any  # torch.Generator
+    iteration: int = 0
+    total_env_steps: int = 0
+    total_updates: int = 0
 
-    @abc.abstractmethod
+    def common_state(self) -> dict[str, Any]:
+        """``state_dict`` of every ``stateful`` attribute, RNG states and counters, by name."""
+        from learner.policy_ops import numpy_rng_state
+
+        return {
+            "algo": self.name,
+            **{name: getattr(self, name).state_dict() for name in self.stateful},
+            "rng": numpy_rng_state(self.rng),
+            "generator": self.generator.get_state(),
+            "counters": {
+                "iteration": self.iteration,
+                "env_steps": self.total_env_steps,
+                "updates": self.total_updates,
+            },
+        }
+
+    def load_common_state(self, state: dict[str, Any]) -> None:
+        """Restore what ``common_state`` returned (after checking it is this algorithm's)."""
+        if state.get("algo") != self.name:
+            raise ValueError(
+                f"checkpoint algo={state.get('algo')!r} cannot load into {self.name!r}"
+            )
+        for name in self.stateful:
+            getattr(self, name).load_state_dict(state[name])
+        self.rng.bit_generator.state = state["rng"]
+        self.generator.set_state(state["generator"])
+        counters = state["counters"]
+        self.iteration = int(counters["iteration"])
+        self.total_env_steps = int(counters["env_steps"])
+        self.total_updates = int(counters["updates"])
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume exactly (default: ``common_state``)."""
+        return self.common_state()
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore what ``state_dict`` returned."""
+        """Restore what ``state_dict`` returned (default: ``load_common_state``)."""
+        self.load_common_state(state)
 
     def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
         """A learnt algorithm is a policy like the reference ones: deterministic actions."""

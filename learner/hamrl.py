@@ -28,7 +28,7 @@ from bus.config import BudgetConfig
 from learner.base import Algorithm
 from learner.message_budget import MessageChannel
 from learner.networks import ILLEGAL_LOGIT, GroupCritic, HybridActor, NetSpec, action_features
-from learner.policy_ops import numpy_rng_state, set_threads, train_seeds
+from learner.policy_ops import set_threads, train_seeds
 from learner.replay_buffer import ReplayBuffer
 from sim.env import BatchEnv
 from sim.obs import Observation, ObsLayout
@@ -373,48 +373,24 @@ class HybridAC(Algorithm):
         return stats
 
     # ----------------------------------------------------------------------------- checkpoints
+    stateful = (
+        "actor",
+        "critic",
+        "target_actor",
+        "target_critic",
+        "actor_opt",
+        "critic_opt",
+        "buffer",
+    )
+
     def state_dict(self) -> dict[str, Any]:
         from learner.checkpoint import to_tensors  # numpy arrays -> tensors: weights_only-safe
 
-        return to_tensors(
-            {
-                "algo": self.name,
-                "actor": self.actor.state_dict(),
-                "critic": self.critic.state_dict(),
-                "target_actor": self.target_actor.state_dict(),
-                "target_critic": self.target_critic.state_dict(),
-                "actor_opt": self.actor_opt.state_dict(),
-                "critic_opt": self.critic_opt.state_dict(),
-                "buffer": self.buffer.state_dict(),
-                "channel": self._train_channel.state_dict(),
-                "rng": numpy_rng_state(self.rng),
-                "generator": self.generator.get_state(),
-                "counters": {
-                    "iteration": self.iteration,
-                    "env_steps": self.total_env_steps,
-                    "updates": self.total_updates,
-                },
-            }
-        )
+        return to_tensors({**self.common_state(), "channel": self._train_channel.state_dict()})
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state.get("algo") != self.name:
-            raise ValueError(
-                f"checkpoint algo={state.get('algo')!r} cannot load into {self.name!r}"
-            )
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.target_actor.load_state_dict(state["target_actor"])
-        self.target_critic.load_state_dict(state["target_critic"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        self.buffer.load_state_dict(state["buffer"])
+        self.load_common_state(state)
         self._train_channel.load_state_dict(state["channel"])
-        self.rng.bit_generator.state = state["rng"]
-        self.generator.set_state(state["generator"])
-        c = state["counters"]
-        self.iteration, self.total_env_steps = int(c["iteration"]), int(c["env_steps"])
-        self.total_updates = int(c["updates"])
 
     def export_actor(self) -> dict[str, np.ndarray]:
         """The actor and message networks as plain float32 arrays (see ``learner.export``)."""

@@ -40,7 +40,6 @@ from learner.policy_ops import (
     legal_argmax,
     masked_logits,
     mlp,
-    numpy_rng_state,
     set_threads,
     soft_update,
     tensors_of,
@@ -299,43 +298,15 @@ class Maac(Algorithm):
         return stats
 
     # ----------------------------------------------------------------------------- checkpoints
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "algo": self.name,
-            "policy": self.policy.state_dict(),
-            "critic": self.critic.state_dict(),
-            "target_policy": self.target_policy.state_dict(),
-            "target_critic": self.target_critic.state_dict(),
-            "policy_opt": self.policy_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "buffer": self.buffer.state_dict(),
-            "rng": numpy_rng_state(self.rng),
-            "generator": self.generator.get_state(),
-            "counters": {
-                "iteration": self.iteration,
-                "env_steps": self.total_env_steps,
-                "updates": self.total_updates,
-            },
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state.get("algo") != self.name:
-            raise ValueError(
-                f"checkpoint algo={state.get('algo')!r} cannot load into {self.name!r}"
-            )
-        self.policy.load_state_dict(state["policy"])
-        self.critic.load_state_dict(state["critic"])
-        self.target_policy.load_state_dict(state["target_policy"])
-        self.target_critic.load_state_dict(state["target_critic"])
-        self.policy_opt.load_state_dict(state["policy_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        self.buffer.load_state_dict(state["buffer"])
-        self.rng.bit_generator.state = state["rng"]
-        self.generator.set_state(state["generator"])
-        counters = state["counters"]
-        self.iteration = int(counters["iteration"])
-        self.total_env_steps = int(counters["env_steps"])
-        self.total_updates = int(counters["updates"])
+    stateful = (
+        "policy",
+        "critic",
+        "target_policy",
+        "target_critic",
+        "policy_opt",
+        "critic_opt",
+        "buffer",
+    )
 
 
 def make_maac(cfg: RunConfig) -> Maac:

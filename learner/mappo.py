@@ -15,7 +15,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -30,7 +30,6 @@ from learner.policy_ops import (
     legal_argmax,
     masked_logits,
     mlp,
-    numpy_rng_state,
     set_threads,
     train_seeds,
 )
@@ -223,37 +222,7 @@ class Mappo(Algorithm):
         return stats
 
     # ----------------------------------------------------------------------------- checkpoints
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "algo": self.name,
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "value_norm": self.value_norm.state_dict(),
-            "opt": self.opt.state_dict(),
-            "rng": numpy_rng_state(self.rng),
-            "generator": self.generator.get_state(),
-            "counters": {
-                "iteration": self.iteration,
-                "env_steps": self.total_env_steps,
-                "updates": self.total_updates,
-            },  # fmt: skip
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state.get("algo") != self.name:
-            raise ValueError(
-                f"checkpoint algo={state.get('algo')!r} cannot load into {self.name!r}"
-            )
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.value_norm.load_state_dict(state["value_norm"])
-        self.opt.load_state_dict(state["opt"])
-        self.rng.bit_generator.state = state["rng"]
-        self.generator.set_state(state["generator"])
-        counters = state["counters"]
-        self.iteration = int(counters["iteration"])
-        self.total_env_steps = int(counters["env_steps"])
-        self.total_updates = int(counters["updates"])
+    stateful = ("actor", "critic", "value_norm", "opt")
 
 
 def make_mappo(cfg: RunConfig) -> Mappo:
