@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-from typing import Protocol, cast
 
 import numpy as np
 
@@ -14,20 +13,6 @@ from sim.config import ConfigError
 log = logging.getLogger(__name__)
 
 
-class _ActorMeta(Protocol):
-    """The export metadata ``NumpyActor.__init__`` sets with ``setattr`` (so mypy cannot see it)."""
-
-    n_uavs: int
-    n_groups: int
-    bits: int
-    quantise: bool
-
-
-def _meta(actor: NumpyActor) -> _ActorMeta:
-    """``actor`` typed as the metadata it carries."""
-    return cast(_ActorMeta, actor)
-
-
 class ActorAdapter:
     """``learner.np_actor.NumpyActor`` behind the UAV policy protocol of ``agents.uav``."""
 
@@ -35,11 +20,11 @@ class ActorAdapter:
         if not weights:
             raise ConfigError("policy 'actor' needs --weights FILE.npz (from `hamrl train`)")
         self.actor = NumpyActor.load(weights)
-        meta = _meta(self.actor)
-        if meta.n_uavs != cfg.env.n_uavs or meta.n_groups != cfg.env.n_groups:
+        actor = self.actor
+        if actor.n_uavs != cfg.env.n_uavs or actor.n_groups != cfg.env.n_groups:
             raise ConfigError(
-                f"actor {weights!r} was trained for {meta.n_uavs} UAVs in "
-                f"{meta.n_groups} groups; this run has {cfg.env.n_uavs} in {cfg.env.n_groups}"
+                f"actor {weights!r} was trained for {actor.n_uavs} UAVs in "
+                f"{actor.n_groups} groups; this run has {cfg.env.n_uavs} in {cfg.env.n_groups}"
             )
         self.version = 0
 
@@ -51,8 +36,7 @@ class ActorAdapter:
     @property
     def bits(self) -> int:
         """Bits the message is sent at: the trained quantisation, raw float32 otherwise."""
-        meta = _meta(self.actor)
-        return meta.bits if meta.quantise else 32
+        return self.actor.bits if self.actor.quantise else 32
 
     def message(self, row: np.ndarray) -> np.ndarray:
         """The leader's raw group message ``[d_msg]`` from its own assembled row."""

@@ -31,7 +31,9 @@ def actor_arrays(algorithm: HybridAC) -> dict[str, np.ndarray]:
         "per_group_values": spec.per_group_values,
         "bits": algorithm.budget.bits,
     }
-    out = {f"meta.{k}": np.asarray(int(v), dtype=np.int64) for k, v in meta.items()}
+    out: dict[str, np.ndarray] = {
+        f"meta.{k}": np.asarray(int(v), dtype=np.int64) for k, v in meta.items()
+    }
     out["meta.sizes"] = np.asarray(spec.sizes, dtype=np.int64)
     out["meta.algo"] = np.frombuffer(algorithm.name.encode(), dtype=np.uint8).copy()
     for name, tensor in algorithm.actor.state_dict().items():

@@ -133,8 +133,14 @@ class HybridAC(Algorithm):
             self.critic = GroupCritic(self.spec)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
-        self._target_params = [*self.target_critic.parameters(), *self.target_actor.parameters()]
-        self._source_params = [*self.critic.parameters(), *self.actor.parameters()]
+        self._target_params: list[torch.Tensor] = [
+            *self.target_critic.parameters(),
+            *self.target_actor.parameters(),
+        ]
+        self._source_params: list[torch.Tensor] = [
+            *self.critic.parameters(),
+            *self.actor.parameters(),
+        ]
         self._actor_params = list(self.actor.parameters())
         self.actor_opt = torch.optim.Adam(self._actor_params, lr=self.tc.lr, foreach=True)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.tc.lr, foreach=True)
@@ -191,7 +197,13 @@ class HybridAC(Algorithm):
         parts: dict[str, torch.Tensor],
         leader: torch.Tensor,
         snap: dict[str, torch.Tensor],
-    ) -> tuple[Any, ...]:
+    ) -> tuple[
+        torch.Tensor,
+        torch.Tensor,
+        torch.Tensor,
+        torch.Tensor,
+        tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    ]:
         """(received msgs [S, M, d], avail [S, M], ages [S, M], sent [S, M, d], summaries) of a
         step; the leaders' messages come out of the agents' own embedding pass (``summaries``)."""
         summ = actor.summaries(parts)

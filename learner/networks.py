@@ -102,6 +102,9 @@ def apply_values(pooled: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
 class HybridActor(nn.Module):
     """The actor and message networks (the part exported to the swarm)."""
 
+    slot_of_uav: torch.Tensor  # buffers (``register_buffer``), declared for the type checker
+    group_of: torch.Tensor
+
     def __init__(self, spec: NetSpec) -> None:
         super().__init__()
         self.spec = spec

@@ -52,24 +52,37 @@ def _masked_softmax(s: np.ndarray, mask: np.ndarray) -> np.ndarray:
 class NumpyActor:
     """An exported actor; ``leader_message`` and ``act`` are the two halves the swarm runs."""
 
+    # export metadata (``meta.*`` of the ``.npz``): sizes, trained bits and architecture switches
+    n_uavs: int
+    n_groups: int
+    max_group: int
+    queue_obs: int
+    risk_history: int
+    hidden: int
+    msg_dim: int
+    bits: int
+    temporal: bool
+    leader_attention: bool
+    quantise: bool
+    per_group_values: bool
+
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
         meta = {k[5:]: v for k, v in arrays.items() if k.startswith("meta.")}
         if int(meta.get("format", -1)) != FORMAT:
             raise ValueError(f"actor file format={meta.get('format')!r}; expected {FORMAT}")
         self.p = {k[2:]: np.asarray(v, np.float32) for k, v in arrays.items() if k.startswith("p.")}
-        for name in (
-            "n_uavs",
-            "n_groups",
-            "max_group",
-            "queue_obs",
-            "risk_history",
-            "hidden",
-            "msg_dim",
-            "bits",
-        ):
-            setattr(self, name, int(meta[name]))
-        for name in ("temporal", "leader_attention", "quantise", "per_group_values"):
-            setattr(self, name, bool(int(meta[name])))
+        self.n_uavs = int(meta["n_uavs"])
+        self.n_groups = int(meta["n_groups"])
+        self.max_group = int(meta["max_group"])
+        self.queue_obs = int(meta["queue_obs"])
+        self.risk_history = int(meta["risk_history"])
+        self.hidden = int(meta["hidden"])
+        self.msg_dim = int(meta["msg_dim"])
+        self.bits = int(meta["bits"])
+        self.temporal = bool(int(meta["temporal"]))
+        self.leader_attention = bool(int(meta["leader_attention"]))
+        self.quantise = bool(int(meta["quantise"]))
+        self.per_group_values = bool(int(meta["per_group_values"]))
         self.algo = bytes(np.asarray(meta["algo"], np.uint8)).decode()
         sizes = np.asarray(meta["sizes"], np.int64)
         G = self.max_group

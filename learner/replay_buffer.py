@@ -31,7 +31,7 @@ class ReplayBuffer:
             )
         self.capacity = min(capacity, fit)
         self.row_bytes = row
-        self.data = {
+        self.data: dict[str, np.ndarray] = {
             k: np.zeros((self.capacity, *shape), dtype=dt) for k, (shape, dt) in fields.items()
         }
         self.cursor = 0
