@@ -20,11 +20,13 @@ import numpy as np
 from agents.config import RunConfig
 from agents.node import Node
 from bus import codec, keys
+from learner.offline import OFFLINE_ALGOS
 from sim.config import ConfigError
 
 log = logging.getLogger(__name__)
 
-ONLINE_ALGOS = ("hamrl", "hama", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
+# online learning is learning from logged transitions, as it happens
+ONLINE_ALGOS = OFFLINE_ALGOS
 CHECKPOINT = "learner.pt"
 
 

@@ -70,6 +70,14 @@ def run_swarm(
     learner_init: str | None = None,
 ) -> dict[str, Any]:
     """Launch the swarm, show progress, and write the run folder; return the summary."""
+    if policy == "actor" and (cfg.swarm.learn or not weights):
+        from agents.learner_proc import ONLINE_ALGOS
+
+        if cfg.train.algo not in ONLINE_ALGOS:
+            raise ConfigError(
+                f"train.algo={cfg.train.algo!r} cannot act or learn in the swarm: expected one of "
+                f"{', '.join(ONLINE_ALGOS)} (or --policy nntm)"
+            )
     out.mkdir(parents=True, exist_ok=True)
     if policy == "actor" and not weights:
         weights = str(initial_actor(cfg, out / "initial_actor.npz"))
