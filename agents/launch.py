@@ -196,6 +196,7 @@ class Launcher:
             run = self.cfg.bus.run
             node.subscribe(keys.ctl(run, "episode"), "ctl")
             node.subscribe(keys.all_stats(run), "stats")
+            node.prepare(keys.ctl(run, "stop"), "ctl", 0.0)
             self._children()
             try:
                 if "recorder" in self.children:

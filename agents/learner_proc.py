@@ -144,6 +144,7 @@ def main(cfg: RunConfig, out: str, init: str | None = None) -> int:
     with Node(cfg.bus, "learner") as node:
         node.subscribe(keys.step(run), "step")
         node.subscribe(keys.ctl(run, "stop"), "ctl")
+        node.prepare(keys.weights(run), "weights", 0.0)  # known to the UAVs by the first publish
         node.token(keys.alive(run, "learner", "0"))
         last_pub = learner.updates
         while True:

@@ -117,6 +117,18 @@ class Node:
             self._keep.append(pub)
         return pub
 
+    def prepare(self, key: str, kind: str, wait_s: float) -> bool:
+        """Declare the publisher of ``key`` now and wait up to ``wait_s`` until it matches a
+        subscriber (a fresh publisher's first puts are dropped at the source, silently, until it
+        has heard of the subscribers). Returns whether it matched."""
+        pub = self._publisher(key, kind)
+        deadline = time.monotonic() + wait_s
+        while not pub.matching_status.matching:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
     def publish(self, key: str, message: codec.Message, notice: bool = False) -> int:
         """Encode with this node's sender and the key's sequence number, put, return wire bytes.
 

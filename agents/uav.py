@@ -275,6 +275,11 @@ class Uav:
         self.node.subscribe(keys.weights(r), "weights")
         self.node.subscribe(keys.ctl(r, "stop"), "ctl")
         self.node.watch_alive(keys.all_alive(r))
+        # declare publishers now, so they know their subscribers by the first step
+        self.node.prepare(keys.act(r, self.uav), "act", 0.0)
+        self.node.prepare(keys.report(r, g, self.uav), "report", 0.0)
+        if self.policy.uses_messages:
+            self.node.prepare(keys.group_msg(r, g), "msg", 0.0)
         self.node.token(keys.alive(r, "uav", str(self.uav)))
         while not self.stop:
             item = self.node.next(0.5)

@@ -119,8 +119,13 @@ class World:
         self.node.subscribe(keys.all_acts(self.run_id), "act")
         self.node.subscribe(keys.all_group_msgs(self.run_id), "msg")
         self.node.watch_alive(keys.all_alive(self.run_id))
+        self.node.prepare(keys.step(self.run_id), "step", 0.0)
+        self.node.prepare(keys.ctl(self.run_id, "episode"), "ctl", 0.0)
         self.node.token(keys.alive(self.run_id, "world", "0"))
         self.wait_for_uavs()
+        budget = time.monotonic() + 2.0  # every UAV subscribed before its token: seconds at most
+        for uav in range(self.N):
+            self.node.prepare(keys.obs(self.run_id, uav), "obs", budget - time.monotonic())
         deadline_s = 3 * cfg.swarm.phase_deadline_ms / 1000.0
         d_msg = cfg.budget.d_msg
         for episode in range(cfg.swarm.episodes):

@@ -24,6 +24,7 @@ from replay.reader import McapLog, RecordedMessage
 from replay.topics import BUS_ROOT, TopicFilter
 
 log = logging.getLogger(__name__)
+MATCH_WAIT_S = 2.0  # seconds a play may wait, in all, for new keys to match subscribers
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -87,6 +88,7 @@ class Player:
 
     def __init__(self, session: zenoh.Session, path: str | Path, options: PlayOptions) -> None:
         self.session = session
+        self._match_budget_s = MATCH_WAIT_S
         self.path = Path(path)
         self.options = options
         self._running = threading.Event()
@@ -154,7 +156,21 @@ class Player:
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE,
             )
+            self._await_subscribers(pub)
         return pub
+
+    def _await_subscribers(self, pub: Any) -> None:
+        """Give a new publisher time to learn of the subscribers already there.
+
+        A fresh session's first puts can go out before the router has told it who listens, and
+        Zenoh then drops them at the source (silently). Each new key waits until it matches a
+        subscriber, from a budget of MATCH_WAIT_S per play, so playing to nobody costs at most
+        that once.
+        """
+        deadline = time.monotonic() + self._match_budget_s
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.005)
+        self._match_budget_s = max(0.0, deadline - time.monotonic())
 
     def _wait_until(self, due_ns: int) -> int:
         """Sleep until monotonic ``due_ns`` (shifted by pauses); returns the pause time added."""
