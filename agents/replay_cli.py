@@ -88,7 +88,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _play(args: argparse.Namespace) -> int:
-    from replay.link import open_session
+    from bus.session import open_session
     from replay.player import Player, PlayOptions, keyboard_controls
     from replay.topics import TopicFilter
 

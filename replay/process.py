@@ -18,7 +18,7 @@ from typing import Any
 
 from agents.config import RunConfig
 from bus import keys
-from replay.link import open_session
+from bus.session import open_session
 from replay.recorder import Recorder, RecorderCounts
 from replay.topics import TopicFilter
 from sim.config import to_dict

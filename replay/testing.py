@@ -24,7 +24,7 @@ import numpy as np
 from agents.config import RunConfig
 from bus import codec, keys
 from bus.config import BusConfig
-from replay.link import open_session
+from bus.session import open_session
 
 REPO = Path(__file__).resolve().parent.parent
 

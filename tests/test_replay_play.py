@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from bus import keys
+from bus.session import open_session
 from replay.config import RecordConfig
 from replay.errors import ReplayError
-from replay.link import open_session
 from replay.player import Player, PlayOptions
 from replay.reader import McapLog
 from replay.sink import STATS_TOPIC, McapSink

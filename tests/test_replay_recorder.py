@@ -13,9 +13,9 @@ import pytest
 import zenoh
 
 from bus import keys
+from bus.session import open_session
 from replay.config import RecordConfig
 from replay.info import summarise
-from replay.link import open_session
 from replay.reader import McapLog
 from replay.recorder import Recorder
 from replay.recover import recover
