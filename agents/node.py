@@ -123,7 +123,7 @@ class Node:
         has heard of the subscribers). Returns whether it matched."""
         pub = self._publisher(key, kind)
         deadline = time.monotonic() + wait_s
-        while not pub.matching_status.matching:
+        while not _matched(pub):
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.005)
@@ -156,3 +156,13 @@ class Node:
             self.publish(
                 keys.stats(self.cfg.run, self.name), codec.Stats(process=self.name, per_key=per_key)
             )
+
+
+def _matched(pub: zenoh.Publisher) -> bool:
+    """Whether ``pub`` has a matching subscriber.
+
+    zenoh-python's stubs type ``matching_status`` as ``bool``; at runtime it is a
+    ``MatchingStatus`` whose ``matching`` says it.
+    """
+    status: Any = pub.matching_status
+    return bool(status.matching)
