@@ -27,6 +27,7 @@ from bus.stats import StatsRegistry
 log = logging.getLogger(__name__)
 
 ALIVE = "__alive__"
+LINGER_S = 0.3  # seconds a closing node lets Zenoh's queue drain after its last put
 
 
 class Node:
@@ -42,6 +43,7 @@ class Node:
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._keep: list[Any] = []
         self._next_stats = time.monotonic() + cfg.stats_period_s
+        self._last_put = float("-inf")
 
     def __enter__(self) -> Node:
         return self
@@ -50,7 +52,11 @@ class Node:
         self.close()
 
     def close(self) -> None:
-        """Undeclare everything and close the session."""
+        """Undeclare everything and close the session (after letting recent puts drain)."""
+        if time.monotonic() - self._last_put < LINGER_S:
+            # Zenoh sends queued puts from its own threads; closing right after a put can drop
+            # what is still queued (a process's last step record or stop message).
+            time.sleep(LINGER_S)
         for item in self._keep:
             with contextlib.suppress(Exception):  # closing anyway; the session close follows
                 item.undeclare()
@@ -138,6 +144,7 @@ class Node:
         seq = self._seq[key] = self._seq.get(key, 0) + 1
         payload = codec.encode(message, seq=seq, sender=self.name, ts=time.time_ns())
         self._publisher(key, message.kind).put(payload)
+        self._last_put = time.monotonic()
         nbytes = len(payload) + len(key)
         stats = self.stats.get(f"{key}/notice" if notice else key)
         stats.sent += 1

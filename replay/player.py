@@ -25,6 +25,7 @@ from replay.topics import BUS_ROOT, TopicFilter
 
 log = logging.getLogger(__name__)
 MATCH_WAIT_S = 2.0  # seconds a play may wait, in all, for new keys to match subscribers
+LINGER_S = 1.0  # seconds to let Zenoh's queue drain after the last put
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -220,6 +221,11 @@ class Player:
                     break
         finally:
             bar.close()
+            if self._publishers:
+                # Zenoh sends queued puts from its own threads: undeclaring (or closing the
+                # session) right after the last put can drop what is still queued, which was seen
+                # on a loaded machine. Give the queue time to drain.
+                time.sleep(LINGER_S)
             for pub in self._publishers.values():
                 with contextlib.suppress(Exception):  # a closed session has undeclared them
                     pub.undeclare()
