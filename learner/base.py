@@ -36,6 +36,20 @@ class Algorithm(abc.ABC):
     def act(self, env: BatchEnv, obs: Observation, deterministic: bool = True) -> np.ndarray:
         """Actions ``[B, N]`` for ``obs``; never an action the mask forbids."""
 
+    def _update(self) -> dict[str, float]:
+        """One gradient update from the replay buffer (off-policy learners); loss statistics."""
+        raise NotImplementedError(f"{type(self).__name__} has no replay-buffer update")
+
+    def run_updates(self, n_updates: int) -> dict[str, float]:
+        """Do ``n_updates`` calls of the algorithm's ``_update()``; return the mean of each loss
+        statistic plus ``updates``, and count them in ``total_updates``."""
+        sums: dict[str, float] = {}
+        for _ in range(n_updates):
+            for key, value in self._update().items():
+                sums[key] = sums.get(key, 0.0) + value
+        self.total_updates += n_updates
+        return {"updates": float(n_updates), **{k: v / max(n_updates, 1) for k, v in sums.items()}}
+
     # ------------------------------------------------------------------ shared checkpoint state
     #: attributes with ``state_dict()``/``load_state_dict()`` (networks, optimisers, buffers)
     stateful: tuple[str, ...] = ()

@@ -374,14 +374,7 @@ class HybridAC(Algorithm):
         stats = {"env_steps": float(env_steps), "updates": 0.0, "train_reward": episode_reward}
         if self.total_env_steps < self.tc.warmup_steps:
             return stats
-        n_updates = batched * self.tc.hybrid_updates_per_step
-        sums: dict[str, float] = {}
-        for _ in range(n_updates):
-            for key, value in self._update().items():
-                sums[key] = sums.get(key, 0.0) + value
-        self.total_updates += n_updates
-        stats["updates"] = float(n_updates)
-        stats.update({k: v / max(n_updates, 1) for k, v in sums.items()})
+        stats.update(self.run_updates(batched * self.tc.hybrid_updates_per_step))
         return stats
 
     # ----------------------------------------------------------------------------- checkpoints

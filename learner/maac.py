@@ -287,14 +287,7 @@ class Maac(Algorithm):
         }
         if self.total_env_steps < self.tc.warmup_steps or self.buffer.size == 0:
             return stats
-        n_updates = batched_steps * self.tc.updates_per_step
-        sums: dict[str, float] = {}
-        for _ in range(n_updates):
-            for key, value in self._update().items():
-                sums[key] = sums.get(key, 0.0) + value
-        self.total_updates += n_updates
-        stats["updates"] = float(n_updates)
-        stats.update({key: value / max(n_updates, 1) for key, value in sums.items()})
+        stats.update(self.run_updates(batched_steps * self.tc.updates_per_step))
         return stats
 
     # ----------------------------------------------------------------------------- checkpoints
