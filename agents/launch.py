@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from agents import preflight
-from agents.node import Node
 from bus import keys, messages
+from bus.node import Node
 from bus.session import free_port
 from bus.tls import scheme
 from configs.run import RunConfig

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.node import Node
 from bus import keys, messages
+from bus.node import Node
 from configs.errors import ConfigError
 from configs.run import RunConfig
 from learner.offline import OFFLINE_ALGOS

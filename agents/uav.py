@@ -18,11 +18,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from agents.local_policy import LOCAL_POLICIES, LocalPolicy
-from agents.node import ALIVE, Node
 from agents.swarm_core import RowCodec
-from bus import codec, keys, messages
-from bus.budget import Budget
+from bus import keys, messages
 from bus.errors import AuthError
+from bus.node import ALIVE, Node
 from bus.security import WeightsGuard, hmac_key_from_env
 from configs.run import RunConfig
 
@@ -97,7 +96,8 @@ class Uav:
         self.group = int(self.rows.group_of[uav])
         self.members = self.rows.members(self.group)
         self.M = cfg.env.n_groups
-        self.budget = Budget(cfg.budget)
+        assert node.budget is not None, "a UAV's node carries the bandwidth budget"
+        self.budget = node.budget
         self.present: set[int] = set()
         self.reports: dict[tuple[int, int], dict[int, np.ndarray]] = {}
         self.msgs = np.zeros((self.M, cfg.budget.d_msg), np.float32)
@@ -187,13 +187,8 @@ class Uav:
         report = messages.Report(uav=self.uav, group=self.group, episode=ep, t=t, state=obs.obs)
         got = self.reports.setdefault((ep, t), {})
         got[self.uav] = obs.obs
-        key = keys.report(self.run_id, self.group, self.uav)
-        payload_len = len(codec.encode(report)) + len(key)
-        if self.budget.admit(self.uav_name, "intra", payload_len):
-            self.node.publish(key, report)
-        else:
-            self.counters["reports_skipped"] += 1
-            self.node.skipped(key)
+        if not self.node.publish(keys.report(self.run_id, self.group, self.uav), report):
+            self.counters["reports_skipped"] += 1  # the intra-group budget skipped it
         members = {int(m) for m in self.members}
         if not self._wait(lambda: (members & self.present) <= set(got), time.monotonic() + phase):
             self.counters["missed_reports"] += 1
@@ -223,48 +218,30 @@ class Uav:
         values = self.policy.message(row)
         key = keys.group_msg(self.run_id, self.group)
         bits = self.policy.bits
-        full = messages.GroupMsg.build(
+        msg = messages.GroupMsg.build(
             group=self.group, leader=self.uav, episode=ep, t=t, values=values, bits=bits
         )
-        overhead = len(codec.encode(full)) + len(key) - len(full.codes)
-        planned = self.budget.plan_bits(self.uav_name, "inter", values.size, overhead)
-        msg = full
-        if 0 < planned < bits:
-            msg = messages.GroupMsg.build(
-                group=self.group, leader=self.uav, episode=ep, t=t, values=values, bits=planned
-            )
-        sent_bytes = len(codec.encode(msg)) + len(key)
-        if planned > 0 and self.budget.charge(
-            self.uav_name, "inter", sent_bytes, len(codec.encode(full)) + len(key)
-        ):
-            self.node.publish(key, msg)
+        if self.node.publish(key, msg, values=values):  # encoded once; degraded if it must be
             self.msgs[self.group] = 0.0
             self.msg_t[self.group] = t
-        else:
-            if planned == 0:
-                self.budget.skip("inter", len(codec.encode(full)) + len(key))
-            self.counters["msgs_skipped"] += 1
-            self.node.skipped(key)
-            notice = messages.GroupMsg(
-                group=self.group,
-                leader=self.uav,
-                episode=ep,
-                t=t,
-                bits=bits,
-                n=0,
-                lo=0.0,
-                hi=0.0,
-                codes=b"",
-            )
-            self.node.publish(key, notice, notice=True)
+            return
+        self.counters["msgs_skipped"] += 1  # the inter-group budget skipped it: announce that
+        notice = messages.GroupMsg(
+            group=self.group,
+            leader=self.uav,
+            episode=ep,
+            t=t,
+            bits=bits,
+            n=0,
+            lo=0.0,
+            hi=0.0,
+            codes=b"",
+        )
+        self.node.publish(key, notice, notice=True)
 
     def _groups_present(self) -> set[int]:
         """Other groups with a UAV process present (so a leader that will send)."""
         return {int(self.rows.group_of[u]) for u in self.present} - {self.group}
-
-    @property
-    def uav_name(self) -> str:
-        return f"uav-{self.uav}"
 
     def run(self) -> None:
         r, g = self.run_id, self.group
@@ -296,6 +273,6 @@ def main(cfg: RunConfig, uav: int, policy: str = "nntm", weights: str | None = N
     """Run UAV ``uav`` until the world says stop."""
     if not 0 <= uav < cfg.env.n_uavs:
         raise ValueError(f"uav={uav} is not allowed: expected 0..{cfg.env.n_uavs - 1}")
-    with Node(cfg.bus, f"uav-{uav}") as node:
+    with Node(cfg.bus, f"uav-{uav}", budget=cfg.budget) as node:
         Uav(cfg, node, uav, make_uav_policy(cfg, policy, weights)).run()
     return 0

@@ -22,8 +22,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from agents.node import Node
 from bus import keys
+from bus.node import Node
 from configs.errors import ConfigError
 from configs.run import RunConfig
 from replay.views import KINDS, REFERENCES, SCHEMAS, RunView, ViewMessage

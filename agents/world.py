@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from agents.node import ALIVE, Node
 from agents.swarm_core import RowCodec
 from bus import keys, messages
+from bus.node import ALIVE, Node
 from configs.run import RunConfig
 from sim.env import METRIC_NAMES, BatchEnv
 

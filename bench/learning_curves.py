@@ -186,7 +186,7 @@ def main() -> None:
 
     def references(seed: int) -> dict[str, dict[str, float]]:
         out = {}
-        for name in ("nntm", "nntm_pays", "exec_if_pays", "planner"):
+        for name in ("nntm", "nntm_pays", "nntm_horizon", "exec_if_pays", "planner"):
             ep = run_episodes(cfg.env, cfg.risk, make_policy(name, 0), n, seed)
             out[name] = {"reward": float(ep["reward"].mean()),
                          "completion": float(ep["completion_rate"].mean())}  # fmt: skip

@@ -108,48 +108,36 @@ class LinkCounters:
         return dataclasses.asdict(self)
 
 
-class _Bucket:
-    """One scalar token bucket: the arithmetic of ``TokenBuckets`` on Python floats (fast path)."""
-
-    __slots__ = ("depth", "last", "rate", "tokens")
-
-    def __init__(self, rate: float, depth: float, now: float) -> None:
-        self.rate, self.depth, self.tokens, self.last = rate, depth, depth, now
-
-    def refill(self, dt_s: float) -> None:
-        if dt_s > 0:
-            self.tokens = min(self.tokens + self.rate * dt_s, self.depth)
-
-
 class Budget:
     """The budget of one process: a bucket per (sender, link class), counters per link class.
 
-    Same arithmetic as ``TokenBuckets``/``choose_bits`` (the trainer's ``BatchBudget``), on
-    Python floats so that a publisher pays microseconds, not numpy's per-call overhead.
+    Each bucket is a scalar ``TokenBuckets`` (the one bucket arithmetic, shared with the trainer's
+    ``BatchBudget``), refilled from ``clock`` (``clock = "wall"``) or by ``step()``.
     """
 
     def __init__(self, cfg: BudgetConfig, clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg
         self._clock = clock
         self._wall = cfg.clock == "wall"
-        self._buckets: dict[tuple[str, str], _Bucket] = {}
+        self._buckets: dict[tuple[str, str], TokenBuckets] = {}
+        self._last: dict[tuple[str, str], float] = {}
         self.counters = {link: LinkCounters() for link in LINKS}
 
     def rate(self, link: str) -> float:
         """Bytes/s of a link class (0 = unlimited)."""
         return self.cfg.intra_bytes_per_s if link == INTRA else self.cfg.inter_bytes_per_s
 
-    def _bucket(self, sender: str, link: str) -> _Bucket:
-        bucket = self._buckets.get((sender, link))
+    def _bucket(self, sender: str, link: str) -> TokenBuckets:
+        at = (sender, link)
+        bucket = self._buckets.get(at)
         if bucket is None:
             rate = self.rate(link)
-            bucket = self._buckets[(sender, link)] = _Bucket(
-                rate, rate * self.cfg.burst_s, self._clock()
-            )
-        elif self._wall:
+            bucket = self._buckets[at] = TokenBuckets(rate, rate * self.cfg.burst_s)
+            self._last[at] = self._clock()
+        elif self._wall and not bucket.unlimited:
             now = self._clock()
-            bucket.refill(now - bucket.last)
-            bucket.last = now
+            bucket.refill(now - self._last[at])
+            self._last[at] = now
         return bucket
 
     def step(self, n_steps: int = 1) -> None:
@@ -160,15 +148,10 @@ class Budget:
     def tokens(self, sender: str, link: str) -> float:
         """Bytes left in a sender's bucket (inf when unlimited)."""
         bucket = self._bucket(sender, link)
-        return float("inf") if bucket.rate == 0.0 else bucket.tokens
+        return float("inf") if bucket.unlimited else float(bucket.tokens)
 
-    def _take(self, bucket: _Bucket, nbytes: int) -> bool:
-        if bucket.rate == 0.0:
-            return True
-        if bucket.tokens >= nbytes:
-            bucket.tokens -= nbytes
-            return True
-        return False
+    def _take(self, bucket: TokenBuckets, nbytes: int) -> bool:
+        return bool(bucket.take(nbytes))
 
     def admit(self, sender: str, link: str, nbytes: int) -> bool:
         """Charge a message of ``nbytes`` if it fits (counted as sent), else count it skipped."""
@@ -190,7 +173,7 @@ class Budget:
         if link == INTER and self.cfg.no_messages:
             return 0
         bucket = self._bucket(sender, link)
-        if bucket.rate == 0.0:
+        if bucket.unlimited:
             return self.cfg.bits
         return int(
             choose_bits(

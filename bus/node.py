@@ -1,16 +1,31 @@
-"""``Bus``: one process's session with its sender id, budget, stats, liveliness and publishers."""
+"""``Node``: one process's endpoint on the bus, the only one (every process, tool and test).
+
+A node owns its Zenoh session (``bus.session``), one typed ``Publisher`` per key (``bus.pubsub``:
+the kind's QoS preset, the key's sequence number, the bandwidth budget with one encode per message)
+and its counters (``bus.stats``, published on ``stats/<name>`` every ``bus.stats_period_s`` from
+``next``). Two ways to receive:
+- ``subscribe(key, tag)`` / ``watch_alive(key)``: the process's one bounded inbox. Zenoh callbacks
+  only hand the raw sample over (a full inbox is a counted drop); the process's own loop takes
+  ``next``, decodes (bad payloads dropped and counted) and acts. Liveliness changes arrive through
+  the same inbox, so a process has one place to wait on.
+- ``subscription(key_expr, ...)``: a ``Subscriber`` with its own ring/fifo queue (tools, tests,
+  benches that read one stream).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import logging
-import threading
+import queue
+import time
 from typing import Any
 
 import zenoh
 
 from bus import codec, keys, messages
 from bus.budget import Budget
-from bus.liveliness import LivelinessWatcher, declare_alive
+from bus.errors import DecodeError
+from bus.liveliness import LivelinessWatcher
 from bus.pubsub import Publisher, Subscriber
 from bus.session import open_session
 from bus.stats import StatsRegistry
@@ -18,75 +33,83 @@ from configs.bus import BudgetConfig, BusConfig
 
 log = logging.getLogger(__name__)
 
+ALIVE = "__alive__"
+LINGER_S = 0.3  # seconds a closing node lets Zenoh's queue drain after its last put
 
-class Bus:
-    """A process on the bus; ``with Bus(cfg, role="uav", ident="3") as bus: ...``.
 
-    Owns the Zenoh session, the liveliness token ``alive/<role>/<ident>``, the publishers and
-    subscribers it made, the budget (when ``budget`` is given) and the stats, which it publishes
-    every ``cfg.stats_period_s`` on ``stats/<role>-<ident>`` from a background thread.
+class Node:
+    """A process's bus endpoint (sender id ``name``); a context manager that closes the session.
+
+    ``budget`` (a config or a shared ``Budget``) charges the report and msg keys this node
+    publishes; without one nothing is charged.
     """
 
     def __init__(
         self,
         cfg: BusConfig,
+        name: str,
         *,
-        role: str,
-        ident: str,
+        inbox_size: int = 10_000,
         budget: BudgetConfig | Budget | None = None,
-        alive: bool = True,
-        publish_stats: bool = True,
         **session_overrides: Any,
     ) -> None:
         self.cfg = cfg
-        self.run = cfg.run
-        self.role = role
-        self.ident = ident
-        self.sender = f"{role}-{ident}"
-        keys.alive(cfg.run, role, ident)  # validates role and ident before opening anything
+        self.name = name
         self.budget = Budget(budget) if isinstance(budget, BudgetConfig) else budget
-        self.stats = StatsRegistry()
         self.session: zenoh.Session = open_session(cfg, **session_overrides)
-        self._owned: list[Publisher | Subscriber | LivelinessWatcher] = []
-        self._publishers: dict[str, Publisher] = {}
-        self._token = declare_alive(self.session, cfg.run, role, ident) if alive else None
-        self._stop = threading.Event()
-        self._stats_thread: threading.Thread | None = None
-        if publish_stats and cfg.stats_period_s > 0:
-            self._stats_thread = threading.Thread(
-                target=self._publish_stats, name=f"bus-stats-{self.sender}", daemon=True
-            )
-            self._stats_thread.start()
+        self.inbox: queue.Queue[tuple[str, str, Any]] = queue.Queue(maxsize=inbox_size)
+        self.stats = StatsRegistry()
+        self._pubs: dict[str, Publisher] = {}
+        self._keep: list[Any] = []
+        self._next_stats = time.monotonic() + cfg.stats_period_s
+        self._last_put = float("-inf")
 
-    def publisher(self, key: str, *, kind: str | None = None) -> Publisher:
-        """The publisher of ``key`` (one per key, made on first use, QoS by its kind)."""
-        pub = self._publishers.get(key)
-        if pub is None:
-            pub = Publisher(
-                self.session,
-                key,
-                sender=self.sender,
-                kind=kind,
-                budget=self.budget,
-                stats=self.stats,
-            )
-            self._publishers[key] = pub
-            self._owned.append(pub)
-        return pub
+    def __enter__(self) -> Node:
+        return self
 
-    def put(self, key: str, message: messages.Message) -> bool:
-        """Publish ``message`` on ``key``; False when the budget skipped it."""
-        return self.publisher(key).put(message)
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
-    def subscribe(
+    def close(self) -> None:
+        """Undeclare everything and close the session (after letting recent puts drain)."""
+        if time.monotonic() - self._last_put < LINGER_S:
+            # Zenoh sends queued puts from its own threads; closing right after a put can drop
+            # what is still queued (a process's last step record or stop message).
+            time.sleep(LINGER_S)
+        for item in reversed(self._keep):
+            with contextlib.suppress(Exception):  # closing anyway; the session close follows
+                _close(item)
+        self._keep.clear()
+        self._pubs.clear()
+        if not self.session.is_closed():
+            self.session.close()
+
+    # ------------------------------------------------------------------ receive
+    def _hand_off(self, tag: str, key: str, payload: Any) -> None:
+        try:
+            self.inbox.put_nowait((tag, key, payload))
+        except queue.Full:
+            self.stats.get(key).dropped += 1
+
+    def subscribe(self, key: str, tag: str) -> None:
+        """Deliver samples on ``key`` to the inbox as ``(tag, key, payload bytes)``."""
+
+        def callback(sample: zenoh.Sample) -> None:
+            self._hand_off(tag, str(sample.key_expr), sample.payload.to_bytes())
+
+        self._keep.append(self.session.declare_subscriber(key, callback))
+
+    def subscription(
         self,
         key_expr: str,
         *,
         kind: str | None = None,
         queue_kind: str | None = None,
         capacity: int | None = None,
+        max_bytes: int | None = None,
     ) -> Subscriber:
-        """A bounded subscription (queue and capacity default to the kind's QoS preset)."""
+        """A subscription with its own bounded queue (queue and capacity default to the kind's
+        QoS preset), counted in this node's stats."""
         sub = Subscriber(
             self.session,
             key_expr,
@@ -94,69 +117,113 @@ class Bus:
             queue_kind=queue_kind,
             capacity=capacity,
             stats=self.stats,
+            max_bytes=max_bytes,
         )
-        self._owned.append(sub)
+        self._keep.append(sub)
         return sub
 
+    def watch_alive(self, key: str) -> None:
+        """Deliver liveliness joins/losses on ``key`` as ``(ALIVE, key, True|False)``."""
+
+        def callback(sample: zenoh.Sample) -> None:
+            self._hand_off(ALIVE, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._keep.append(self.session.liveliness().declare_subscriber(key, callback, history=True))
+
     def watch_liveliness(self, role: str | None = None) -> LivelinessWatcher:
-        """A watcher of this run's joins and losses (of one role, or all)."""
-        watcher = LivelinessWatcher(self.session, self.run, role)
-        self._owned.append(watcher)
+        """A watcher of this run's joins and losses (of one role, or all) with its own queue."""
+        watcher = LivelinessWatcher(self.session, self.cfg.run, role)
+        self._keep.append(watcher)
         return watcher
 
-    def stats_message(self) -> messages.Stats:
-        """This process's per-key stats (plus the budget's counters under ``budget/<link>``)."""
+    def token(self, key: str) -> None:
+        """Declare this process's liveliness token."""
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+    def decode(self, key: str, payload: bytes) -> messages.Message | None:
+        """Decode or count the error and return None (a bad payload never stops the loop)."""
+        stats = self.stats.get(key)
+        stats.received += 1
+        stats.received_bytes += len(payload)
+        try:
+            return codec.decode(payload, key=key)
+        except DecodeError as exc:
+            stats.decode_errors += 1
+            log.warning("%s: dropped a bad message: %s", self.name, exc)
+            return None
+
+    def next(self, timeout_s: float) -> tuple[str, str, Any] | None:
+        """The next inbox item, or None after ``timeout_s``; publishes stats when they are due."""
+        if self.cfg.stats_period_s > 0 and time.monotonic() >= self._next_stats:
+            self._next_stats = time.monotonic() + self.cfg.stats_period_s
+            self.publish_stats()
+        try:
+            return self.inbox.get(timeout=max(timeout_s, 0.0))
+        except queue.Empty:
+            return None
+
+    # ------------------------------------------------------------------ send
+    def publisher(self, key: str, kind: str | None = None) -> Publisher:
+        """The publisher of ``key`` (one per key, made on first use, QoS by its kind)."""
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = Publisher(
+                self.session, key, sender=self.name, kind=kind, budget=self.budget,
+                stats=self.stats,
+            )  # fmt: skip
+            self._keep.append(pub)
+        return pub
+
+    def prepare(self, key: str, kind: str, wait_s: float) -> bool:
+        """Declare the publisher of ``key`` now and wait up to ``wait_s`` until it matches a
+        subscriber (a fresh publisher's first puts are dropped at the source, silently, until it
+        has heard of the subscribers). Returns whether it matched."""
+        pub = self.publisher(key, kind)
+        deadline = time.monotonic() + wait_s
+        while not pub.matched():
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
+    def publish(
+        self,
+        key: str,
+        message: messages.Message,
+        *,
+        values: Any = None,
+        notice: bool = False,
+    ) -> int:
+        """Encode once and put ``message`` on ``key`` under the budget; the bytes on the wire
+        (payload + key), 0 when the budget skipped it (counted).
+
+        ``values`` are a group message's unquantised values, from which a degraded copy is
+        re-quantised; ``notice`` marks an announcement without payload (a budget skip's notice):
+        never charged, its bytes counted under ``<key>/notice``.
+        """
+        nbytes = self.publisher(key, message.kind).put(message, values=values, notice=notice)
+        if nbytes:
+            self._last_put = time.monotonic()
+        return nbytes
+
+    def stats_message(self, extra: dict[str, dict[str, int]] | None = None) -> messages.Stats:
+        """This process's per-key counters (plus the budget's under ``budget/<link>``)."""
         per_key = self.stats.snapshot()
         if self.budget is not None:
             for link, counters in self.budget.snapshot().items():
                 per_key[f"budget/{link}"] = counters
-        return messages.Stats(process=self.sender, per_key=per_key)
+        per_key.update(extra or {})
+        return messages.Stats(process=self.name, per_key=per_key)
 
-    def _publish_stats(self) -> None:
-        key = keys.stats(self.run, self.sender)
-        pub = self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.BACKGROUND
-        )
-        seq = 0
-        while not self._stop.wait(self.cfg.stats_period_s):
-            try:
-                pub.put(
-                    codec.encode(self.stats_message(), seq=seq, sender=self.sender, ts=_now_ns())
-                )
-            except Exception as exc:  # a closing session must not kill the thread noisily
-                log.debug("stats publish stopped: %s", exc)
-                return
-            seq += 1
-
-    def close(self) -> None:
-        """Stop the stats thread, undeclare everything, close the session (idempotent)."""
-        self._stop.set()
-        if self._stats_thread is not None:
-            self._stats_thread.join(timeout=2.0)
-        for obj in reversed(self._owned):
-            try:
-                obj.close()
-            except Exception as exc:  # already undeclared or session gone
-                log.debug("close %r: %s", obj, exc)
-        self._owned.clear()
-        self._publishers.clear()
-        if self._token is not None:
-            try:
-                self._token.undeclare()
-            except Exception as exc:
-                log.debug("undeclare token: %s", exc)
-            self._token = None
-        if not self.session.is_closed():
-            self.session.close()
-
-    def __enter__(self) -> Bus:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def publish_stats(self, extra: dict[str, dict[str, int]] | None = None) -> None:
+        """Publish this process's per-key counters (the launcher shows them)."""
+        with contextlib.suppress(Exception):  # stats are best effort; never stop the process
+            self.publish(keys.stats(self.cfg.run, self.name), self.stats_message(extra))
 
 
-def _now_ns() -> int:
-    import time
-
-    return time.time_ns()
+def _close(item: Any) -> None:
+    """Close one of the node's own objects, or undeclare a Zenoh one."""
+    if isinstance(item, (Publisher, Subscriber, LivelinessWatcher)):
+        item.close()
+    else:
+        item.undeclare()

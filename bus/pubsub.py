@@ -12,8 +12,9 @@ import logging
 import queue
 import time
 from collections.abc import Iterator
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
+import numpy as np
 import zenoh
 
 from bus import codec, keys, messages
@@ -29,9 +30,11 @@ _time_ns = time.time_ns
 class Publisher:
     """Publishes typed messages on one key with its kind's QoS, under the bandwidth budget.
 
-    ``put`` stamps ``seq`` (per publisher, from 0), ``sender`` and ``ts`` (``time.time_ns()``),
-    charges the budget for report/msg keys (bytes on the wire = payload + key) and returns
-    whether the message went out (False: skipped over budget).
+    The one send path of the bus. ``put`` stamps ``seq`` (per key: 1, 2, ... over the messages
+    that went out), ``sender`` and ``ts`` (``time.time_ns()``), encodes once, charges the budget
+    for report/msg keys (bytes on the wire = payload + key) and returns those bytes, 0 when the
+    budget skipped the message (counted). Only a group message the budget degrades is encoded
+    again, at the bits that fit.
     """
 
     def __init__(
@@ -51,41 +54,44 @@ class Publisher:
         self.qos = qos or preset(self.kind)
         self.link = keys.link_class(key)
         self.budget = budget if self.link != keys.OTHER else None
-        self.stats = (stats or StatsRegistry()).get(key)
-        self.seq = 0
+        self._registry = stats or StatsRegistry()
+        self.stats = self._registry.get(key)
+        self.seq = 0  # of the last message put
         self._key_bytes = len(key.encode())
         self._pub = session.declare_publisher(key, **self.qos.publisher_kwargs())  # type: ignore[arg-type]
 
     def _encode(self, message: messages.Message) -> bytes:
-        return codec.encode(message, seq=self.seq, sender=self.sender, ts=time.time_ns())
+        return codec.encode(message, seq=self.seq + 1, sender=self.sender, ts=_time_ns())
 
-    def _budgeted_fast(self, message: messages.Message, payload: bytes) -> bytes | None:
-        """The skip-policy (or non-degradable message) case of ``_budgeted``: admit or skip."""
-        assert self.budget is not None
-        if self.budget.admit(self.sender, self.link, len(payload) + self._key_bytes):
-            return payload
-        return None
+    def put(
+        self, message: messages.Message, *, values: np.ndarray | None = None, notice: bool = False
+    ) -> int:
+        """Encode and publish ``message``; the bytes on the wire, 0 when the budget skipped it.
 
-    def put(self, message: messages.Message) -> bool:
-        """Encode and publish ``message``; False when the budget skipped it."""
+        ``values``: a group message's unquantised values (a degraded copy is quantised from them,
+        else from the message's own codes). ``notice``: an announcement with no payload (a budget
+        skip's notice), never charged, counted under ``<key>/notice``.
+        """
         if message.kind != self.kind:
             raise EncodeError(f"a {message.kind} message cannot go on {self.kind} key {self.key}")
-        payload = codec.encode(message, seq=self.seq, sender=self.sender, ts=time.time_ns())
-        if self.budget is not None:
-            if type(message) is not messages.GroupMsg or self.budget.cfg.policy == "skip":
-                sent = self._budgeted_fast(message, payload)
-            else:
-                sent = self._budgeted(message, payload)
-            if sent is None:
-                self.stats.skipped += 1
-                self.seq += 1
-                return False
-            payload = sent
+        payload: bytes | None = self._encode(message)
+        stats = self._registry.get(f"{self.key}/notice") if notice else self.stats
+        if self.budget is not None and not notice:
+            assert payload is not None
+            if type(message) is messages.GroupMsg and self.budget.cfg.policy != "skip":
+                payload = self._budgeted(message, payload, values)
+            elif not self.budget.admit(self.sender, self.link, len(payload) + self._key_bytes):
+                payload = None
+            if payload is None:
+                stats.skipped += 1
+                return 0
+        assert payload is not None
         self._pub.put(payload)
         self.seq += 1
-        self.stats.sent += 1
-        self.stats.sent_bytes += len(payload) + self._key_bytes
-        return True
+        nbytes = len(payload) + self._key_bytes
+        stats.sent += 1
+        stats.sent_bytes += nbytes
+        return nbytes
 
     def put_bytes(self, payload: bytes) -> None:
         """Publish an already encoded payload (no budget, no header stamping): tools and tests."""
@@ -93,17 +99,18 @@ class Publisher:
         self.stats.sent += 1
         self.stats.sent_bytes += len(payload) + self._key_bytes
 
-    def _budgeted(self, message: messages.Message, payload: bytes) -> bytes | None:
-        """The payload to send under the budget, possibly degraded, or None to skip."""
+    def _budgeted(
+        self, message: messages.GroupMsg, payload: bytes, values: np.ndarray | None
+    ) -> bytes | None:
+        """The payload to send under the degrade policy, possibly at fewer bits, or None."""
         assert self.budget is not None
         full = len(payload) + self._key_bytes
-        if not isinstance(message, messages.GroupMsg) or self.budget.cfg.policy == "skip":
-            return payload if self.budget.admit(self.sender, self.link, full) else None
         overhead = full - len(message.codes)
         bits = min(message.bits, self.budget.plan_bits(self.sender, self.link, message.n, overhead))
-        values = message.values() if bits < message.bits else None
         while bits >= self.budget.cfg.min_bits:
-            if values is not None:
+            if bits < message.bits:
+                if values is None:
+                    values = message.values()
                 smaller = messages.GroupMsg.build(
                     group=message.group,
                     leader=message.leader,
@@ -120,9 +127,14 @@ class Publisher:
                     self.stats.degraded += 1
                 return payload
             bits -= 1  # msgpack framing grew by a byte or two: one bit fewer
-            values = message.values() if values is None else values
         self.budget.skip(self.link, full)
         return None
+
+    def matched(self) -> bool:
+        """Whether a subscriber matches this publisher (zenoh-python's stubs type
+        ``matching_status`` as ``bool``; at runtime its ``matching`` says it)."""
+        status: Any = self._pub.matching_status
+        return bool(status.matching)
 
     def close(self) -> None:
         """Undeclare the publisher."""

@@ -17,6 +17,7 @@ POLICY_NAMES = (
     "nntm",
     "exec_if_pays",
     "nntm_pays",
+    "nntm_horizon",
     "risk_threshold",
     "always_execute",
     "random",
@@ -55,7 +56,7 @@ class SwarmConfig:
     references: tuple[str, ...] = doc(
         "Reference policies run in-process on every swarm episode's seed (summary.json,"
         " episodes.png).",
-        ("nntm", "nntm_pays", "planner"),
+        ("nntm", "nntm_pays", "nntm_horizon", "planner"),
     )
 
     def __post_init__(self) -> None:

@@ -74,6 +74,12 @@ class TrainConfig:
     credit_team: float = doc(
         "PPO hybrids: weight of the team reward / N (credits inter-group migrations).", 0.0
     )
+    credit_handoff: float = doc(
+        "Every learner: share phi of the net gain (eta w - E) of executing a migrated task that"
+        " moves from the executor to the UAV that sent it (info['handoff']; zero-sum, so the team"
+        " reward is unchanged); pays a migration, intra- or inter-group, for the work it enables.",
+        0.0,
+    )
     ppo_epochs: int = doc("PPO hybrids: passes over each rollout.", 4)
     ppo_minibatch: int = doc("PPO hybrids: joint steps (all N agents each) per minibatch.", 64)
     ppo_clip: float = doc("PPO hybrids: ratio clip epsilon.", 0.2)
@@ -116,6 +122,7 @@ class TrainConfig:
         require(self.update in ("ppo", "maddpg"), "train.update", self.update, "ppo | maddpg")
         for name in ("credit_own", "credit_group", "credit_team"):
             require(getattr(self, name) >= 0, f"train.{name}", getattr(self, name), ">= 0")
+        require(0 <= self.credit_handoff <= 1, "train.credit_handoff", self.credit_handoff, "0..1")
         total = self.credit_own + self.credit_group + self.credit_team
         require(total > 0, "train.credit_own", self.credit_own, "credit weights summing to > 0")
         require(self.ppo_epochs >= 1, "train.ppo_epochs", self.ppo_epochs, ">= 1")

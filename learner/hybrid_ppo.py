@@ -37,7 +37,13 @@ from torch import nn
 from configs.run import RunConfig
 from learner.hamrl import HybridAC, HybridBase, split_obs
 from learner.networks import ILLEGAL_LOGIT, HybridActor
-from learner.policy_ops import credit_mix, group_mean_matrix, iter_minibatches, train_seeds
+from learner.policy_ops import (
+    agent_rewards,
+    credit_mix,
+    group_mean_matrix,
+    iter_minibatches,
+    train_seeds,
+)
 
 GRAD_CLIP = 1.0
 SNAP_KEYS = ("held", "avail", "age", "delivered", "bits")
@@ -163,7 +169,7 @@ class HybridPPO(HybridBase):
                 "action": actions.numpy(),
                 "logp": logp.numpy(),
                 "value": value.numpy(),
-                "reward": info["reward_agent"].astype(np.float32),
+                "reward": agent_rewards(info, self.tc),
                 "active": active,
                 **{f"snap_{k}": np.asarray(v) for k, v in snap.items()},
             }

@@ -39,6 +39,7 @@ from configs.run import RunConfig
 from configs.train import MaacConfig
 from learner.base import Algorithm
 from learner.policy_ops import (
+    agent_rewards,
     credit_mix,
     group_mean_matrix,
     gumbel_sample,
@@ -231,7 +232,8 @@ class Maac(Algorithm):
             active = ~env.state.done
             actions = self.act(env, obs, deterministic=False)
             next_obs, reward, done, info = env.step(actions)
-            credit = credit_mix(torch.from_numpy(info["reward_agent"]), self._group_mean, self.tc)
+            rewards = torch.from_numpy(agent_rewards(info, self.tc))
+            credit = credit_mix(rewards, self._group_mean, self.tc)
             self.buffer.add(
                 obs=obs.flat[active],
                 mask=obs.action_mask[active],

@@ -28,6 +28,7 @@ from configs.run import RunConfig
 from configs.train import MappoConfig
 from learner.base import Algorithm
 from learner.policy_ops import (
+    agent_rewards,
     credit_mix,
     group_mean_matrix,
     gumbel_sample,
@@ -204,7 +205,7 @@ class Mappo(Algorithm):
             logp = torch.log_softmax(logits, -1).gather(-1, action[..., None])[..., 0]
             value = self.value_norm.denormalize(self.critic(self._critic_in(flat, state))[..., 0])
             obs, team, _, info = env.step(action.numpy())
-            reward = self.credit(torch.from_numpy(info["reward_agent"]).float())
+            reward = self.credit(torch.from_numpy(agent_rewards(info, self.tc)))
             for key, item in (("flat", flat), ("state", state), ("mask", mask),
                               ("action", action), ("logp", logp), ("value", value),
                               ("reward", reward), ("team", torch.from_numpy(team).float()),

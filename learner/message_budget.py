@@ -20,7 +20,8 @@ import dataclasses
 
 import numpy as np
 
-from bus.budget import choose_bits, group_msg_overhead
+from bus.budget import BatchBudget, group_msg_overhead
+from bus.keys import INTER
 from bus.quant import payload_bytes
 from configs.bus import BudgetConfig
 
@@ -36,7 +37,7 @@ class MessageChannel:
     batch: int
     n_groups: int
     msg_dim: int
-    tokens: np.ndarray = dataclasses.field(init=False)
+    buckets: BatchBudget = dataclasses.field(init=False)  # the leaders' inter-group buckets
     held: np.ndarray = dataclasses.field(init=False)  # [B, M, d] last delivered message
     avail: np.ndarray = dataclasses.field(init=False)  # [B, M] ever delivered this episode
     age: np.ndarray = dataclasses.field(init=False)  # [B, M] steps since last delivery
@@ -45,7 +46,7 @@ class MessageChannel:
 
     def __post_init__(self) -> None:
         B, M = self.batch, self.n_groups
-        self.tokens = np.full((B, M), self.depth)
+        self.buckets = BatchBudget(self.budget, (B, M))
         self.held = np.zeros((B, M, self.msg_dim), np.float32)
         self.avail = np.zeros((B, M), bool)
         self.age = np.zeros((B, M), np.float32)
@@ -54,34 +55,19 @@ class MessageChannel:
         self.started = False
 
     @property
-    def unlimited(self) -> bool:
-        return self.budget.inter_bytes_per_s <= 0
-
-    @property
-    def depth(self) -> float:
-        return self.budget.inter_bytes_per_s * self.budget.burst_s
+    def tokens(self) -> np.ndarray:
+        """``[B, M]`` bytes left in each leader's inter-group bucket."""
+        return self.buckets.buckets[INTER].tokens
 
     def message_bytes(self, bits: np.ndarray | int) -> np.ndarray:
         return np.asarray(payload_bytes(self.msg_dim, bits)) + MSG_OVERHEAD_BYTES
 
     def decide(self, has_leader: np.ndarray) -> None:
-        """Spend the buckets for the coming step: sets ``delivered`` and ``bits`` ``[B, M]``."""
-        c = self.budget
-        if c.no_messages:
-            self.delivered = np.zeros_like(has_leader)
-            return
-        if self.unlimited:
-            self.delivered = has_leader.copy()
-            self.bits = np.full(has_leader.shape, c.bits, np.int64)
-            return
-        bits = choose_bits(
-            self.tokens, self.msg_dim, MSG_OVERHEAD_BYTES, c.bits, c.min_bits, c.policy
-        )
-        fits = bits > 0
-        bits = np.where(fits, bits, c.bits)
-        send = fits & has_leader
-        self.tokens = np.where(send, self.tokens - self.message_bytes(bits), self.tokens)
-        self.delivered, self.bits = send, bits
+        """Spend the buckets for the coming step: sets ``delivered`` and ``bits`` ``[B, M]``
+        (``bus.budget.BatchBudget.send``: skip or degrade, unlimited, no messages)."""
+        bits = self.buckets.send(self.msg_dim, MSG_OVERHEAD_BYTES, want=has_leader, link=INTER)
+        self.delivered = bits > 0
+        self.bits = np.where(self.delivered, bits, self.budget.bits).astype(np.int64)
 
     def receive(self, sent: np.ndarray) -> None:
         """Apply this step's deliveries of ``sent [B, M, d]`` (as quantised at ``bits``)."""
@@ -95,9 +81,8 @@ class MessageChannel:
 
         ``new_episode [B]`` marks episodes at t = 0, ``has_leader [B, M]`` groups with a leader.
         """
-        if self.started and not self.unlimited:
-            refill = self.budget.inter_bytes_per_s * self.budget.step_s
-            self.tokens = np.minimum(self.tokens + refill, self.depth)
+        if self.started:
+            self.buckets.step()
         self.started = True
         done = np.asarray(new_episode, bool)[:, None]
         self.held = np.where(done[..., None], 0.0, self.held).astype(np.float32)
@@ -123,7 +108,8 @@ class MessageChannel:
         }
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        for name in ("tokens", "held", "avail", "age", "delivered", "bits"):
+        self.tokens[...] = np.asarray(state["tokens"])
+        for name in ("held", "avail", "age", "delivered", "bits"):
             setattr(self, name, np.asarray(state[name]).copy())
         self.started = bool(state["started"])
 

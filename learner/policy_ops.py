@@ -90,6 +90,17 @@ def group_mean_matrix(group_of: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(mean, dtype=torch.float32)
 
 
+def agent_rewards(info: dict[str, Any], tc: Any) -> np.ndarray:
+    """``[B, N]`` float32 per-agent rewards the credit is mixed from: each agent's own part of
+    Eq. 11 plus ``credit_handoff`` of the handoff transfer (``info["handoff"]``, zero-sum over
+    agents, so they still sum to the team reward)."""
+    r = info["reward_agent"]
+    phi = float(getattr(tc, "credit_handoff", 0.0))
+    if phi:
+        r = r + phi * info["handoff"]
+    return np.asarray(r, dtype=np.float32)
+
+
 def credit_mix(reward_agent: torch.Tensor, group_mean: torch.Tensor, tc: Any) -> torch.Tensor:
     """The learning signal ``[..., N]`` of each agent: ``reward_scale * (credit_own * r_i +
     credit_group * mean_{j in g(i)} r_j + credit_team * mean_j r_j)`` from the per-agent rewards

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from configs.env import EnvConfig, RiskConfig
+from sim.credit import handoff
 from sim.equations import (
     agent_reward,
     elect_leaders,
@@ -81,6 +82,7 @@ class EpisodeState:
     initial_work: np.ndarray  # [B] float total workload at reset
     risk: np.ndarray  # [B, M, L + T] risk window: column L - 1 + t is v_t of group m at step t
     counters: dict[str, np.ndarray]  # per-episode running sums of the metrics
+    sent_by: np.ndarray  # [B, W] int the UAV that last migrated the task here, -1 if none
 
 
 @dataclasses.dataclass(frozen=True)
@@ -254,6 +256,7 @@ class BatchEnv:
             initial_work=stack["work"].sum(axis=1),
             risk=stack["risk"],
             counters={name: np.zeros(self.B) for name in METRIC_NAMES},
+            sent_by=np.full((self.B, self.W), -1, dtype=np.int64),
         )
         self._next_seed = seeds + self.B
         self.derived = self._derive()
@@ -278,6 +281,7 @@ class BatchEnv:
         st.remaining[rows], st.owner[rows] = stack["work"], stack["owner"]
         st.initial_work[rows] = stack["work"].sum(axis=1)
         st.risk[rows] = stack["risk"]
+        st.sent_by[rows] = -1
         for arr in st.counters.values():
             arr[rows] = 0.0
 
@@ -364,7 +368,7 @@ class BatchEnv:
 
         ``info["reward_agent"]`` [B, N] is each agent's own part of the team reward (its work
         times eta less its execution and migration costs; Eq. 11 is its sum over agents), for
-        learners that assign credit per agent or per group.
+        learners that assign credit per agent or per group; ``info["handoff"]`` ``sim.credit``'s.
         """
         st, dv = self.state, self.derived
         if st is None or dv is None:
@@ -400,6 +404,8 @@ class BatchEnv:
         finished = ex_tasks[rem[ex_tasks] <= 0]
         rem[finished] = 0.0
         owner[finished] = -1
+        sent_by = st.sent_by.ravel()  # the senders' credit for the tasks executed now
+        transfer = handoff(sent_by.take(head_flat), execute, agent_reward(c.eta, work, exec_cost))
 
         # 2. damage (optional): counter-based draw per (episode seed, step, agent)
         if c.p_damage > 0:
@@ -427,6 +433,7 @@ class BatchEnv:
             room = c.q_max - (dv.qlen.take(dest) - migrate.take(dest))
             ok = st.alive.take(dest) & (rank < room)
             owner[head_flat.take(sender[ok])] = dest[ok] % N
+            sent_by[head_flat.take(sender[ok])] = sender[ok] % N
             failed.reshape(-1)[sender[~ok]] = True
 
         # 4. reward (Eq. 11: the sum over agents of their own parts) and counters
@@ -456,6 +463,7 @@ class BatchEnv:
             "failed": failed,
             "work": work,
             "reward_agent": np.where(active[:, None], reward_agent, 0.0),
+            "handoff": np.where(active[:, None], transfer, 0.0),
             "episode_done": newly_done,
         }
         if newly_done.any():

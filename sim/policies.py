@@ -82,6 +82,41 @@ def nntm(env: BatchEnv, obs: Observation) -> np.ndarray:
     return np.where(migrate > 0, migrate, execute_actions(env, obs))
 
 
+HORIZON_FRAC = 0.8
+"""Share of a UAV's capacity to the horizon that ``nntm_horizon`` counts on (chosen among
+1.0 / 0.8 / 0.6 on the validation seeds 1,000,000.. of configs/paper.toml; docs/model.md)."""
+
+
+def nntm_horizon_targets(env: BatchEnv, obs: Observation, frac: float = HORIZON_FRAC) -> np.ndarray:
+    """[B, N] the horizon-aware NNTM's migration action (target + 1), 0 where it keeps its head.
+
+    A UAV's spare capacity to the horizon is ``room_i = frac * s_i * (T - t) - H_i``. A UAV that
+    cannot finish its queue (``room_i < 0``) sends its head to the group mate with the most room,
+    if that mate has room for it (``room_j >= h_head``). Local information only: the agent's
+    own speed, load and step, and its mates' speed and load (their reports in the swarm).
+    """
+    st, dv = env.state, env.derived
+    assert st is not None and dv is not None
+    left = (env.T - st.t)[:, None].astype(np.float64)  # [B, 1]
+    room = frac * st.speed * left - dv.load  # [B, N]
+    same = env.group_of[:, None] == env.group_of[None, :]
+    np.fill_diagonal(same, False)
+    ok = same[None] & st.alive[:, None, :] & obs.action_mask[:, :, 1:]  # [B, N, N]
+    score = np.where(ok, room[:, None, :], -np.inf)
+    best = score.argmax(axis=2)  # [B, N]
+    best_room = np.take_along_axis(score, best[:, :, None], 2)[:, :, 0]
+    head = dv.head_work
+    migrate = (room < 0) & (head > 0) & (best_room >= head)
+    return np.where(migrate, best + 1, 0).astype(np.int64)
+
+
+def nntm_horizon(env: BatchEnv, obs: Observation) -> np.ndarray:
+    """NNTM with the horizon in view: migrate when the queue cannot be finished by step ``T``
+    (to the mate with the most spare capacity), otherwise execute. Risk-unaware."""
+    migrate = nntm_horizon_targets(env, obs)
+    return np.where(migrate > 0, migrate, execute_actions(env, obs))
+
+
 class RandomLegal:
     """Uniformly random legal actions from a seeded generator."""
 
@@ -109,6 +144,7 @@ POLICIES: dict[str, Callable[[int], Policy]] = {
     "nntm": lambda seed: nntm,
     "exec_if_pays": lambda seed: exec_if_pays,
     "nntm_pays": lambda seed: nntm_pays,
+    "nntm_horizon": lambda seed: nntm_horizon,
     "risk_threshold": lambda seed: risk_threshold,
     "always_execute": lambda seed: always_execute,
     "random": RandomLegal,

@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.node import ALIVE, Node
 from bus import messages
+from bus.node import ALIVE, Node
 from configs.bus import BusConfig
 from sim.env import BatchEnv
 from sim.obs import Observation

@@ -21,7 +21,7 @@ from test_bus_codec import key_of, sample_messages
 from bus import codec, keys, messages, security
 from bus.errors import BusError
 from bus.liveliness import JOIN, LOSS, Watchdog
-from bus.node import Bus
+from bus.node import Node
 from bus.pubsub import Delivery
 from bus.session import Router, open_session
 from configs.bus import BudgetConfig, BusConfig
@@ -52,7 +52,7 @@ def cfg(router: Router) -> BusConfig:
     return BusConfig(connect=(router.endpoint,), run=run, stats_period_s=0, lease_ms=1000)
 
 
-def connect(sub_bus: Bus, pub_bus: Bus, key: str, sub: object) -> None:
+def connect(sub_bus: Node, pub_bus: Node, key: str, sub: object) -> None:
     """Wait until ``sub`` hears ``pub_bus`` on ``key`` (routes propagate asynchronously)."""
     ping = pub_bus.session.declare_publisher(key)
     deadline = time.monotonic() + 10
@@ -71,11 +71,11 @@ def connect(sub_bus: Bus, pub_bus: Bus, key: str, sub: object) -> None:
 
 def test_round_trip_every_kind_through_two_sessions(cfg: BusConfig) -> None:
     with (
-        Bus(cfg, role="world", ident="0") as a,
-        Bus(cfg, role="recorder", ident="0") as b,
+        Node(cfg, "world-0") as a,
+        Node(cfg, "recorder-0") as b,
         open_session(cfg) as external,
     ):
-        sub = b.subscribe(keys.run_prefix(cfg.run))
+        sub = b.subscription(keys.run_prefix(cfg.run))
         plain: list[dict[str, object]] = []
         # an external session the project did not configure, decoding with plain msgpack
         ext_sub = external.declare_subscriber(
@@ -87,7 +87,7 @@ def test_round_trip_every_kind_through_two_sessions(cfg: BusConfig) -> None:
             key = key_of(m).replace("/r1/", f"/{cfg.run}/")
             if isinstance(m, messages.Step):
                 m = dataclasses.replace(m, run=cfg.run)
-            assert a.put(key, m)
+            assert a.publish(key, m)
         got: list[messages.Message] = []
         wait_until(
             lambda: len(got.extend(d.message for d in sub.drain()) or got) >= 8,
@@ -116,8 +116,8 @@ def test_round_trip_every_kind_through_two_sessions(cfg: BusConfig) -> None:
 
 def test_malformed_and_oversized_dropped_counted_while_good_ones_arrive(cfg: BusConfig) -> None:
     key = keys.act(cfg.run, 1)
-    with Bus(cfg, role="uav", ident="1") as a, Bus(cfg, role="world", ident="0") as b:
-        sub = b.subscribe(keys.all_acts(cfg.run), kind="act")
+    with Node(cfg, "uav-1") as a, Node(cfg, "world-0") as b:
+        sub = b.subscription(keys.all_acts(cfg.run), kind="act")
         connect(b, a, key, sub)
         errors0 = b.stats.get(key).decode_errors
         received0 = b.stats.get(keys.all_acts(cfg.run)).received
@@ -156,14 +156,14 @@ def test_malformed_and_oversized_dropped_counted_while_good_ones_arrive(cfg: Bus
 
 def test_bounded_queues_count_their_drops(cfg: BusConfig) -> None:
     key = keys.act(cfg.run, 1)
-    with Bus(cfg, role="uav", ident="1") as a, Bus(cfg, role="world", ident="0") as b:
-        ring = b.subscribe(key, kind="act", queue_kind="ring", capacity=2)
-        fifo = b.subscribe(key, kind="act", queue_kind="fifo", capacity=3)
+    with Node(cfg, "uav-1") as a, Node(cfg, "world-0") as b:
+        ring = b.subscription(key, kind="act", queue_kind="ring", capacity=2)
+        fifo = b.subscription(key, kind="act", queue_kind="fifo", capacity=3)
         connect(b, a, key, ring)
         fifo.drain()
         fifo.dropped = 0
         for t in range(10):
-            a.put(key, messages.Act(uav=1, episode=0, t=t, action=0))
+            a.publish(key, messages.Act(uav=1, episode=0, t=t, action=0))
         wait_until(lambda: ring.dropped + ring.pending() >= 10, 10, "ring to see 10")
         wait_until(lambda: fifo.dropped + fifo.pending() >= 10, 10, "fifo to see 10")
         assert [d.message.t for d in ring.drain()] == [8, 9]  # latest wins
@@ -177,16 +177,16 @@ def test_budget_bytes_equal_the_wire_and_degrade(cfg: BusConfig) -> None:
         inter_bytes_per_s=2000.0, burst_s=0.2, step_s=0.1, policy="degrade", bits=8, min_bits=2
     )  # 400-byte bucket
     with (
-        Bus(cfg, role="uav", ident="0", budget=budget_cfg) as a,
-        Bus(cfg, role="uav", ident="1") as b,
+        Node(cfg, "uav-0", budget=budget_cfg) as a,
+        Node(cfg, "uav-1") as b,
     ):
-        sub = b.subscribe(keys.all_group_msgs(cfg.run), kind="msg")
+        sub = b.subscription(keys.all_group_msgs(cfg.run), kind="msg")
         connect(b, a, key, sub)
         values = np.linspace(-1, 1, 64, dtype=np.float32)
         sent = []
         for t in range(6):
             m = messages.GroupMsg.build(group=0, leader=0, episode=0, t=t, values=values, bits=8)
-            sent.append(a.put(key, m))
+            sent.append(a.publish(key, m) > 0)
         assert a.budget is not None
         c = a.budget.counters["inter"]
         assert c.sent_msgs == sum(sent) and c.sent_msgs + c.skipped_msgs == 6
@@ -210,9 +210,11 @@ CHILD = textwrap.dedent(
     """
     import sys, time
     from configs.bus import BusConfig
-    from bus.node import Bus
+    from bus import keys
+    from bus.node import Node
     cfg = BusConfig(connect=(sys.argv[1],), run=sys.argv[2], stats_period_s=0, lease_ms=1000)
-    with Bus(cfg, role="uav", ident="7"):
+    with Node(cfg, "uav-7") as node:
+        node.token(keys.alive(cfg.run, "uav", "7"))
         print("ready", flush=True)
         time.sleep(120)
     """
@@ -222,7 +224,7 @@ CHILD = textwrap.dedent(
 @pytest.mark.timeout(45)
 def test_child_killed_with_sigkill_is_reported_lost(cfg: BusConfig, router: Router) -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    with Bus(cfg, role="launcher", ident="0") as bus:
+    with Node(cfg, "launcher-0") as bus:
         watcher = bus.watch_liveliness(role="uav")
         child = subprocess.Popen(
             [sys.executable, "-c", CHILD, router.endpoint, cfg.run],
@@ -276,25 +278,26 @@ def test_only_the_learner_publishes_weights(secure_router: tuple[Router, str]) -
     cfg = BusConfig(connect=(router.endpoint,), run=run, stats_period_s=0)
     key = keys.weights(run)
 
-    def open_as(user: str, pw: str, role: str, ident: str) -> Bus:
-        return Bus(dataclasses.replace(cfg, user=user), role=role, ident=ident, password=pw)
+    def open_as(user: str, pw: str, role: str, ident: str) -> Node:
+        return Node(dataclasses.replace(cfg, user=user), f"{role}-{ident}", password=pw)
 
     with (
         open_as("learner", "l-pw", "learner", "learner") as learner,
         open_as("uav-1", "u1-pw", "uav", "1") as intruder,
         open_as("uav-2", "u2-pw", "uav", "2") as receiver,
     ):
-        sub = receiver.subscribe(key, kind="weights", queue_kind="fifo", capacity=100)
+        sub = receiver.subscription(key, kind="weights", queue_kind="fifo", capacity=100)
         w = messages.Weights(version=1, arrays={"w": np.ones(3, np.float32)})
         deadline = time.monotonic() + 10
         while not sub.pending():  # wait for the route from the learner
-            learner.put(key, w)
+            learner.publish(key, w)
             time.sleep(0.05)
             assert time.monotonic() < deadline, "authorised learner's weights never arrived"
         sub.drain()
         for _ in range(5):
-            intruder.put(key, messages.Weights(version=99, arrays={"w": np.zeros(3, np.float32)}))
-        learner.put(key, messages.Weights(version=2, arrays={"w": np.ones(3, np.float32)}))
+            forged = messages.Weights(version=99, arrays={"w": np.zeros(3, np.float32)})
+            intruder.publish(key, forged)
+        learner.publish(key, messages.Weights(version=2, arrays={"w": np.ones(3, np.float32)}))
         got: list[Delivery] = []
         wait_until(
             lambda: any(d.message.version == 2 for d in got.extend(sub.drain()) or got),  # type: ignore[attr-defined]
@@ -306,9 +309,9 @@ def test_only_the_learner_publishes_weights(secure_router: tuple[Router, str]) -
         senders = {d.message.sender for d in got}
         assert senders == {"learner-learner"}, f"unauthorised weights were delivered: {senders}"
         # the same intruder may still publish its own act (ACL allows it)
-        act_sub = learner.subscribe(keys.act(run, 1), kind="act")
+        act_sub = learner.subscription(keys.act(run, 1), kind="act")
         deadline = time.monotonic() + 10
         while not act_sub.pending():
-            intruder.put(keys.act(run, 1), messages.Act(uav=1, episode=0, t=0, action=0))
+            intruder.publish(keys.act(run, 1), messages.Act(uav=1, episode=0, t=0, action=0))
             time.sleep(0.05)
             assert time.monotonic() < deadline, "uav-1 could not publish its own act"

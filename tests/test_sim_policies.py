@@ -10,7 +10,7 @@ from sim.bound import bound_episodes, completion_bound, upper_bound
 from sim.env import BatchEnv
 from sim.errors import SimError
 from sim.evaluate import format_table, run_episodes, summarise
-from sim.policies import POLICIES, make_policy
+from sim.policies import HORIZON_FRAC, POLICIES, make_policy, nntm_horizon_targets
 
 PAPER = EnvConfig()
 SMALL = EnvConfig(n_uavs=8, n_groups=2, n_tasks=40, horizon=15)
@@ -45,7 +45,7 @@ def test_bound_above_policies_on_small_varied_settings(seed: int) -> None:
 
 def test_planner_beats_every_reference_on_the_same_seeds(paper_runs: dict) -> None:
     planner = paper_runs["planner"]["reward"].to_numpy()
-    for name in ("nntm", "nntm_pays", "exec_if_pays", "planner_greedy"):
+    for name in ("nntm", "nntm_pays", "nntm_horizon", "exec_if_pays", "planner_greedy"):
         assert (planner > paper_runs[name]["reward"].to_numpy()).all(), name
     greedy, nntm = paper_runs["planner_greedy"], paper_runs["nntm"]
     assert (greedy["completion_rate"] > nntm["completion_rate"]).all()
@@ -57,6 +57,42 @@ def test_policies_only_take_legal_actions(paper_runs: dict) -> None:
     assert (paper_runs["standby"]["completion_rate"] == 0).all()
     assert (paper_runs["always_execute"]["migrations"] == 0).all()
     assert (paper_runs["nntm"]["migrations_inter"] == 0).all()
+    assert (paper_runs["nntm_horizon"]["migrations_inter"] == 0).all()
+
+
+def test_nntm_horizon_sends_only_what_cannot_be_done_to_the_mate_with_most_room() -> None:
+    env = BatchEnv(PAPER, RiskConfig(), batch=3)
+    obs = env.reset(7)
+    st, dv = env.state, env.derived
+    assert st is not None and dv is not None
+    target = nntm_horizon_targets(env, obs)
+    room = HORIZON_FRAC * st.speed * env.T - dv.load
+    senders = np.argwhere(target > 0)
+    assert len(senders) > 0
+    for b, i in senders:
+        j = target[b, i] - 1
+        mates = np.flatnonzero((env.group_of == env.group_of[i]) & (np.arange(env.N) != i))
+        assert room[b, i] < 0 and env.group_of[j] == env.group_of[i]
+        assert room[b, j] == room[b, mates].max() and room[b, j] >= dv.head_work[b, i]
+    keep = (target == 0) & (room < 0)
+    for b, i in np.argwhere(keep):
+        mates = (env.group_of == env.group_of[i]) & (np.arange(env.N) != i)
+        assert dv.head_work[b, i] == 0 or room[b, mates].max() < dv.head_work[b, i]
+
+
+def test_handoff_pays_the_sender_and_sums_to_zero() -> None:
+    env = BatchEnv(SMALL, RiskConfig(), batch=2)
+    obs = env.reset(3)
+    policy = make_policy("nntm_horizon")
+    paid, moved = 0.0, 0
+    while not env.state.done.all():  # type: ignore[union-attr]
+        obs, team, _, info = env.step(policy(env, obs))
+        h = info["handoff"]
+        np.testing.assert_allclose(h.sum(1), 0.0, atol=1e-9)
+        np.testing.assert_allclose(info["reward_agent"].sum(1), team, atol=1e-9)
+        paid += h.clip(min=0).sum()
+        moved += int(info["migrated"].sum())
+    assert moved > 0 and paid > 0
 
 
 def test_risk_threshold_executes_only_below_eta() -> None:
@@ -76,7 +112,8 @@ def test_random_is_seeded_and_legal() -> None:
 
 
 def test_unknown_policy_lists_allowed_names() -> None:
-    with pytest.raises(SimError, match="allowed nntm, exec_if_pays, nntm_pays, risk_threshold"):
+    allowed = "allowed nntm, exec_if_pays, nntm_pays, nntm_horizon, risk_threshold"
+    with pytest.raises(SimError, match=allowed):
         make_policy("greedy")
 
 

@@ -10,9 +10,8 @@ import msgpack
 
 from agents.cli import add_bus_args, add_config_args, config_from_args
 from bus import keys, messages
-from bus.liveliness import LivelinessWatcher
-from bus.pubsub import Subscriber
-from bus.session import Router, open_session
+from bus.node import Node
+from bus.session import Router
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -69,36 +68,34 @@ def main(argv: Sequence[str] | None = None) -> int:
             while time.monotonic() < stop_at:
                 time.sleep(0.2)
         return 0
-    with open_session(cfg) as session:
+    with Node(cfg, f"bus-{args.action}") as node:
         if args.action == "watch":
-            with (
-                LivelinessWatcher(session, cfg.run) as watcher,
-                Subscriber(session, keys.all_stats(cfg.run), kind="stats") as stats,
-            ):
-                while time.monotonic() < stop_at:
-                    for event in watcher.poll(timeout=0.2):
-                        print(f"{event.kind:<4} {event.role}/{event.id}", flush=True)
-                    for d in stats.drain():
-                        assert isinstance(d.message, messages.Stats)
-                        totals: dict[str, int] = {}
-                        for key, counters in d.message.per_key.items():
-                            if not key.startswith("budget/"):
-                                for name, value in counters.items():
-                                    totals[name] = totals.get(name, 0) + value
-                        shown = " ".join(f"{k}={v}" for k, v in totals.items() if v)
-                        print(f"stats {d.message.process}: {shown}", flush=True)
+            watcher = node.watch_liveliness()
+            stats = node.subscription(keys.all_stats(cfg.run), kind="stats")
+            while time.monotonic() < stop_at:
+                for event in watcher.poll(timeout=0.2):
+                    print(f"{event.kind:<4} {event.role}/{event.id}", flush=True)
+                for d in stats.drain():
+                    assert isinstance(d.message, messages.Stats)
+                    totals: dict[str, int] = {}
+                    for key, counters in d.message.per_key.items():
+                        if not key.startswith("budget/"):
+                            for name, value in counters.items():
+                                totals[name] = totals.get(name, 0) + value
+                    shown = " ".join(f"{k}={v}" for k, v in totals.items() if v)
+                    print(f"stats {d.message.process}: {shown}", flush=True)
         else:
-            with Subscriber(session, keys.run_prefix(cfg.run)) as tap:
-                while time.monotonic() < stop_at:
-                    raw = tap.recv_sample(timeout=0.2)
-                    if raw is None:
-                        continue
-                    try:
-                        data = msgpack.unpackb(raw.payload, raw=False)
-                        head = {k: data.get(k) for k in ("kind", "seq", "sender", "ts")}
-                    except Exception as exc:  # show, never crash, on foreign payloads
-                        head = {"error": f"{type(exc).__name__}"}
-                    print(f"{raw.key} {len(raw.payload)}B {head}", flush=True)
+            tap = node.subscription(keys.run_prefix(cfg.run))
+            while time.monotonic() < stop_at:
+                raw = tap.recv_sample(timeout=0.2)
+                if raw is None:
+                    continue
+                try:
+                    data = msgpack.unpackb(raw.payload, raw=False)
+                    head = {k: data.get(k) for k in ("kind", "seq", "sender", "ts")}
+                except Exception as exc:  # show, never crash, on foreign payloads
+                    head = {"error": f"{type(exc).__name__}"}
+                print(f"{raw.key} {len(raw.payload)}B {head}", flush=True)
     return 0
 
 

@@ -15,7 +15,7 @@ from configs.run import RunConfig, replace
 
 LEARNERS = ("hamrl", "maac", "hama", "mappo")
 ABLATIONS = ("hamrl", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
-POLICIES = ("nntm", "nntm_pays", "exec_if_pays", "planner")  # reference policies
+POLICIES = ("nntm", "nntm_pays", "nntm_horizon", "exec_if_pays", "planner")  # reference policies
 REFERENCES = (*POLICIES, "bound")
 METRICS = ("reward", "completion_rate", "total_cost")
 PARTIAL_CSV = "runs_so_far.csv"  # every finished run, rewritten after each one
