@@ -166,6 +166,13 @@ class World:
                 missing = expected - set(self.acts)
                 missed_ep += len(missing)
                 self.counters["missed_actions"] += len(missing)
+                if missing:  # per step, so a partition's start and end can be told apart
+                    log.warning(
+                        "episode %d t=%d: no action from uav(s) %s within the deadline: standby",
+                        episode,
+                        t,
+                        " ".join(map(str, sorted(missing))),
+                    )
                 delivered = np.zeros((self.M, d_msg), np.float32)
                 ages = np.full(self.M, -1, np.int64)
                 for g, (t_sent, values) in self.msgs.items():

@@ -65,6 +65,8 @@ def summarise(path: str | Path, *, bin_s: float = 1.0, progress: bool = False) -
     link_bins: dict[str, dict[int, int]] = defaultdict(lambda: defaultdict(int))
     step_ages = array("q")
     bad_steps = 0
+    last_step_ns: int | None = None
+    silence = (0, 0, 0)  # (ns, from, to): the longest wait between two step records received
     last_stats: dict[str, Any] | None = None
     first = last = None
     bar = tqdm(total=log.size, unit="B", unit_scale=True, disable=not progress, desc="reading")
@@ -88,8 +90,12 @@ def summarise(path: str | Path, *, bin_s: float = 1.0, progress: bool = False) -
         link_bins[keys.link_class(m.topic)][int((m.log_time - first) // (bin_s * 1e9))] += len(
             m.data
         )
-        if keys.is_step(m.topic) and not _step_ages(m.data, m.topic, step_ages):
-            bad_steps += 1
+        if keys.is_step(m.topic):
+            if last_step_ns is not None and m.log_time - last_step_ns > silence[0]:
+                silence = (m.log_time - last_step_ns, last_step_ns, m.log_time)
+            last_step_ns = m.log_time
+            if not _step_ages(m.data, m.topic, step_ages):
+                bad_steps += 1
     bar.close()
     duration_s = (last - first) / 1e9 if first is not None and last is not None else 0.0
     topics = {}
@@ -133,6 +139,9 @@ def summarise(path: str | Path, *, bin_s: float = 1.0, progress: bool = False) -
         "topics": topics,
         "bandwidth_bytes_per_s": {"bin_s": bin_s, **bandwidth},
         "step_msg_age": _step_age_summary(step_ages),
+        "step_silence": {}
+        if not silence[0]
+        else {"longest_s": round(silence[0] / 1e9, 6), "from_ns": silence[1], "to_ns": silence[2]},
         "undecodable_steps": bad_steps,
         "sequence_gaps": sum(t["sequence_gaps"] for t in topics.values()),
         "recorder": recorder,
@@ -261,4 +270,11 @@ def render(report: dict[str, Any]) -> str:
     if report["step_msg_age"]:
         sa = report["step_msg_age"]
         lines.append(f"group message age in steps: mean {sa['mean']}, max {sa['max']}")
+    if report["step_silence"]:
+        gap, start = report["step_silence"], report["start_ns"]
+        lines.append(
+            f"step records: longest silence {gap['longest_s']:.3f} s, from "
+            f"+{(gap['from_ns'] - start) / 1e9:.3f} s to +{(gap['to_ns'] - start) / 1e9:.3f} s "
+            "(receive time)"
+        )
     return "\n".join(lines)
