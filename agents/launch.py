@@ -122,7 +122,19 @@ class LaunchResult:
 
 
 def _proc_argv(role: str, config: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "agents.cli", "proc", role, "--config", str(config), *extra]
+    # the launcher wrote ``config`` itself: its children need no check against the live run
+    join = ["--no-join-check"] if role in ("uav", "learner") else []
+    return [
+        sys.executable,
+        "-m",
+        "agents.cli",
+        "proc",
+        role,
+        "--config",
+        str(config),
+        *join,
+        *extra,
+    ]
 
 
 class Launcher:

@@ -9,7 +9,10 @@ Each refusal is one ``ConfigError`` line naming the limit (the CLI prints it, no
 - a TCP port the launcher's router must listen on (``bus.router_port``, ``--listen``) in use;
 - behind ``--connect``, a live run with the same run id: answered by its launcher's
   ``ctl/config`` queryable (schema, codec version, ``d_msg``, ``bits``, sizes) or seen by the
-  liveliness tokens of its processes.
+  liveliness tokens of its processes;
+- a process started by hand (``hamrl proc uav|learner --connect``) that joins a live run whose
+  launcher answers with other settings (``check_join``): its messages would not decode there or
+  would mean something else.
 """
 
 from __future__ import annotations
@@ -180,10 +183,29 @@ def check_no_live_run(cfg: RunConfig) -> None:
         _check_live(session, cfg)
 
 
-def _check_live(session: zenoh.Session, cfg: RunConfig) -> None:
-    run, ours = cfg.bus.run, run_info(cfg)
-    where = ", ".join(cfg.bus.connect)
-    mixing = "a second world on one run would mix their traffic; use another --run"
+def check_join(cfg: RunConfig, role: str) -> None:
+    """Behind ``--connect``, refuse to join a live run whose launcher has other settings."""
+    if not cfg.bus.connect:
+        return
+    try:
+        session = open_session(cfg.bus, mode="client", listen=[])
+    except BusError as exc:  # the process itself will report what is wrong with the link
+        log.warning("not checked against a live run behind --connect: %s", exc)
+        return
+    with session:
+        run, ours = cfg.bus.run, run_info(cfg)
+        for theirs in _run_infos(session, run):
+            diff = _differences(theirs, ours)
+            if diff:
+                raise ConfigError(
+                    f"run {run!r} behind {', '.join(cfg.bus.connect)} runs other settings"
+                    f" ({'; '.join(diff)}): start this {role} with the run's configuration"
+                )
+
+
+def _run_infos(session: zenoh.Session, run: str) -> list[dict[str, Any]]:
+    """What the launchers of ``run`` answer on ``ctl/config`` (a foreign reply reads as {})."""
+    out: list[dict[str, Any]] = []
     for reply in session.get(keys.any_schema(keys.ctl(run, "config")), timeout=QUERY_TIMEOUT_S):
         if reply.ok is None:
             continue
@@ -191,7 +213,16 @@ def _check_live(session: zenoh.Session, cfg: RunConfig) -> None:
             theirs = json.loads(reply.ok.payload.to_bytes())
         except ValueError:
             theirs = {}
-        diff = _differences(theirs if isinstance(theirs, dict) else {}, ours)
+        out.append(theirs if isinstance(theirs, dict) else {})
+    return out
+
+
+def _check_live(session: zenoh.Session, cfg: RunConfig) -> None:
+    run, ours = cfg.bus.run, run_info(cfg)
+    where = ", ".join(cfg.bus.connect)
+    mixing = "a second world on one run would mix their traffic; use another --run"
+    for theirs in _run_infos(session, run):
+        diff = _differences(theirs, ours)
         differs = f" ({'; '.join(diff)})" if diff else " (with the same settings)"
         raise ConfigError(f"run {run!r} is already live behind {where}{differs}: {mixing}")
     tokens = session.liveliness().get(keys.any_schema(keys.all_alive(run)), timeout=QUERY_TIMEOUT_S)

@@ -78,7 +78,7 @@ class TrainConfig:
         "Every learner: share phi of the net gain (eta w - E) of executing a migrated task that"
         " moves from the executor to the UAV that sent it (info['handoff']; zero-sum, so the team"
         " reward is unchanged); pays a migration, intra- or inter-group, for the work it enables.",
-        0.0,
+        0.5,
     )
     ppo_epochs: int = doc("PPO hybrids: passes over each rollout.", 4)
     ppo_minibatch: int = doc("PPO hybrids: joint steps (all N agents each) per minibatch.", 64)

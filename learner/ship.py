@@ -59,9 +59,9 @@ RECIPES: dict[str, Recipe] = {
         "configs/paper.toml",
         ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
          "train.eval_every=16000", "train.eval_episodes=16", "train.bc_steps=16000",
-         "train.bc_policy=nntm"),
-        "HAMRL at the paper setting, warm-started by cloning NNTM (a local rule) for 16k env "
-        "steps, then PPO, 30 min wall: a labelled extension, not the paper's from-scratch row",
+         "train.bc_policy=nntm_horizon"),
+        "HAMRL at the paper setting, warm-started by cloning nntm_horizon (a local rule) for 16k "
+        "env steps, then PPO, 30 min wall: a labelled extension, not the paper's from-scratch row",
     ),
     "paper-hama": Recipe(
         "configs/paper.toml",
@@ -117,8 +117,15 @@ def build(
     models: Path = MODELS,
     recipe: Recipe | None = None,
     test_episodes: int = TEST_EPISODES,
+    from_run: Path | None = None,
+    commit: str | None = None,
 ) -> dict[str, Any]:
-    """Train recipe ``name`` into ``work/<name>`` and write ``models/<name>/``; its train.json."""
+    """Train recipe ``name`` into ``work/<name>`` and write ``models/<name>/``; its train.json.
+
+    ``from_run``: package a finished run folder instead of training (its ``config.toml`` must be
+    the recipe's in the env, risk, budget and train sections; its wall time and steps come from its ``metrics.csv``; ``commit`` names the code
+    that trained it).
+    """
     from configs.run import load_config
     from learner.np_policy import ACTOR_FILE, CONFIG_FILE, TRAIN_FILE
     from learner.train import BEST_ACTOR, BEST_INFO, train
@@ -126,13 +133,22 @@ def build(
     recipe = recipe or RECIPES[name]
     overrides = (*recipe.overrides, *extra)
     cfg = load_config(ROOT / recipe.config, overrides)
-    run = work / name
-    if run.exists():
-        shutil.rmtree(run)
-    commit = _commit()  # the code that trains, taken before training starts
-    start = time.monotonic()
-    figures = train(cfg, run, progress=True)
-    wall = time.monotonic() - start
+    if from_run is not None:
+        run = from_run
+        trained = load_config(run / "config.toml")
+        sections = ("env", "risk", "budget", "train")  # what training depends on
+        if any(getattr(trained, sec) != getattr(cfg, sec) for sec in sections):
+            raise SystemExit(f"{run}/config.toml is not recipe {name}'s configuration")
+        figures, wall = _run_figures(run)
+        commit = commit or _commit()
+    else:
+        run = work / name
+        if run.exists():
+            shutil.rmtree(run)
+        commit = _commit()  # the code that trains, taken before training starts
+        start = time.monotonic()
+        figures = train(cfg, run, progress=True)
+        wall = time.monotonic() - start
     best = json.loads((run / BEST_INFO).read_text(encoding="utf-8"))
     out = models / name
     out.mkdir(parents=True, exist_ok=True)
@@ -177,6 +193,19 @@ def build(
     return record
 
 
+def _run_figures(run: Path) -> tuple[dict[str, float], float]:
+    """Env steps and updates of a finished run (its last metrics row) and its wall seconds."""
+    import csv
+
+    with open(run / "metrics.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        raise SystemExit(f"{run}/metrics.csv has no evaluation rows: the run did not finish one")
+    last = rows[-1]
+    figures = {"env_steps": float(last["env_steps"]), "updates": float(last["updates"])}
+    return figures, float(last["wall_s"])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m learner.ship", description=__doc__)
     parser.add_argument("--only", action="append", choices=list(RECIPES), help="recipe(s) to build")
@@ -189,13 +218,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--evaluate", action="store_true", help="only re-evaluate the existing model folders"
     )
+    parser.add_argument(
+        "--from-run",
+        type=Path,
+        help="package this finished run folder (trained with the one --only recipe) instead of"
+        " training it again",
+    )
+    parser.add_argument("--commit", help="with --from-run: the commit of the code that trained")
     args = parser.parse_args(argv)
+    if args.from_run is not None and len(args.only or []) != 1:
+        parser.error("--from-run needs exactly one --only recipe")
     for name in args.only or list(RECIPES):
         if args.evaluate:
             table = evaluate_folder(MODELS / name, TEST_EPISODES, TEST_SEED)
             print(json.dumps({"name": name, "table": table}))
             continue
-        record = build(name, args.work, args.overrides)
+        record = build(
+            name, args.work, args.overrides, from_run=args.from_run, commit=args.commit
+        )
         print(json.dumps({"name": name, "table": record["evaluation"]["table"]}))
     return 0
 

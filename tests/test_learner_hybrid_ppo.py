@@ -5,9 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from learner_conformance import check_resume
 
+from configs.errors import ConfigError
 from configs.run import load_config, replace
 from learner.hybrid_ppo import HybridPPO, RunningNorm, make_hamrl
 from learner.np_actor import NumpyActor
@@ -42,6 +44,21 @@ def test_own_credit_only_keeps_each_agents_reward() -> None:
     cfg = replace(CFG, train={"credit_own": 1.0, "credit_group": 0.0, "credit_team": 0.0})
     r = torch.arange(6, dtype=torch.float64)[None]
     np.testing.assert_allclose(HybridPPO(cfg, "hamrl").credit(r).numpy(), r.numpy())
+
+
+def test_handoff_moves_a_share_of_the_executors_gain_to_the_sender() -> None:
+    from learner.policy_ops import agent_rewards
+
+    info = {
+        "reward_agent": np.array([[-1.0, 4.0, 2.0]]),  # 0 sent a task that 1 then executed
+        "handoff": np.array([[4.0, -4.0, 0.0]]),
+    }
+    for phi in (0.0, 0.5, 1.0):
+        got = agent_rewards(info, replace(CFG, train={"credit_handoff": phi}).train)
+        np.testing.assert_allclose(got, [[-1.0 + 4 * phi, 4.0 - 4 * phi, 2.0]])
+        assert got.sum() == info["reward_agent"].sum()  # the team reward is unchanged
+    with pytest.raises(ConfigError, match="train.credit_handoff"):
+        replace(CFG, train={"credit_handoff": 1.5})
 
 
 def test_running_norm_tracks_mean_and_std() -> None:

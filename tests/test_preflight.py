@@ -87,3 +87,29 @@ def _overrides(args: list[str]) -> list[str]:
     if args[0] == "--set":
         return [args[1]]
     return [f'bus.listen=["{args[1]}"]']
+
+
+@pytest.mark.timeout(90)
+def test_hand_started_uav_with_other_message_format_is_refused_in_one_line(
+    tmp_path: Path,
+) -> None:
+    from bus.session import Router, open_session
+    from configs.bus import BusConfig
+
+    run = "join" + str(abs(hash(tmp_path)) % 10**6)
+    with Router(BusConfig(), port=0) as router:
+        live = load_config(CI, [f'bus.run="{run}"', f'bus.connect=["{router.endpoint}"]'])
+        with open_session(live.bus, mode="client", listen=[]) as session:
+            preflight.RunInfoServer(session, live)  # what the live run's launcher answers
+            preflight.check_join(live, "uav")  # the same settings join
+            d_msg = live.budget.d_msg + 1
+            done = subprocess.run(
+                [sys.executable, "-m", "agents.cli", "proc", "uav", "--config", str(CI),
+                 "--uav", "0", "--connect", router.endpoint, "--mode", "client", "--run", run,
+                 "--set", f"budget.d_msg={d_msg}"],
+                cwd=ROOT, capture_output=True, text=True, timeout=60,
+            )  # fmt: skip
+    assert done.returncode == 2, done.stderr[-2000:]
+    lines = [ln for ln in done.stderr.strip().splitlines() if not ln.startswith("INFO")]
+    assert "Traceback" not in done.stderr and len(lines) == 1, done.stderr[-2000:]
+    assert f"budget.d_msg {live.budget.d_msg} there, {d_msg} here" in lines[0], lines[0]

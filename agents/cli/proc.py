@@ -25,11 +25,22 @@ def main(argv: Sequence[str]) -> int:
     learner.add_argument(
         "--init", default=None, help="start from this training run's checkpoint.pt (hamrl train)"
     )
+    for p in (uav, learner):
+        p.add_argument(
+            "--no-join-check",
+            action="store_true",
+            help="do not compare this config with the live run's behind --connect (the launcher"
+            " passes it: it wrote the config); by hand, a mismatch is refused in one line",
+        )
     for p in (world, uav, learner):
         add_config_args(p)
         add_bus_args(p)
     args = parser.parse_args(argv)
     cfg = config_from_args(args)
+    if args.role in ("uav", "learner") and not args.no_join_check:
+        from agents.preflight import check_join
+
+        check_join(cfg, args.role)  # a hand-started process must speak the live run's format
     match args.role:
         case "world":
             from agents import world as world_mod
