@@ -123,8 +123,8 @@ def build(
     """Train recipe ``name`` into ``work/<name>`` and write ``models/<name>/``; its train.json.
 
     ``from_run``: package a finished run folder instead of training (its ``config.toml`` must be
-    the recipe's in the env, risk, budget and train sections; its wall time and steps come from its ``metrics.csv``; ``commit`` names the code
-    that trained it).
+    the recipe's in the env, risk, budget and train sections; its wall time and steps come from
+    its ``metrics.csv``; ``commit`` names the code that trained it).
     """
     from configs.run import load_config
     from learner.np_policy import ACTOR_FILE, CONFIG_FILE, TRAIN_FILE
