@@ -233,9 +233,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             table = evaluate_folder(MODELS / name, TEST_EPISODES, TEST_SEED)
             print(json.dumps({"name": name, "table": table}))
             continue
-        record = build(
-            name, args.work, args.overrides, from_run=args.from_run, commit=args.commit
-        )
+        record = build(name, args.work, args.overrides, from_run=args.from_run, commit=args.commit)
         print(json.dumps({"name": name, "table": record["evaluation"]["table"]}))
     return 0
 
