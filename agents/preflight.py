@@ -217,6 +217,15 @@ def _run_infos(session: zenoh.Session, run: str) -> list[dict[str, Any]]:
     return out
 
 
+def _process(alive_key: str) -> str:
+    """``role-id`` of a liveliness key (the key itself when it does not parse)."""
+    try:
+        parsed = keys.parse(alive_key)
+    except keys.KeyExprError:
+        return alive_key
+    return f"{parsed.role}-{parsed.id}"
+
+
 def _check_live(session: zenoh.Session, cfg: RunConfig) -> None:
     run, ours = cfg.bus.run, run_info(cfg)
     where = ", ".join(cfg.bus.connect)
@@ -226,7 +235,7 @@ def _check_live(session: zenoh.Session, cfg: RunConfig) -> None:
         differs = f" ({'; '.join(diff)})" if diff else " (with the same settings)"
         raise ConfigError(f"run {run!r} is already live behind {where}{differs}: {mixing}")
     tokens = session.liveliness().get(keys.any_schema(keys.all_alive(run)), timeout=QUERY_TIMEOUT_S)
-    live = sorted({"-".join(str(r.ok.key_expr).split("/")[-2:]) for r in tokens if r.ok})
+    live = sorted({_process(str(r.ok.key_expr)) for r in tokens if r.ok})
     if live:
         shown = ", ".join(live[:4]) + (", ..." if len(live) > 4 else "")
         raise ConfigError(

@@ -203,17 +203,6 @@ def member_table(sizes: np.ndarray) -> np.ndarray:
     return np.where(slots < sizes[:, None], starts[:, None] + slots, -1)
 
 
-def report_features(env: EnvView) -> np.ndarray:
-    """[B, N, 4] what each UAV broadcasts to its group: s, H, queue length, alive (scaled), the
-    columns ``MateField.SPEED .. MateField.ALIVE`` of its mate row."""
-    st, dv, c = env.state, env.derived, env.cfg
-    assert st is not None and dv is not None
-    return np.stack(
-        [st.speed / c.speed_max, dv.load / c.h_cap, dv.qlen / c.q_max, st.alive.astype(float)],
-        axis=-1,
-    )
-
-
 def static_parts(sizes: np.ndarray, group_of: np.ndarray) -> tuple[np.ndarray, ...]:
     """Parts fixed by the group sizes: mate ids, validity, safe ids, is_self, own group."""
     mate_ids = member_table(sizes)[group_of]  # [N, G]

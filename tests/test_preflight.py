@@ -113,3 +113,20 @@ def test_hand_started_uav_with_other_message_format_is_refused_in_one_line(
     lines = [ln for ln in done.stderr.strip().splitlines() if not ln.startswith("INFO")]
     assert "Traceback" not in done.stderr and len(lines) == 1, done.stderr[-2000:]
     assert f"budget.d_msg {live.budget.d_msg} there, {d_msg} here" in lines[0], lines[0]
+
+
+@pytest.mark.timeout(60)
+def test_live_processes_without_a_launcher_are_named() -> None:
+    from bus import keys
+    from bus.session import Router, open_session
+    from configs.bus import BusConfig
+
+    with Router(BusConfig(), port=0) as router:
+        cfg = load_config(CI, ['bus.run="liveonly"', f'bus.connect=["{router.endpoint}"]'])
+        with open_session(cfg.bus, mode="client", listen=[]) as session:
+            token = session.liveliness().declare_token(keys.alive("liveonly", "uav", "3"))
+            try:
+                with pytest.raises(ConfigError, match=r"already has live processes .*\(uav-3\)"):
+                    preflight.check_no_live_run(cfg)
+            finally:
+                token.undeclare()
