@@ -116,6 +116,12 @@ def main() -> None:
     p.add_argument(
         "--episodes", type=int, default=12, help="episodes the swarm runs (longer than sampling)"
     )
+    p.add_argument(
+        "--running-only",
+        action="store_true",
+        help="sample only threads that are on a CPU (no --idle): 'wait' is then the CPU spent"
+        " waking up and taking the inbox's lock, not time asleep",
+    )
     p.add_argument("--out", default=str(ROOT / "results" / "bench" / "profile_uav.csv"))
     args = p.parse_args()
     spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
@@ -147,8 +153,10 @@ def main() -> None:
         for pid in pids:
             raw = Path(tmp) / f"uav-{pid}.txt"
             cmd = [spy, "record", "--pid", str(pid), "--duration", str(int(args.seconds)),
-                   "--rate", str(args.rate), "--format", "raw", "--idle", "--threads",
+                   "--rate", str(args.rate), "--format", "raw", "--threads",
                    "--nonblocking", "--output", str(raw)]  # fmt: skip
+            if not args.running_only:
+                cmd.append("--idle")
             spies.append((raw, subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
                                                 stderr=subprocess.PIPE)))  # fmt: skip
         counts: collections.Counter[str] = collections.Counter()

@@ -57,7 +57,12 @@ class Node:
         self.name = name
         self.budget = Budget(budget) if isinstance(budget, BudgetConfig) else budget
         self.session: zenoh.Session = open_session(cfg, **session_overrides)
-        self.inbox: queue.Queue[tuple[str, str, Any]] = queue.Queue(maxsize=inbox_size)
+        # a C-implemented queue: a put or a get is one call with no Python-level lock or
+        # condition (queue.Queue's cost a wake-up dominated a UAV's CPU, docs/perf.md); the
+        # bound is checked before each put
+        self.inbox: queue.SimpleQueue[tuple[str, str, Any]] = queue.SimpleQueue()
+        self.inbox_size = inbox_size
+        self._inbox_len, self._inbox_put = self.inbox.qsize, self.inbox.put
         self.stats = StatsRegistry()
         self._pubs: dict[str, Publisher] = {}
         self._keep: list[Any] = []
@@ -86,10 +91,10 @@ class Node:
 
     # ------------------------------------------------------------------ receive
     def _hand_off(self, tag: str, key: str, payload: Any) -> None:
-        try:
-            self.inbox.put_nowait((tag, key, payload))
-        except queue.Full:
-            self.stats.get(key).dropped += 1
+        if self._inbox_len() >= self.inbox_size:
+            self.stats.get(key).dropped += 1  # a full inbox: counted, never blocking Zenoh
+            return
+        self._inbox_put((tag, key, payload))
 
     def subscribe(self, key: str, tag: str) -> None:
         """Deliver samples on ``key`` to the inbox as ``(tag, key, payload bytes)``."""
