@@ -112,3 +112,20 @@ def test_no_import_cycles() -> None:
         if start in seen:
             loops.append(start)
     assert not loops, sorted(loops)
+
+
+def test_one_budget_and_one_endpoint() -> None:
+    """Bucket arithmetic (a ``refill``) and bit choice live in bus/budget.py alone; the one
+    endpoint class is ``bus.node.Node`` and the one publisher ``bus.pubsub.Publisher``."""
+    owners: dict[str, set[str]] = {"refill": set(), "choose_bits": set()}
+    endpoints: set[str] = set()
+    for package in (*PROJECT, "bench", "tests"):
+        for path in modules(package):
+            where = str(path.relative_to(ROOT))
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.FunctionDef) and node.name in owners:
+                    owners[node.name].add(where)
+                if isinstance(node, ast.ClassDef) and node.name in ("Node", "Bus", "Publisher"):
+                    endpoints.add(f"{where}:{node.name}")
+    assert owners == {"refill": {"bus/budget.py"}, "choose_bits": {"bus/budget.py"}}, owners
+    assert endpoints == {"bus/node.py:Node", "bus/pubsub.py:Publisher"}, endpoints
