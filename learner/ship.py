@@ -46,8 +46,9 @@ RECIPES: dict[str, Recipe] = {
     "demo-hamrl": Recipe(
         "configs/demo.toml",
         ("train.algo=hamrl", "train.env_steps=160000", "train.n_envs=32",
-         "train.eval_every=16000", "train.eval_episodes=16"),
-        "HAMRL from scratch on the demo setting (12 UAVs, 3 groups, 96 tasks); make run's actor",
+         "train.eval_every=16000", "train.eval_episodes=16", "train.credit_handoff=0"),
+        "HAMRL from scratch on the demo setting (12 UAVs, 3 groups, 96 tasks); make run's actor "
+        "(trained before the handoff credit, which its recipe keeps off)",
     ),
     "paper-hamrl": Recipe(
         "configs/paper.toml",
@@ -66,8 +67,9 @@ RECIPES: dict[str, Recipe] = {
     "paper-hama": Recipe(
         "configs/paper.toml",
         ("train.algo=hama", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
-         "train.eval_every=16000", "train.eval_episodes=16"),
-        "HAMA (PPO, from scratch, the same trainer and budget as paper-hamrl) at the paper setting",
+         "train.eval_every=16000", "train.eval_episodes=16", "train.credit_handoff=0"),
+        "HAMA (PPO, from scratch, the same budget as paper-hamrl) at the paper setting, trained "
+        "before the handoff credit (its recipe keeps it off)",
     ),
 }  # fmt: skip
 
