@@ -46,9 +46,8 @@ RECIPES: dict[str, Recipe] = {
     "demo-hamrl": Recipe(
         "configs/demo.toml",
         ("train.algo=hamrl", "train.env_steps=160000", "train.n_envs=32",
-         "train.eval_every=16000", "train.eval_episodes=16", "train.credit_handoff=0"),
-        "HAMRL from scratch on the demo setting (12 UAVs, 3 groups, 96 tasks); make run's actor "
-        "(trained before the handoff credit, which its recipe keeps off)",
+         "train.eval_every=16000", "train.eval_episodes=16"),
+        "HAMRL from scratch on the demo setting (12 UAVs, 3 groups, 96 tasks); make run's actor",
     ),
     "paper-hamrl": Recipe(
         "configs/paper.toml",
