@@ -37,7 +37,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import argparse  # noqa: E402
 import collections  # noqa: E402
-import csv  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
 import shutil  # noqa: E402
@@ -46,6 +45,8 @@ import tempfile  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 from typing import Any  # noqa: E402
+
+import pandas as pd  # noqa: E402
 
 from agents.launch import Launcher  # noqa: E402
 from configs.run import load_config  # noqa: E402
@@ -58,8 +59,8 @@ RULES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("logging", ("logging/__init__.py",)),
     ("zenoh_cb", ("_hand_off ",)),
     ("stats", ("stats.py", "publish_stats ", "stats_message ")),
-    ("decode", ("decode (", "decode_header (")),
-    ("encode", ("encode (",)),
+    ("decode", ("decode (bus/codec.py", "decode_header (bus/codec.py")),
+    ("encode", ("encode (bus/codec.py",)),
     ("budget", ("budget.py",)),
     ("policy", ("local_policy.py", "np_actor.py", "np_policy.py", "actor_adapter.py")),
     ("assemble", ("swarm_core.py",)),
@@ -74,8 +75,6 @@ def categorise(stack: list[str]) -> str:
     """The category of one sampled stack (outermost frame first)."""
     for name, needles in RULES:
         if any(n in frame for frame in stack for n in needles):
-            if name in ("decode", "encode") and not any("codec.py" in f for f in stack):
-                continue
             return name
     return "other"
 
@@ -202,10 +201,7 @@ def main() -> None:
         print(f"  {100 * c / total:5.1f}%  {frame}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with out.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    pd.DataFrame(rows).to_csv(out, index=False)
     load = os.getloadavg()[0]
     summary: dict[str, Any] = {
         "bench": "profile_uav", "n_uavs": n, "sampled": len(pids), "seconds": args.seconds,

@@ -94,10 +94,7 @@ def agent_rewards(info: dict[str, Any], tc: Any) -> np.ndarray:
     """``[B, N]`` float32 per-agent rewards the credit is mixed from: each agent's own part of
     Eq. 11 plus ``credit_handoff`` of the handoff transfer (``info["handoff"]``, zero-sum over
     agents, so they still sum to the team reward)."""
-    r = info["reward_agent"]
-    phi = float(getattr(tc, "credit_handoff", 0.0))
-    if phi:
-        r = r + phi * info["handoff"]
+    r = info["reward_agent"] + tc.credit_handoff * info["handoff"]
     return np.asarray(r, dtype=np.float32)
 
 
