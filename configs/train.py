@@ -80,6 +80,12 @@ class TrainConfig:
         " reward is unchanged); pays a migration, intra- or inter-group, for the work it enables.",
         0.5,
     )
+    slot_message: bool = doc(
+        "HAMRL/HAMA (an extension, off in the paper's setting): the member-aware group message."
+        " A linear code of the leader's mate rows is added to its message, and a target in"
+        " another group is scored from slot keys decoded from that group's message.",
+        False,
+    )
     ppo_epochs: int = doc("PPO hybrids: passes over each rollout.", 4)
     ppo_minibatch: int = doc("PPO hybrids: joint steps (all N agents each) per minibatch.", 64)
     ppo_clip: float = doc("PPO hybrids: ratio clip epsilon.", 0.2)

@@ -65,6 +65,7 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         leader_attention=v["leader"],
         quantise=v["budgeted"],
         per_group_values=v["per_group"],
+        slot_message=cfg.train.slot_message,
     )
 
 

@@ -67,6 +67,7 @@ class NetSpec:
     leader_attention: bool = True
     quantise: bool = True
     per_group_values: bool = True
+    slot_message: bool = False
 
     @property
     def layout(self) -> ObsLayout:
@@ -139,6 +140,11 @@ class HybridActor(nn.Module):
         self.key_group = nn.Linear(H, H, bias=False)
         self.slot_emb = nn.Parameter(torch.randn(G, H) * 0.1)
         self.type_bias = nn.Parameter(torch.zeros(N_TYPES))
+        if spec.slot_message:  # the member-aware message (train.slot_message, an extension)
+            self.slot_in = nn.Linear(G * MATE_FIELDS, spec.msg_dim, bias=False)
+            self.slot_dec = nn.Linear(spec.msg_dim, G * H, bias=False)
+            nn.init.normal_(self.slot_in.weight, std=0.1)
+            nn.init.normal_(self.slot_dec.weight, std=0.1)
         self.register_buffer("slot_of_uav", torch.as_tensor(spec.slot_of_uav()), persistent=False)
         self.register_buffer("group_of", torch.as_tensor(spec.group_of()), persistent=False)
         self._equal_groups = all(s == G for s in spec.sizes)
@@ -207,6 +213,7 @@ class HybridActor(nn.Module):
         e, m = self.embed_obs(leader_obs)
         groups = torch.arange(self.spec.n_groups, device=e.device)
         raw = self.proj(self.pool(e, m, leader_obs["mate_mask"], self._values_for(groups)))
+        raw = raw + self.slot_code(leader_obs)
         sent = quantise_ste(raw, bits) if self.spec.quantise else raw
         return raw, sent
 
@@ -225,7 +232,15 @@ class HybridActor(nn.Module):
             pooled = out.reshape(*lead, -1, H)
         else:
             pooled = apply_values(pooled, self._values_for(self.group_of))
-        return e, m, self.proj(pooled)
+        return e, m, self.proj(pooled) + self.slot_code(p)
+
+    def slot_code(self, p: dict[str, torch.Tensor]) -> torch.Tensor | float:
+        """The member-aware part of the summary, ``W_r [mate rows]`` (``slot_message``; 0
+        without it): the leader's message can then say which of its slots has room."""
+        if not self.spec.slot_message:
+            return 0.0
+        out: torch.Tensor = self.slot_in(p["mates"].flatten(-2))
+        return out
 
     def leader_messages(
         self, own_sum: torch.Tensor, leader: torch.Tensor, bits: torch.Tensor | int
@@ -291,6 +306,12 @@ class HybridActor(nn.Module):
         grp = (u @ (q @ self.key_group.weight)[..., None]).squeeze(-1)  # [..., N, M]
         slot = q @ self.slot_emb.T  # [..., N, G]
         other_slot = grp[..., :, None] + slot[..., None, :]
+        if self.spec.slot_message:  # + q . D(msg_m)_j: slot keys decoded from the message
+            G, H = self.spec.max_group, q.shape[-1]
+            dec = self.slot_dec.weight.reshape(G, H, d)
+            qd = torch.einsum("...nh,ghd->...ngd", q, dec)
+            seen = torch.where(have[..., None], msgs, torch.zeros_like(msgs))
+            other_slot = other_slot + torch.einsum("...ngd,...md->...nmg", qd, seen)
         slots = torch.where(is_own[..., None], own_slot[..., None, :], other_slot) * self.scale
         targets = slots.flatten(-2)[..., self.slot_of_uav]
         logits = torch.cat([self.standby(h), targets], dim=-1) + self.type_prior(p, action_mask)

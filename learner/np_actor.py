@@ -175,7 +175,11 @@ class NumpyActor:
         pooled = (w[..., None] * m).sum(-2)
         group = self._group_of(p) if self.per_group_values else np.zeros(pooled.shape[:-1], int)
         values = self.p["values"][group]  # [..., H, H]
-        return self._lin("proj", np.einsum("...h,...jh->...j", pooled, values))
+        out = self._lin("proj", np.einsum("...h,...jh->...j", pooled, values))
+        if "slot_in.weight" in self.p:  # the member-aware message (train.slot_message)
+            lead = p["mates"].shape[:-2]
+            out = out + self._lin("slot_in", p["mates"].reshape(*lead, -1), bias=False)
+        return out
 
     # ------------------------------------------------------------------ the two halves
     def leader_message(
@@ -237,6 +241,11 @@ class NumpyActor:
         grp = (q[..., None, :] * self._lin("key_group", u, bias=False)).sum(-1) * self.scale
         slot = (q @ self.p["slot_emb"].T) * self.scale
         other = grp[..., :, None] + slot[..., None, :]
+        if "slot_dec.weight" in self.p:  # slot keys decoded from each group's message
+            G, H = self.max_group, self.hidden
+            dec = self.p["slot_dec.weight"].reshape(G, H, self.msg_dim)
+            qd = np.einsum("...h,ghd->...gd", q, dec)
+            other = other + np.einsum("...gd,...md->...mg", qd, msgs) * self.scale
         slots = np.where(is_own[..., None] > 0.5, own_slot[..., None, :], other)
         lead = slots.shape[:-2]
         targets = slots.reshape(*lead, -1)[..., self.slot_of_uav]

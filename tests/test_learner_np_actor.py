@@ -54,9 +54,13 @@ def test_numpy_quantiser_equals_bus_quant() -> None:
         np.testing.assert_array_equal(quantise_roundtrip(x, bits), roundtrip(x, bits))
 
 
-@pytest.mark.parametrize("variant", list(VARIANTS))
-def test_numpy_actor_matches_torch(variant: str, tmp_path: Path) -> None:
-    algo = HybridAC(CFG, variant)
+@pytest.mark.parametrize(
+    ("variant", "slot_message"),
+    [(v, False) for v in VARIANTS] + [("hamrl", True), ("hama", True)],
+)
+def test_numpy_actor_matches_torch(variant: str, slot_message: bool, tmp_path: Path) -> None:
+    algo = HybridAC(replace(CFG, train={"slot_message": slot_message}), variant)
+    assert hasattr(algo.actor, "slot_dec") == slot_message
     algo.iterate()  # a few updates so that the weights are not the initial ones
     with torch.no_grad():  # a learnt type bias, not the zero init
         algo.actor.type_bias.copy_(torch.tensor([0.3, -0.2, 0.1, -0.4]))
