@@ -99,6 +99,11 @@ class Uav:
         assert node.budget is not None, "a UAV's node carries the bandwidth budget"
         self.budget = node.budget
         self.present: set[int] = set()
+        # derived from ``present`` on each liveliness change (not per inbox item): the mates and
+        # the other groups whose messages a step waits for
+        self.mates_present: frozenset[int] = frozenset()
+        self.groups_present: frozenset[int] = frozenset()
+        self.member_set = frozenset(int(m) for m in self.members)
         self.reports: dict[tuple[int, int], dict[int, np.ndarray]] = {}
         self.msgs = np.zeros((self.M, cfg.budget.d_msg), np.float32)
         self.msg_t = np.full(self.M, -1, np.int64)
@@ -124,6 +129,7 @@ class Uav:
             parsed = keys.parse(key)
             if parsed.role == "uav" and parsed.id is not None and parsed.id.isdigit():
                 (self.present.add if payload else self.present.discard)(int(parsed.id))
+                self._presence_changed()
             return
         msg = self.node.decode(key, payload)
         if msg is None:
@@ -189,14 +195,13 @@ class Uav:
         got[self.uav] = obs.obs
         if not self.node.publish(keys.report(self.run_id, self.group, self.uav), report):
             self.counters["reports_skipped"] += 1  # the intra-group budget skipped it
-        members = {int(m) for m in self.members}
-        if not self._wait(lambda: (members & self.present) <= set(got), time.monotonic() + phase):
+        if not self._wait(lambda: self.mates_present <= got.keys(), time.monotonic() + phase):
             self.counters["missed_reports"] += 1
         row = self.rows.assemble(self.uav, obs.obs, got)
         if self.policy.uses_messages:
             self._lead(ep, t, got, row)
             seen = self.msg_seen.setdefault((ep, t), set())
-            if not self._wait(lambda: self._groups_present() <= seen, time.monotonic() + phase):
+            if not self._wait(lambda: self.groups_present <= seen, time.monotonic() + phase):
                 self.counters["missed_msgs"] += 1
         ages = np.where(self.msg_t >= 0, t - self.msg_t, -1)
         action = self.policy.act(row, self.uav, self.msgs, ages, obs.mask)
@@ -212,7 +217,7 @@ class Uav:
             del self.msg_seen[old]
 
     def _lead(self, ep: int, t: int, got: dict[int, np.ndarray], row: np.ndarray) -> None:
-        lost = {int(m) for m in self.members} - self.present
+        lost = self.member_set - self.present
         if self.rows.leader_of(self.group, got, lost) != self.uav:
             return
         values = self.policy.message(row)
@@ -239,16 +244,20 @@ class Uav:
         )
         self.node.publish(key, notice, notice=True)
 
-    def _groups_present(self) -> set[int]:
-        """Other groups with a UAV process present (so a leader that will send)."""
-        return {int(self.rows.group_of[u]) for u in self.present} - {self.group}
+    def _presence_changed(self) -> None:
+        """Recompute the present mates and the other groups with a UAV process present (so a
+        leader that will send)."""
+        self.mates_present = self.member_set & self.present
+        group_of = self.rows.group_of
+        self.groups_present = frozenset(int(group_of[u]) for u in self.present) - {self.group}
 
     def run(self) -> None:
         r, g = self.run_id, self.group
         self.node.subscribe(keys.obs(r, self.uav), "obs")
-        self.node.subscribe(keys.group_reports(r, g), "report")
+        # its own report and group message it keeps as it sends them: only the others' arrive
+        self.node.subscribe(keys.group_reports(r, g), "report", remote_only=True)
         if self.policy.uses_messages:
-            self.node.subscribe(keys.all_group_msgs(r), "msg")
+            self.node.subscribe(keys.all_group_msgs(r), "msg", remote_only=True)
         self.node.subscribe(keys.weights(r), "weights")
         self.node.subscribe(keys.ctl(r, "stop"), "ctl")
         self.node.watch_alive(keys.all_alive(r))

@@ -96,13 +96,15 @@ class Node:
             return
         self._inbox_put((tag, key, payload))
 
-    def subscribe(self, key: str, tag: str) -> None:
-        """Deliver samples on ``key`` to the inbox as ``(tag, key, payload bytes)``."""
+    def subscribe(self, key: str, tag: str, *, remote_only: bool = False) -> None:
+        """Deliver samples on ``key`` to the inbox as ``(tag, key, payload bytes)``;
+        ``remote_only``: not this node's own puts (Zenoh filters them before any Python runs)."""
 
         def callback(sample: zenoh.Sample) -> None:
             self._hand_off(tag, str(sample.key_expr), sample.payload.to_bytes())
 
-        self._keep.append(self.session.declare_subscriber(key, callback))
+        origin = zenoh.Locality.REMOTE if remote_only else None
+        self._keep.append(self.session.declare_subscriber(key, callback, allowed_origin=origin))
 
     def subscription(
         self,
