@@ -32,7 +32,8 @@ def zenoh_config(
     """A ``zenoh.Config`` for ``cfg`` (arguments override its fields; ``extra`` is merged in).
 
     Multicast scouting is off unless ``cfg.multicast_scouting``; timestamps are on in every mode
-    when ``cfg.timestamping``; the lease is ``cfg.lease_ms``. The password of ``user`` comes from
+    when ``cfg.timestamping``; the lease is ``cfg.lease_ms``; shared memory only when
+    ``cfg.shared_memory``. The password of ``user`` comes from
     ``password`` or else the environment variable ``cfg.password_env``.
     """
     the_mode = mode or cfg.mode
@@ -40,7 +41,10 @@ def zenoh_config(
         "mode": the_mode,
         "scouting": {"multicast": {"enabled": cfg.multicast_scouting}, "gossip": {"enabled": True}},
         "timestamping": {"enabled": cfg.timestamping},
-        "transport": {"link": {"tx": {"lease": cfg.lease_ms}}},
+        "transport": {
+            "link": {"tx": {"lease": cfg.lease_ms}},
+            "shared_memory": {"enabled": cfg.shared_memory},
+        },
     }
     the_listen = list(cfg.listen if listen is None else listen)
     the_connect = list(cfg.connect if connect is None else connect)

@@ -25,6 +25,12 @@ class BusConfig:
         "Zenoh multicast scouting (off: the launcher's router is known).", False
     )
     timestamping: bool = doc("Enable Zenoh timestamps in peer/client mode.", True)
+    shared_memory: bool = doc(
+        "Zenoh's shared-memory transport between processes of one host (off: every message goes"
+        " over the link; on, each process that publishes messages over 3 kB maps a 16 MiB pool"
+        " into every receiver, which shows in their RSS: docs/swarm.md, Soak).",
+        False,
+    )
     lease_ms: int = doc("Transport lease in ms (how fast a dead peer is noticed).", 3000)
     run: str = doc("Run id: isolates runs under hamrl/v1/<run>/...", "demo")
     user: str = doc("User name for the router's user/password authentication ('' = none).", "")

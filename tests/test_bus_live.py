@@ -315,3 +315,43 @@ def test_only_the_learner_publishes_weights(secure_router: tuple[Router, str]) -
             intruder.publish(keys.act(run, 1), messages.Act(uav=1, episode=0, t=0, action=0))
             time.sleep(0.05)
             assert time.monotonic() < deadline, "uav-1 could not publish its own act"
+
+
+SHM_PROBE = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    from bus import keys, messages
+    from bus.node import Node
+    from configs.bus import BusConfig
+
+    endpoint, run, shm = sys.argv[1], sys.argv[2], sys.argv[3] == "on"
+    cfg = BusConfig(connect=(endpoint,), run=run, stats_period_s=0, shared_memory=shm)
+    key = keys.weights(run)
+    with Node(cfg, "learner-a") as a, Node(cfg, "uav-1") as b:
+        sub = b.subscription(key, kind="weights", queue_kind="fifo", capacity=100)
+        arrays = {"w": np.ones(64 * 1024, np.float32)}  # 256 kB: far above Zenoh's 3 kB threshold
+        deadline = time.monotonic() + 10
+        while not sub.pending() and time.monotonic() < deadline:
+            a.publish(key, messages.Weights(version=1, arrays=arrays))
+            time.sleep(0.05)
+        assert sub.recv(timeout=5) is not None, "no weights arrived"
+        maps = open("/proc/self/maps").read()
+        print("shm" if ".zenoh" in maps else "no-shm")
+    """
+)
+
+
+@pytest.mark.parametrize(("setting", "expect"), [("off", "no-shm"), ("on", "shm")])
+def test_shared_memory_only_when_configured(cfg: BusConfig, setting: str, expect: str) -> None:
+    # Zenoh's shared-memory transport maps a 16 MiB pool per publisher of large messages into
+    # every receiver (the soak's UAV RSS step); bus.shared_memory = false keeps it out
+    out = subprocess.run(
+        [sys.executable, "-c", SHM_PROBE, cfg.connect[0], cfg.run, setting],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-1] == expect
