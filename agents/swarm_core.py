@@ -10,6 +10,8 @@ when every report arrives.
 
 from __future__ import annotations
 
+from collections.abc import Set as AbstractSet
+
 import numpy as np
 
 from configs.env import EnvConfig
@@ -70,7 +72,7 @@ class RowCodec:
                 full[self.report_cols[slot]] = self.report_values(got)
         return full
 
-    def leader_of(self, group: int, rows: dict[int, np.ndarray], lost: set[int]) -> int:
+    def leader_of(self, group: int, rows: dict[int, np.ndarray], lost: AbstractSet[int]) -> int:
         """Eq. 12 locally, by the simulator's own rule (``sim.equations.elect_leaders``): the
         fastest member whose row says alive and whose process is there; -1 if none."""
         members = self.members(group)

@@ -18,6 +18,7 @@ POLICY_NAMES = (
     "exec_if_pays",
     "nntm_pays",
     "nntm_horizon",
+    "nntm_groups",
     "risk_threshold",
     "always_execute",
     "random",

@@ -117,6 +117,47 @@ def nntm_horizon(env: BatchEnv, obs: Observation) -> np.ndarray:
     return np.where(migrate > 0, migrate, execute_actions(env, obs))
 
 
+def group_offers(env: BatchEnv, obs: Observation, frac: float = HORIZON_FRAC) -> np.ndarray:
+    """[B, M] each group's offer: the UAV (index) of its member with the most room to the
+    horizon, ``room_j = frac * s_j * (T - t) - H_j`` among its alive members; what a leader
+    computes from its mates' reports and could put in its group message (two numbers)."""
+    st, dv = env.state, env.derived
+    assert st is not None and dv is not None
+    left = (env.T - st.t)[:, None].astype(np.float64)
+    room = np.where(st.alive, frac * st.speed * left - dv.load, -np.inf)  # [B, N]
+    member = env.group_of[None, :] == np.arange(env.M)[:, None]  # [M, N]
+    per_group = np.where(member[None], room[:, None, :], -np.inf)  # [B, M, N]
+    return np.asarray(per_group.argmax(axis=2))
+
+
+def nntm_groups(env: BatchEnv, obs: Observation, frac: float = HORIZON_FRAC) -> np.ndarray:
+    """``nntm_horizon`` plus inter-group migrations on the leaders' offers (a message rule).
+
+    A UAV that cannot finish its queue and has no mate with room for its head sends the head
+    to the other group whose offered member (``group_offers``) has the most room, if that room
+    holds the head; otherwise as ``nntm_horizon``. Beyond its own group it uses only what each
+    leader could announce in its group message: which member has the most room, and how much.
+    """
+    st, dv = env.state, env.derived
+    assert st is not None and dv is not None
+    act = nntm_horizon_targets(env, obs, frac)
+    left = (env.T - st.t)[:, None].astype(np.float64)
+    room = frac * st.speed * left - dv.load  # [B, N]
+    offer = group_offers(env, obs, frac)  # [B, M]
+    offer_room = np.take_along_axis(room, offer, 1)  # [B, M]
+    other = env.group_of[:, None] != np.arange(env.M)[None, :]  # [N, M]
+    to_offer = np.broadcast_to((offer + 1)[:, None, :], (env.B, env.N, env.M))
+    legal = np.take_along_axis(obs.action_mask, to_offer, 2)  # [B, N, M] sender i -> offer m
+    score = np.where(other[None] & legal, offer_room[:, None, :], -np.inf)  # [B, N, M]
+    best = score.argmax(axis=2)  # [B, N]
+    best_room = np.take_along_axis(score, best[..., None], 2)[..., 0]
+    head = dv.head_work
+    send = (act == 0) & (room < 0) & (head > 0) & (best_room >= head)
+    target = np.take_along_axis(offer, best, 1)  # [B, N]
+    act = np.where(send, target + 1, act)
+    return np.where(act > 0, act, execute_actions(env, obs))
+
+
 class RandomLegal:
     """Uniformly random legal actions from a seeded generator."""
 
@@ -145,6 +186,7 @@ POLICIES: dict[str, Callable[[int], Policy]] = {
     "exec_if_pays": lambda seed: exec_if_pays,
     "nntm_pays": lambda seed: nntm_pays,
     "nntm_horizon": lambda seed: nntm_horizon,
+    "nntm_groups": lambda seed: nntm_groups,
     "risk_threshold": lambda seed: risk_threshold,
     "always_execute": lambda seed: always_execute,
     "random": RandomLegal,

@@ -10,7 +10,14 @@ from sim.bound import bound_episodes, completion_bound, upper_bound
 from sim.env import BatchEnv
 from sim.errors import SimError
 from sim.evaluate import format_table, run_episodes, summarise
-from sim.policies import HORIZON_FRAC, POLICIES, make_policy, nntm_horizon_targets
+from sim.policies import (
+    HORIZON_FRAC,
+    POLICIES,
+    group_offers,
+    make_policy,
+    nntm_groups,
+    nntm_horizon_targets,
+)
 
 PAPER = EnvConfig()
 SMALL = EnvConfig(n_uavs=8, n_groups=2, n_tasks=40, horizon=15)
@@ -45,7 +52,8 @@ def test_bound_above_policies_on_small_varied_settings(seed: int) -> None:
 
 def test_planner_beats_every_reference_on_the_same_seeds(paper_runs: dict) -> None:
     planner = paper_runs["planner"]["reward"].to_numpy()
-    for name in ("nntm", "nntm_pays", "nntm_horizon", "exec_if_pays", "planner_greedy"):
+    for name in ("nntm", "nntm_pays", "nntm_horizon", "nntm_groups", "exec_if_pays",
+                 "planner_greedy"):  # fmt: skip
         assert (planner > paper_runs[name]["reward"].to_numpy()).all(), name
     greedy, nntm = paper_runs["planner_greedy"], paper_runs["nntm"]
     assert (greedy["completion_rate"] > nntm["completion_rate"]).all()
@@ -80,6 +88,35 @@ def test_nntm_horizon_sends_only_what_cannot_be_done_to_the_mate_with_most_room(
         assert dv.head_work[b, i] == 0 or room[b, mates].max() < dv.head_work[b, i]
 
 
+def test_nntm_groups_sends_abroad_only_to_an_offer_when_no_mate_has_room(paper_runs: dict) -> None:
+    assert (paper_runs["nntm_groups"]["migrations_inter"] > 0).all()
+    env = BatchEnv(PAPER, RiskConfig(), batch=3)
+    obs = env.reset(7)
+    sent = 0
+    for _ in range(PAPER.horizon):
+        st, dv = env.state, env.derived
+        assert st is not None and dv is not None
+        room = HORIZON_FRAC * st.speed[:, :] * (env.T - st.t)[:, None] - dv.load
+        offer = group_offers(env, obs)
+        for b, m in np.ndindex(offer.shape):  # the offer is the member with the most room
+            members = np.flatnonzero((env.group_of == m) & st.alive[b])
+            assert env.group_of[offer[b, m]] == m
+            assert room[b, offer[b, m]] == room[b, members].max()
+        act, own = nntm_groups(env, obs), nntm_horizon_targets(env, obs)
+        np.testing.assert_array_equal(act[own > 0], own[own > 0])  # intra: nntm_horizon's
+        target = np.clip(act - 1, 0, None)
+        abroad = (act > 0) & (env.group_of[target] != env.group_of[None, :])
+        for b, i in np.argwhere(abroad):
+            j = target[b, i]
+            assert own[b, i] == 0 and room[b, i] < 0 and j == offer[b, env.group_of[j]]
+            assert room[b, j] >= dv.head_work[b, i]
+            mates = (env.group_of == env.group_of[i]) & (np.arange(env.N) != i) & st.alive[b]
+            assert room[b, mates].max() < dv.head_work[b, i]  # no mate could take it
+        sent += int(abroad.sum())
+        obs, *_ = env.step(act)
+    assert sent > 0
+
+
 def test_handoff_pays_the_sender_and_sums_to_zero() -> None:
     env = BatchEnv(SMALL, RiskConfig(), batch=2)
     obs = env.reset(3)
@@ -112,7 +149,7 @@ def test_random_is_seeded_and_legal() -> None:
 
 
 def test_unknown_policy_lists_allowed_names() -> None:
-    allowed = "allowed nntm, exec_if_pays, nntm_pays, nntm_horizon, risk_threshold"
+    allowed = "allowed nntm, exec_if_pays, nntm_pays, nntm_horizon, nntm_groups, risk_threshold"
     with pytest.raises(SimError, match=allowed):
         make_policy("greedy")
 
