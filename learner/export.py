@@ -1,4 +1,4 @@
-"""Export a trained actor and its message network to a plain ``.npz`` for the numpy forward pass."""
+"""Export a trained actor (and a hybrid's message network) to a plain ``.npz`` for numpy alone."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from learner import np_flat
 from learner.np_actor import FORMAT, NumpyActor
 
 
@@ -40,6 +41,40 @@ def actor_arrays(algorithm: Any) -> dict[str, np.ndarray]:
     return out
 
 
+def flat_actor_arrays(
+    algorithm: Any,
+    net: Any,
+    *,
+    type_prior: bool = False,
+    relative: dict[str, np.ndarray] | None = None,
+) -> dict[str, np.ndarray]:
+    """``meta.*`` and ``p.<parameter>`` arrays of a flat MLP actor (``learner.np_flat``): MAPPO's
+    actor or MAAC's policy network ``net`` (an ``nn.Sequential``), sizes from the algorithm's
+    training env; ``type_prior``: MAAC's prior is added to the logits; ``relative``: MAPPO's
+    index tables ``unit_of_action [N, N+1]`` and ``obs_index [N, D]``."""
+    env = algorithm.env
+    meta: dict[str, Any] = {
+        "format": np_flat.FORMAT,
+        "n_uavs": env.N,
+        "n_groups": env.M,
+        "obs_dim": env.layout.flat_dim,
+        "n_actions": env.n_actions,
+        "hidden": algorithm.tc.hidden,
+        "type_prior": type_prior,
+        "relative": relative is not None,
+    }
+    out: dict[str, np.ndarray] = {
+        f"meta.{k}": np.asarray(int(v), dtype=np.int64) for k, v in meta.items()
+    }
+    out["meta.sizes"] = np.asarray(env.sizes, dtype=np.int64)
+    out["meta.algo"] = np.frombuffer(algorithm.name.encode(), dtype=np.uint8).copy()
+    for key, value in (relative or {}).items():
+        out[f"meta.{key}"] = np.asarray(value, dtype=np.int64)
+    for name, tensor in net.state_dict().items():
+        out[f"p.{name}"] = tensor.detach().cpu().numpy().astype(np.float32)
+    return out
+
+
 def export_actor(algorithm: Any, path: str | Path) -> Path:
     """Write ``algorithm.export_actor()`` to ``path`` (``np.savez``, no pickled objects)."""
     arrays = algorithm.export_actor()
@@ -47,5 +82,9 @@ def export_actor(algorithm: Any, path: str | Path) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     with p.open("wb") as f:
         np.savez(f, **arrays)
-    NumpyActor.load(p)  # fail here, not in a UAV process, if the file does not load back
+    # fail here, not in a UAV process or ``hamrl eval``, if the file does not load back
+    if np_flat.algo_of(arrays) in np_flat.ALGOS:
+        np_flat.FlatActor.load(p)
+    else:
+        NumpyActor.load(p)
     return p

@@ -315,6 +315,13 @@ class Maac(Algorithm):
         stats.update(self.run_updates(batched_steps * self.tc.updates_per_step))
         return stats
 
+    # ----------------------------------------------------------------------------- export
+    def export_actor(self) -> dict[str, np.ndarray]:
+        """The policy network (not the target) as plain arrays (``learner.np_flat``)."""
+        from learner.export import flat_actor_arrays
+
+        return flat_actor_arrays(self, self.policy.net, type_prior=self.mc.type_prior)
+
     # ----------------------------------------------------------------------------- checkpoints
     stateful = (
         "policy",

@@ -290,6 +290,14 @@ class Mappo(Algorithm):
         stats.update(self._ppo_epochs(roll))
         return stats
 
+    # ----------------------------------------------------------------------------- export
+    def export_actor(self) -> dict[str, np.ndarray]:
+        """The actor and its agent-relative index tables as plain arrays (``learner.np_flat``)."""
+        from learner.export import flat_actor_arrays
+
+        tables = {"unit_of_action": self._unit.numpy(), "obs_index": self._obs_index.numpy()}
+        return flat_actor_arrays(self, self.actor, relative=tables)
+
     # ----------------------------------------------------------------------------- checkpoints
     stateful = ("actor", "critic", "value_norm", "opt")
 

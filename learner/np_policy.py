@@ -5,7 +5,9 @@ The leaders' messages go through the same inter-group budget the trainer and the
 at how many bits), the leaders' messages are computed from their own observation rows, and the
 agents act greedily on what was delivered (stale messages keep their age). This is what
 ``hamrl eval --checkpoint models/<name>`` runs, and it equals the torch actor's argmax
-(``tests/test_learner_np_policy.py``).
+(``tests/test_learner_np_policy.py``). A MAPPO or MAAC actor (``learner.np_flat.FlatActor``,
+chosen by the file's ``meta.algo``) sends no messages and acts on its own observation alone
+(``tests/test_learner_np_flat.py``).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from configs.bus import BudgetConfig
 from configs.errors import ConfigError
 from learner.message_budget import MessageChannel, received
 from learner.np_actor import NumpyActor
+from learner.np_flat import ALGOS as FLAT_ALGOS
+from learner.np_flat import FlatActor, algo_of
 
 if TYPE_CHECKING:
     from sim.env import BatchEnv
@@ -49,12 +53,24 @@ def actor_budget(actor: NumpyActor, budget: BudgetConfig) -> BudgetConfig:
     return variant_budget_config(budget, actor.quantise, actor.algo != "hamrl_nomsg", actor.msg_dim)
 
 
-class NumpyPolicy:
-    """``(env, obs) -> actions [B, N]`` of a ``NumpyActor``, messages under the budget."""
+def load_actor(path: str | Path) -> NumpyActor | FlatActor:
+    """An exported ``.npz`` (no pickles) as the numpy actor of its ``meta.algo``: MAPPO and MAAC
+    files as ``FlatActor``, every hybrid (HAMRL, HAMA, ablations) as ``NumpyActor``."""
+    with np.load(Path(path), allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    return FlatActor(arrays) if algo_of(arrays) in FLAT_ALGOS else NumpyActor(arrays)
 
-    def __init__(self, actor: NumpyActor, budget: BudgetConfig) -> None:
+
+class NumpyPolicy:
+    """``(env, obs) -> actions [B, N]`` of a ``NumpyActor``, messages under the budget, or of a
+    ``FlatActor`` (MAPPO, MAAC), which sends none."""
+
+    def __init__(self, actor: NumpyActor | FlatActor, budget: BudgetConfig) -> None:
         self.actor = actor
-        self.budget = actor_budget(actor, budget)
+        if isinstance(actor, FlatActor):
+            self.budget = dataclasses.replace(budget, no_messages=True)
+        else:
+            self.budget = actor_budget(actor, budget)
         self._channel: tuple[int, MessageChannel] | None = None
 
     def check(self, n_uavs: int, n_groups: int, sizes: tuple[int, ...]) -> None:
@@ -69,12 +85,17 @@ class NumpyPolicy:
             )
 
     def channel(self, env: BatchEnv) -> MessageChannel:
+        actor = self.actor
+        assert isinstance(actor, NumpyActor), "a flat actor (MAPPO, MAAC) sends no messages"
         if self._channel is None or self._channel[0] != id(env):
-            ch = MessageChannel(self.budget, env.B, env.M, self.actor.msg_dim)
+            ch = MessageChannel(self.budget, env.B, env.M, actor.msg_dim)
             self._channel = (id(env), ch)
         return self._channel[1]
 
     def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
+        actor = self.actor
+        if isinstance(actor, FlatActor):
+            return np.asarray(actor.act(obs.flat, obs.action_mask), dtype=np.int64)
         assert env.state is not None
         ch = self.channel(env)
         has_leader = obs.leader >= 0
@@ -83,12 +104,10 @@ class NumpyPolicy:
         flat = obs.flat
         rows = np.arange(env.B)[:, None]
         leader_obs = flat[rows, np.maximum(obs.leader, 0)]  # [B, M, D]
-        _, sent = self.actor.leader_message(leader_obs, snap["bits"])
+        _, sent = actor.leader_message(leader_obs, snap["bits"])
         msgs, avail, ages = received(sent, snap | {"delivered": snap["delivered"] & has_leader})
         ch.receive(sent)
-        actions = self.actor.act(
-            flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None]
-        )
+        actions = actor.act(flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None])
         return np.asarray(actions, dtype=np.int64)
 
 
@@ -97,7 +116,7 @@ class ShippedActor:
     """A model folder (``models/<name>/``): the actor, its run config and its training record."""
 
     path: Path
-    actor: NumpyActor
+    actor: NumpyActor | FlatActor
     config_text: str
     train: dict[str, Any]
 
@@ -113,4 +132,4 @@ def load_shipped(path: str | Path) -> ShippedActor:
             raise ConfigError(f"{folder} is not a model folder: {need.name} is missing")
     meta = folder / TRAIN_FILE
     train = json.loads(meta.read_text(encoding="utf-8")) if meta.is_file() else {}
-    return ShippedActor(folder, NumpyActor.load(npz), cfg.read_text(encoding="utf-8"), train)
+    return ShippedActor(folder, load_actor(npz), cfg.read_text(encoding="utf-8"), train)

@@ -1,0 +1,176 @@
+"""The exported MAPPO / MAAC numpy actors act as the torch networks do; ``hamrl eval`` runs them."""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agents.cli import main as hamrl
+from configs.errors import ConfigError
+from configs.run import load_config, replace
+from configs.schema import dump_toml
+from learner.base import Algorithm
+from learner.export import export_actor
+from learner.hybrid_ppo import HybridPPO
+from learner.maac import Maac
+from learner.mappo import Mappo
+from learner.np_actor import NumpyActor
+from learner.np_flat import FlatActor, action_types
+from learner.np_policy import NumpyPolicy, load_actor
+from learner.policy_ops import masked_logits
+from sim.env import BatchEnv
+from sim.evaluate import run_episodes
+
+ROOT = Path(__file__).resolve().parent.parent
+CFG = replace(load_config("configs/ci.toml"), train={"n_envs": 4, "warmup_steps": 0})
+TOL = 1e-5
+ALGOS = ["mappo", "maac", "maac_no_prior"]
+
+
+def trained(name: str) -> Algorithm:
+    """A learner of ``name`` after one training iteration (weights off their initial values)."""
+    algo: Algorithm
+    if name == "mappo":
+        algo = Mappo(CFG)
+    else:
+        algo = Maac(replace(CFG, maac={"type_prior": name == "maac"}))
+    algo.iterate()
+    return algo
+
+
+def torch_logits(algo: Algorithm, flat: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The masked logits the learner's greedy ``act`` takes the argmax of."""
+    x, m = torch.from_numpy(flat), torch.from_numpy(np.ascontiguousarray(mask))
+    with torch.no_grad():
+        if isinstance(algo, Mappo):
+            return masked_logits(algo.policy_logits(x), m).numpy()
+        assert isinstance(algo, Maac)
+        return masked_logits(algo.policy(x) + algo.type_prior(m), m).numpy()
+
+
+def test_np_flat_imports_only_numpy() -> None:
+    names = set()
+    for node in ast.walk(ast.parse((ROOT / "learner" / "np_flat.py").read_text())):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module.split(".")[0])
+    assert names <= {"__future__", "pathlib", "numpy"}, names
+
+
+@pytest.mark.parametrize("name", ALGOS)
+def test_numpy_flat_actor_matches_torch(name: str, tmp_path: Path) -> None:
+    algo = trained(name)
+    actor = FlatActor.load(export_actor(algo, tmp_path / "actor.npz"))
+    assert actor.algo == algo.name and actor.type_prior == (name == "maac")
+    env = BatchEnv(CFG.env, CFG.risk, batch=6)
+    obs = env.reset(11)
+    for _ in range(4):  # past the first step, so that loads, queues and risk differ
+        obs, *_ = env.step(algo.act(env, obs, deterministic=False))
+    flat, legal = obs.flat, obs.action_mask
+    want = torch_logits(algo, flat, legal)
+    got = actor.logits(flat, legal)
+    assert got.dtype == np.float32 and got.shape == want.shape
+    assert np.all(got[~legal] == -1e10)
+    assert np.abs(np.where(legal, got - want, 0.0)).max() < TOL
+    greedy = algo.act(env, obs, deterministic=True)
+    np.testing.assert_array_equal(actor.act(flat, legal), greedy)
+    for b, i in [(0, 0), (1, env.N - 1), (5, 2)]:  # one agent at a time, by its index
+        one = actor.logits(flat[b, i], legal[b, i], agent=i)
+        assert np.abs(np.where(legal[b, i], one - want[b, i], 0.0)).max() < TOL
+        assert int(actor.act(flat[b, i], legal[b, i], agent=i)) == greedy[b, i]
+
+
+def test_maac_action_types_are_the_learners() -> None:
+    algo = Maac(CFG)
+    np.testing.assert_array_equal(action_types(tuple(CFG.env.sizes)), algo._action_type.numpy())
+
+
+@pytest.mark.parametrize("name", ["mappo", "maac"])
+def test_numpy_policy_of_a_flat_actor_equals_torch(name: str, tmp_path: Path) -> None:
+    algo = trained(name)
+    actor = load_actor(export_actor(algo, tmp_path / "a.npz"))
+    assert isinstance(actor, FlatActor)
+    policy = NumpyPolicy(actor, CFG.budget)
+    env_t, env_n = (BatchEnv(CFG.env, CFG.risk, batch=6) for _ in range(2))
+    obs_t, obs_n = env_t.reset(7), env_n.reset(7)
+    assert env_t.state is not None
+    for _ in range(CFG.env.horizon):
+        a_t = algo.act(env_t, obs_t, deterministic=True)
+        a_n = policy(env_n, obs_n)
+        np.testing.assert_array_equal(a_t, a_n)
+        obs_t, *_ = env_t.step(a_t)
+        obs_n, *_ = env_n.step(a_n)
+        if env_t.state.done.all():
+            break
+
+
+def test_export_file_has_no_pickles_and_dispatches(tmp_path: Path) -> None:
+    path = export_actor(Mappo(CFG), tmp_path / "actor.npz")
+    with np.load(path, allow_pickle=False) as data:
+        assert all(data[k].dtype != object for k in data.files)
+        assert bytes(data["meta.algo"]).decode() == "mappo"
+        assert int(data["meta.format"]) == 2 and int(data["meta.n_uavs"]) == CFG.env.n_uavs
+        np.testing.assert_array_equal(data["meta.sizes"], CFG.env.sizes)
+        assert {k for k in data.files if k.startswith("p.")} == {
+            f"p.{k}.{w}" for k in (0, 2, 4) for w in ("weight", "bias")
+        }
+    hybrid = export_actor(HybridPPO(CFG, "hamrl"), tmp_path / "hybrid.npz")
+    assert isinstance(load_actor(hybrid), NumpyActor)
+    with pytest.raises(ValueError, match=r"format=array\(2\); expected 1"):
+        NumpyActor.load(path)  # a hybrid reader (the swarm's UAVs) refuses it in one line
+
+
+def test_wrong_shape_is_one_line(tmp_path: Path) -> None:
+    policy = NumpyPolicy(load_actor(export_actor(Maac(CFG), tmp_path / "a.npz")), CFG.budget)
+    with pytest.raises(ConfigError, match=r"trained for 6 UAVs in 2 groups .* this config has 50"):
+        policy.check(50, 10, (5,) * 10)
+
+
+def model_folder(algo: Algorithm, folder: Path) -> Path:
+    export_actor(algo, folder / "actor.npz")
+    (folder / "config.toml").write_text(dump_toml(CFG) + "\n", encoding="utf-8")
+    return folder
+
+
+@pytest.mark.parametrize("name", ["mappo", "maac"])
+def test_hamrl_eval_runs_a_flat_actor(name: str, tmp_path: Path, capsys) -> None:
+    algo = trained(name)
+    folder = model_folder(algo, tmp_path / "model")
+    capsys.readouterr()
+    rc = hamrl(["eval", "--checkpoint", str(folder), "--episodes", "3", "--seed", "2000000",
+                "--json", "--no-progress", "--out", str(tmp_path / "eval")])  # fmt: skip
+    assert rc == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert figures["policy"] == algo.name and figures["episodes"] == 3
+    torch_df = run_episodes(CFG.env, CFG.risk, algo, 3, 2000000)
+    assert abs(figures["reward"] - float(torch_df["reward"].mean())) < 1e-6
+    wrong = ["--set", "env.n_uavs=8", "--no-progress", "--out", str(tmp_path / "eval")]
+    rc = hamrl(["eval", "--checkpoint", str(folder / "actor.npz"), "--episodes", "1", *wrong])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert "trained for 6 UAVs in 2 groups of sizes [3, 3]" in err[0]
+    assert "this config has 8 UAVs" in err[0]
+
+
+def test_hamrl_eval_of_a_flat_actor_imports_no_torch(tmp_path: Path) -> None:
+    folder = model_folder(Mappo(CFG), tmp_path / "model")
+    code = (
+        "import sys; from agents.cli import main; "
+        f"rc = main(['eval', '--checkpoint', {str(folder)!r}, '--episodes', '1', '--no-progress', "
+        f"'--out', {str(tmp_path / 'eval')!r}]); "
+        "assert rc == 0, rc; "
+        "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-500:]
