@@ -138,12 +138,35 @@ def resolve_checkpoint(path: str | None) -> tuple[str | None, str | None]:
             raise ConfigError(
                 f"--checkpoint {path!r}: no actor.npz in that folder (hamrl train, make models)"
             )
+        _check_swarm_actor(path, actor)
         return str(actor), str(ckpt if ckpt.is_file() else actor)
     if p.suffix != ".npz" or not p.is_file():
         raise ConfigError(
             f"--checkpoint {path!r}: expected an actor .npz, a model folder or a training run"
         )
+    _check_swarm_actor(path, p)
     return str(p), str(p)
+
+
+def _check_swarm_actor(path: str, actor: Path) -> None:
+    """The UAV processes run the hybrid actors (HAMRL, HAMA, ablations) only: a MAPPO or MAAC
+    export (``learner.np_flat``, evaluated by ``hamrl eval``) is refused here in one line."""
+    import numpy as np
+
+    from learner.np_actor import FORMAT
+
+    try:
+        with np.load(actor, allow_pickle=False) as data:
+            fmt = int(data["meta.format"]) if "meta.format" in data.files else -1
+            algo = bytes(data["meta.algo"]).decode() if "meta.algo" in data.files else "?"
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"--checkpoint {path!r}: cannot read {actor}: {exc}") from None
+    if fmt != FORMAT:
+        raise ConfigError(
+            f"--checkpoint {path!r}: a {algo} actor (format {fmt}) cannot run in the swarm: its "
+            f"UAV processes run hybrid actors (format {FORMAT}: hamrl, hama, hamrl_*); evaluate "
+            "it with hamrl eval --checkpoint"
+        )
 
 
 def run_swarm(

@@ -174,3 +174,15 @@ def test_hamrl_eval_of_a_flat_actor_imports_no_torch(tmp_path: Path) -> None:
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-500:]
+
+
+def test_the_swarm_refuses_a_flat_actor_in_one_line(tmp_path: Path) -> None:
+    from agents.run_swarm import resolve_checkpoint
+
+    folder = model_folder(trained("mappo"), tmp_path / "mappo")
+    for path in (folder, folder / "actor.npz"):
+        with pytest.raises(ConfigError, match="a mappo actor .* cannot run in the swarm") as err:
+            resolve_checkpoint(str(path))
+        assert "\n" not in str(err.value)
+    hybrid = model_folder(HybridPPO(CFG), tmp_path / "hamrl")  # a hybrid actor passes
+    assert resolve_checkpoint(str(hybrid))[0] == str(hybrid / "actor.npz")
