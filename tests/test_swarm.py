@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from swarm_helpers import Swarm, actor_reference, children_of_run, find_pid
 
+from agents.launch import STOP_GRACE_S
 from agents.local_policy import as_policy, nntm_local
 from bus import keys, messages
 from configs.run import load_config
@@ -280,7 +281,10 @@ def test_ctrl_c_stops_everything_and_the_recording_is_complete(
     s.pump(lambda *_: None, lambda: len(s.episodes) >= 2, 60, "two episodes")
     children = children_of_run(s.config)
     assert len(children) == 8  # world, 6 UAVs, recorder
-    rc = s.interrupt(timeout_s=12.0)
+    # the launcher gives its children STOP_GRACE_S, then writes the summary (the references run
+    # in-process on the episodes' seeds) and its plots: 4.4 s in all on the idle machine, over
+    # 12 s once under the full suite's load, so the bound leaves room for that
+    rc = s.interrupt(timeout_s=STOP_GRACE_S + 20.0)
     assert rc == 130
     # every child is gone once the launcher is (it waits at most 10 s for them)
     deadline = time.monotonic() + 2.0
