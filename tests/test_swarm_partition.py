@@ -299,7 +299,12 @@ def test_partition_heals_in_lock_step(tmp_path: Path, net: Net) -> None:
     # -- group 1's message aged on side A, and side A's UAVs counted the messages they missed
     stretch = [steps_a[key].step for key in order[first_missed : last_missed + 1]]
     max_age = max(int(step.msg_age[1]) for step in stretch)
-    assert max_age >= 2, f"group 1's message did not age during the cut (max age {max_age})"
+    if max_age < 0:
+        # -1: none delivered yet this episode, which happens only when the cut began at the
+        # episode's first step (a new episode forgets the old messages; CI drew this once)
+        assert stretch[0].t <= 1, f"group 1's message never arrived before step {stretch[0].t}"
+    else:
+        assert max_age >= 2, f"group 1's message did not age during the cut (max age {max_age})"
     counters = {}
     for uav, text in COUNTERS.findall("".join(procs.text(name) for name in uavs)):
         counters[int(uav)] = ast.literal_eval(text)
