@@ -151,21 +151,20 @@ def resolve_checkpoint(path: str | None) -> tuple[str | None, str | None]:
 def _check_swarm_actor(path: str, actor: Path) -> None:
     """The UAV processes run the hybrid actors (HAMRL, HAMA, ablations) only: a MAPPO or MAAC
     export (``learner.np_flat``, evaluated by ``hamrl eval``) is refused here in one line."""
-    import numpy as np
-
     from learner.np_actor import FORMAT
+    from learner.np_flat import FORMAT as FLAT_FORMAT
+    from learner.np_flat import FlatActor
+    from learner.np_policy import load_actor
 
     try:
-        with np.load(actor, allow_pickle=False) as data:
-            fmt = int(data["meta.format"]) if "meta.format" in data.files else -1
-            algo = bytes(data["meta.algo"]).decode() if "meta.algo" in data.files else "?"
-    except (OSError, ValueError) as exc:
+        loaded = load_actor(actor)
+    except (OSError, KeyError, ValueError) as exc:
         raise ConfigError(f"--checkpoint {path!r}: cannot read {actor}: {exc}") from None
-    if fmt != FORMAT:
+    if isinstance(loaded, FlatActor):
         raise ConfigError(
-            f"--checkpoint {path!r}: a {algo} actor (format {fmt}) cannot run in the swarm: its "
-            f"UAV processes run hybrid actors (format {FORMAT}: hamrl, hama, hamrl_*); evaluate "
-            "it with hamrl eval --checkpoint"
+            f"--checkpoint {path!r}: a {loaded.algo} actor (format {FLAT_FORMAT}) cannot run in "
+            f"the swarm: its UAV processes run hybrid actors (format {FORMAT}: hamrl, hama, "
+            "hamrl_*); evaluate it with hamrl eval --checkpoint"
         )
 
 

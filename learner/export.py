@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from learner import np_flat
-from learner.np_actor import FORMAT, NumpyActor
+from learner.np_actor import FORMAT
 
 
 def actor_arrays(algorithm: Any) -> dict[str, np.ndarray]:
@@ -82,9 +82,7 @@ def export_actor(algorithm: Any, path: str | Path) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     with p.open("wb") as f:
         np.savez(f, **arrays)
-    # fail here, not in a UAV process or ``hamrl eval``, if the file does not load back
-    if np_flat.algo_of(arrays) in np_flat.ALGOS:
-        np_flat.FlatActor.load(p)
-    else:
-        NumpyActor.load(p)
+    from learner.np_policy import load_actor
+
+    load_actor(p)  # fail here, not in a UAV process or ``hamrl eval``, if it does not load back
     return p

@@ -87,6 +87,14 @@ HORIZON_FRAC = 0.8
 1.0 / 0.8 / 0.6 on the validation seeds 1,000,000.. of configs/paper.toml; docs/model.md)."""
 
 
+def horizon_room(env: BatchEnv, frac: float = HORIZON_FRAC) -> np.ndarray:
+    """[B, N] spare capacity to the horizon, ``room_i = frac * s_i * (T - t) - H_i``."""
+    st, dv = env.state, env.derived
+    assert st is not None and dv is not None
+    left = (env.T - st.t)[:, None].astype(np.float64)  # [B, 1]
+    return np.asarray(frac * st.speed * left - dv.load)
+
+
 def nntm_horizon_targets(env: BatchEnv, obs: Observation, frac: float = HORIZON_FRAC) -> np.ndarray:
     """[B, N] the horizon-aware NNTM's migration action (target + 1), 0 where it keeps its head.
 
@@ -97,8 +105,7 @@ def nntm_horizon_targets(env: BatchEnv, obs: Observation, frac: float = HORIZON_
     """
     st, dv = env.state, env.derived
     assert st is not None and dv is not None
-    left = (env.T - st.t)[:, None].astype(np.float64)  # [B, 1]
-    room = frac * st.speed * left - dv.load  # [B, N]
+    room = horizon_room(env, frac)  # [B, N]
     same = env.group_of[:, None] == env.group_of[None, :]
     np.fill_diagonal(same, False)
     ok = same[None] & st.alive[:, None, :] & obs.action_mask[:, :, 1:]  # [B, N, N]
@@ -117,16 +124,15 @@ def nntm_horizon(env: BatchEnv, obs: Observation) -> np.ndarray:
     return np.where(migrate > 0, migrate, execute_actions(env, obs))
 
 
-def group_offers(env: BatchEnv, obs: Observation, frac: float = HORIZON_FRAC) -> np.ndarray:
-    """[B, M] each group's offer: the UAV (index) of its member with the most room to the
-    horizon, ``room_j = frac * s_j * (T - t) - H_j`` among its alive members; what a leader
-    computes from its mates' reports and could put in its group message (two numbers)."""
-    st, dv = env.state, env.derived
-    assert st is not None and dv is not None
-    left = (env.T - st.t)[:, None].astype(np.float64)
-    room = np.where(st.alive, frac * st.speed * left - dv.load, -np.inf)  # [B, N]
+def group_offers(env: BatchEnv, room: np.ndarray) -> np.ndarray:
+    """[B, M] each group's offer: the UAV (index) of its alive member with the most ``room``
+    (``horizon_room``); what a leader computes from its mates' reports and could put in its
+    group message, with that room (two numbers)."""
+    st = env.state
+    assert st is not None
+    alive_room = np.where(st.alive, room, -np.inf)  # [B, N]
     member = env.group_of[None, :] == np.arange(env.M)[:, None]  # [M, N]
-    per_group = np.where(member[None], room[:, None, :], -np.inf)  # [B, M, N]
+    per_group = np.where(member[None], alive_room[:, None, :], -np.inf)  # [B, M, N]
     return np.asarray(per_group.argmax(axis=2))
 
 
@@ -138,12 +144,11 @@ def nntm_groups(env: BatchEnv, obs: Observation, frac: float = HORIZON_FRAC) -> 
     holds the head; otherwise as ``nntm_horizon``. Beyond its own group it uses only what each
     leader could announce in its group message: which member has the most room, and how much.
     """
-    st, dv = env.state, env.derived
-    assert st is not None and dv is not None
+    dv = env.derived
+    assert dv is not None
     act = nntm_horizon_targets(env, obs, frac)
-    left = (env.T - st.t)[:, None].astype(np.float64)
-    room = frac * st.speed * left - dv.load  # [B, N]
-    offer = group_offers(env, obs, frac)  # [B, M]
+    room = horizon_room(env, frac)  # [B, N]
+    offer = group_offers(env, room)  # [B, M]
     offer_room = np.take_along_axis(room, offer, 1)  # [B, M]
     other = env.group_of[:, None] != np.arange(env.M)[None, :]  # [N, M]
     to_offer = np.broadcast_to((offer + 1)[:, None, :], (env.B, env.N, env.M))

@@ -12,7 +12,8 @@ import torch
 
 from configs.run import RunConfig
 from learner.base import Algorithm
-from sim.evaluate import run_episodes
+from sim.env import BatchEnv
+from sim.evaluate import Policy, run_episodes
 from sim.policies import make_policy
 
 HELD_OUT_EPISODES = 32
@@ -109,3 +110,19 @@ def held_out_reward(cfg: RunConfig, policy: Callable) -> float:  # type: ignore[
 
 def random_reward(cfg: RunConfig) -> float:
     return held_out_reward(cfg, make_policy("random", seed=0))
+
+
+def check_same_actions(algo: Algorithm, policy: Policy, cfg: RunConfig, seed: int) -> None:
+    """``policy`` (e.g. the exported numpy actor) takes ``algo``'s greedy actions at every step of
+    6 episodes from ``seed``, each on its own copy of the environment."""
+    env_t, env_n = (BatchEnv(cfg.env, cfg.risk, batch=6) for _ in range(2))
+    obs_t, obs_n = env_t.reset(seed), env_n.reset(seed)
+    assert env_t.state is not None
+    for _ in range(cfg.env.horizon):
+        a_t = algo.act(env_t, obs_t, deterministic=True)
+        a_n = policy(env_n, obs_n)
+        np.testing.assert_array_equal(a_t, a_n)
+        obs_t, *_ = env_t.step(a_t)
+        obs_n, *_ = env_n.step(a_n)
+        if env_t.state.done.all():
+            break

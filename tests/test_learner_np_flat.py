@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from learner_conformance import check_same_actions
 
 from agents.cli import main as hamrl
 from configs.errors import ConfigError
@@ -99,17 +100,7 @@ def test_numpy_policy_of_a_flat_actor_equals_torch(name: str, tmp_path: Path) ->
     actor = load_actor(export_actor(algo, tmp_path / "a.npz"))
     assert isinstance(actor, FlatActor)
     policy = NumpyPolicy(actor, CFG.budget)
-    env_t, env_n = (BatchEnv(CFG.env, CFG.risk, batch=6) for _ in range(2))
-    obs_t, obs_n = env_t.reset(7), env_n.reset(7)
-    assert env_t.state is not None
-    for _ in range(CFG.env.horizon):
-        a_t = algo.act(env_t, obs_t, deterministic=True)
-        a_n = policy(env_n, obs_n)
-        np.testing.assert_array_equal(a_t, a_n)
-        obs_t, *_ = env_t.step(a_t)
-        obs_n, *_ = env_n.step(a_n)
-        if env_t.state.done.all():
-            break
+    check_same_actions(algo, policy, CFG, 7)
 
 
 def test_export_file_has_no_pickles_and_dispatches(tmp_path: Path) -> None:

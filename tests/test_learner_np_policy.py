@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
+from learner_conformance import check_same_actions
 
 from configs.errors import ConfigError
 from configs.run import load_config, replace
@@ -13,7 +13,6 @@ from learner.export import export_actor
 from learner.hybrid_ppo import HybridPPO
 from learner.np_actor import NumpyActor
 from learner.np_policy import NumpyPolicy
-from sim.env import BatchEnv
 
 
 @pytest.mark.parametrize(
@@ -31,17 +30,7 @@ def test_numpy_policy_equals_torch_actor(tmp_path: Path, variant: str, budget: d
     algo = HybridPPO(cfg, variant)
     algo.iterate()  # move the weights off their initial values
     policy = NumpyPolicy(NumpyActor.load(export_actor(algo, tmp_path / "a.npz")), cfg.budget)
-    env_t, env_n = (BatchEnv(cfg.env, cfg.risk, batch=6) for _ in range(2))
-    obs_t, obs_n = env_t.reset(11), env_n.reset(11)
-    assert env_t.state is not None
-    for _ in range(cfg.env.horizon):
-        a_t = algo.act(env_t, obs_t, deterministic=True)
-        a_n = policy(env_n, obs_n)
-        np.testing.assert_array_equal(a_t, a_n)
-        obs_t, *_ = env_t.step(a_t)
-        obs_n, *_ = env_n.step(a_n)
-        if env_t.state.done.all():
-            break
+    check_same_actions(algo, policy, cfg, 11)
 
 
 def test_wrong_shape_is_one_line(tmp_path: Path) -> None:

@@ -97,7 +97,7 @@ def test_nntm_groups_sends_abroad_only_to_an_offer_when_no_mate_has_room(paper_r
         st, dv = env.state, env.derived
         assert st is not None and dv is not None
         room = HORIZON_FRAC * st.speed[:, :] * (env.T - st.t)[:, None] - dv.load
-        offer = group_offers(env, obs)
+        offer = group_offers(env, room)
         for b, m in np.ndindex(offer.shape):  # the offer is the member with the most room
             members = np.flatnonzero((env.group_of == m) & st.alive[b])
             assert env.group_of[offer[b, m]] == m
