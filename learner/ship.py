@@ -75,9 +75,16 @@ RECIPES: dict[str, Recipe] = {
     "paper-hama": Recipe(
         "configs/paper.toml",
         ("train.algo=hama", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
-         "train.eval_every=16000", "train.eval_episodes=16", "train.credit_handoff=0"),
-        "HAMA (PPO, from scratch, the same budget as paper-hamrl) at the paper setting, trained "
-        "before the handoff credit (its recipe keeps it off)",
+         "train.eval_every=16000", "train.eval_episodes=16"),
+        "HAMA (PPO, from scratch, the same trainer, credit and budget as paper-hamrl) at the "
+        "paper setting, 30 min wall",
+    ),
+    "paper-mappo": Recipe(
+        "configs/paper.toml",
+        ("train.algo=mappo", "train.hidden=64", "train.env_steps=4000000", "train.max_wall_s=1800",
+         "train.eval_every=16000", "train.eval_episodes=16"),
+        "MAPPO (agent-relative flat actor, central value, from scratch, the same credit and "
+        "budget as paper-hamrl) at the paper setting, 30 min wall; sends no messages",
     ),
 }  # fmt: skip
 
