@@ -94,6 +94,10 @@ def test_recorder_on_a_full_disk_stops_cleanly_and_counts_what_it_lost(
             where, limit = tmp_path, LIMIT
         out, ready = where / "rec.mcap", tmp_path / "ready"
         rec = _record(router, out, ready, limit)
+        # 600 step records of 1.8 kB at 250/s: about 45 kB per 0.1 s flushed chunk, so the first
+        # chunk fits under the 128 kB limit even when the recorder's writer is held up for a
+        # quarter second (at 1000/s, one chunk of a writer held up under load overran the limit
+        # alone and nothing was written); 1.1 MB in all, well past it
         pub = start(
             fixture(
                 "publish",
@@ -102,9 +106,9 @@ def test_recorder_on_a_full_disk_stops_cleanly_and_counts_what_it_lost(
                 "--run",
                 RUN,
                 "--count",
-                "2000",
+                "600",
                 "--rate",
-                "1000",
+                "250",
                 "--kind",
                 "step",
                 "--linger",
