@@ -166,6 +166,18 @@ class MaacConfig:
         " undivided per-agent rewards.",
         False,
     )
+    relative: bool = doc(
+        "Agent-relative observation columns and action units for the shared actor and critic"
+        " (MAPPO's learner.mappo.relative_orders: 'execute' is one output unit for every agent);"
+        " off: the reference's flat head over absolute UAV indices.",
+        True,
+    )
+    expected_pg: bool = doc(
+        "Policy loss on the exact expectation sum_a pi(a) (alpha log pi(a) - Q(a)) over the"
+        " critic's Q of every action (discrete SAC); off: the reference's one sampled action with"
+        " the counterfactual baseline.",
+        True,
+    )
 
     def __post_init__(self) -> None:
         require(self.reward_scale > 0, "maac.reward_scale", self.reward_scale, "> 0")

@@ -16,6 +16,15 @@ batched over samples and agents:
   sampled from the current policies of all agents (the counterfactual baseline), plus ``1e-3``
   times the squared legal logits.
 
+Two changes, on by default and switchable (``maac.relative``, ``maac.expected_pg``): the actor and
+the critic read agent-relative observation columns and write agent-relative action units (MAPPO's
+``learner.mappo.relative_orders``: "execute" is one output unit for every agent, the mates by slot,
+the other groups in the agent's own order), where the reference's flat head over absolute UAV
+indices makes "execute" a different unit for each of the N agents sharing the network; and the
+policy loss is the exact expectation ``sum_a pi(a) (log pi(a) / reward_scale - Q(a))`` over the
+critic's Q of every action of the agent (discrete SAC), other agents' actions drawn from their
+current policies, where the reference uses one sampled action and the counterfactual baseline.
+
 Deviations, all deliberate: the reference's input BatchNorm is left out (observations are already
 scaled to about [0, 1]); the entropy term of the target is inside the discount and cut at terminal
 steps (the soft Bellman equation; the reference subtracts it after discounting); the team reward
@@ -38,6 +47,7 @@ from torch import nn
 from configs.run import RunConfig
 from configs.train import MaacConfig
 from learner.base import Algorithm
+from learner.mappo import relative_orders
 from learner.policy_ops import (
     agent_rewards,
     credit_mix,
@@ -162,6 +172,9 @@ class Maac(Algorithm):
         kind = np.where(g[:, None] == g[None, :], 2, 3)  # [N, N] target j of agent i
         np.fill_diagonal(kind, 1)
         self._action_type = torch.as_tensor(np.concatenate([np.zeros((self.N, 1), int), kind], 1))
+        unit, obs_index = relative_orders(tuple(cfg.env.sizes), self.env.layout.sizes)
+        self._unit = torch.as_tensor(unit)  # [N, A] output unit of each absolute action
+        self._obs_index = torch.as_tensor(obs_index)  # [N, D] input column of each relative one
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.tc.seed)
             self.policy = DiscretePolicy(self.D, self.A, self.tc.hidden)
@@ -195,9 +208,45 @@ class Maac(Algorithm):
         counts = onehot.sum(-2).clamp(min=1).float()
         return -torch.log(counts).gather(-1, kind)
 
+    def _view(self, flat: torch.Tensor) -> torch.Tensor:
+        """What the shared networks read of ``flat [..., N, D]``: agent-relative columns
+        (``maac.relative``) or the flat observation as it is."""
+        if not self.mc.relative:
+            return flat
+        return torch.gather(flat, -1, self._obs_index.expand(flat.shape))
+
+    def _absolute(self, out: torch.Tensor) -> torch.Tensor:
+        """A network's per-action output ``[..., N, A]`` in absolute action order."""
+        if not self.mc.relative:
+            return out
+        return torch.gather(out, -1, self._unit.expand(out.shape))
+
+    def _units(self, actions: torch.Tensor) -> torch.Tensor:
+        """Absolute actions ``[..., N]`` as the networks' output units."""
+        if not self.mc.relative:
+            return actions
+        table = self._unit.expand((*actions.shape, self.A))
+        return torch.gather(table, -1, actions[..., None])[..., 0]
+
+    def _raw(self, net: nn.Module, flat: torch.Tensor) -> torch.Tensor:
+        """The policy network's output in absolute action order, before prior and mask."""
+        return self._absolute(net(self._view(flat)))
+
     def _logits(self, net: nn.Module, flat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Masked logits of ``net`` with the type prior; the raw output for the logit penalty."""
-        return masked_logits(net(flat) + self.type_prior(mask), mask)
+        """Masked logits of ``net`` with the type prior."""
+        return masked_logits(self._raw(net, flat) + self.type_prior(mask), mask)
+
+    def policy_logits(self, flat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Masked logits ``[..., N, A]`` (absolute action order) of the current policy."""
+        return self._logits(self.policy, flat, mask)
+
+    def _q(
+        self, critic: AttentionCritic, flat: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Q of every absolute action of every agent ``[S, N, A]`` given the others' ``actions``
+        (absolute), and the attention logits."""
+        q, attend = critic(self._view(flat), self._units(actions))
+        return self._absolute(q), attend
 
     def _policy_actions(
         self, flat: torch.Tensor, mask: torch.Tensor, deterministic: bool, target: bool = False
@@ -217,7 +266,7 @@ class Maac(Algorithm):
         mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
         flat = torch.from_numpy(obs.flat)
         if deterministic:
-            return legal_argmax(self.policy(flat) + self.type_prior(mask), mask).numpy()
+            return legal_argmax(self._raw(self.policy, flat) + self.type_prior(mask), mask).numpy()
         return self._policy_actions(flat, mask, deterministic=False)[0].numpy()
 
     # ----------------------------------------------------------------------------- training
@@ -260,11 +309,11 @@ class Maac(Algorithm):
             next_a, next_logp = self._policy_actions(
                 b["next_obs"], b["next_mask"], deterministic=False, target=True
             )
-            next_q_all, _ = self.target_critic(b["next_obs"], next_a)
+            next_q_all, _ = self._q(self.target_critic, b["next_obs"], next_a)
             next_q = next_q_all.gather(-1, next_a[..., None])[..., 0]
             not_done = (1.0 - b["done"])[:, None]
             target = reward + gamma * not_done * (next_q - alpha * next_logp)
-        q_all, attend_logits = self.critic(b["obs"], b["action"])
+        q_all, attend_logits = self._q(self.critic, b["obs"], b["action"])
         q = q_all.gather(-1, b["action"][..., None])[..., 0]
         q_loss = F.mse_loss(q, target)
         attend_pen = mc.attend_reg * mc.attend_heads * attend_logits.pow(2).mean()
@@ -273,18 +322,23 @@ class Maac(Algorithm):
         nn.utils.clip_grad_norm_(self.critic.parameters(), mc.critic_clip)
         self.critic_opt.step()
         # policy, with actions of all agents drawn from the current policy
-        raw = self.policy(b["obs"])
+        raw = self._raw(self.policy, b["obs"])
         logits = masked_logits(raw + self.type_prior(b["mask"]), b["mask"])
         log_probs = torch.log_softmax(logits, dim=-1)
         probs = log_probs.exp()
         with torch.no_grad():
             sampled = gumbel_sample(logits, self.generator)
-            q_all_pi, _ = self.critic(b["obs"], sampled)
-        log_p = log_probs.gather(-1, sampled[..., None])[..., 0]
-        baseline = (q_all_pi * probs).sum(-1)
-        advantage = q_all_pi.gather(-1, sampled[..., None])[..., 0] - baseline
-        pol_loss = (log_p * (alpha * log_p - advantage).detach()).mean()
+            q_all_pi, _ = self._q(self.critic, b["obs"], sampled)
         legal = b["mask"].to(raw.dtype)
+        if mc.expected_pg:  # sum over the legal actions: illegal ones have probability 0
+            safe_logp = torch.where(b["mask"], log_probs, torch.zeros_like(log_probs))
+            per_action = probs * (alpha * safe_logp - q_all_pi.masked_fill(~b["mask"], 0.0))
+            pol_loss = per_action.sum(-1).mean()
+        else:
+            log_p = log_probs.gather(-1, sampled[..., None])[..., 0]
+            baseline = (q_all_pi * probs).sum(-1)
+            advantage = q_all_pi.gather(-1, sampled[..., None])[..., 0] - baseline
+            pol_loss = (log_p * (alpha * log_p - advantage).detach()).mean()
         logit_pen = mc.policy_reg * (raw.pow(2) * legal).sum() / legal.sum()
         self.policy_opt.zero_grad(set_to_none=True)
         (pol_loss + logit_pen).backward()
@@ -320,7 +374,13 @@ class Maac(Algorithm):
         """The policy network (not the target) as plain arrays (``learner.np_flat``)."""
         from learner.export import flat_actor_arrays
 
-        return flat_actor_arrays(self, self.policy.net, type_prior=self.mc.type_prior)
+        tables = {"unit_of_action": self._unit.numpy(), "obs_index": self._obs_index.numpy()}
+        return flat_actor_arrays(
+            self,
+            self.policy.net,
+            type_prior=self.mc.type_prior,
+            relative=tables if self.mc.relative else None,
+        )
 
     # ----------------------------------------------------------------------------- checkpoints
     stateful = (

@@ -32,7 +32,7 @@ from sim.evaluate import run_episodes
 ROOT = Path(__file__).resolve().parent.parent
 CFG = replace(load_config("configs/ci.toml"), train={"n_envs": 4, "warmup_steps": 0})
 TOL = 1e-5
-ALGOS = ["mappo", "maac", "maac_no_prior"]
+ALGOS = ["mappo", "maac", "maac_no_prior", "maac_absolute"]
 
 
 def trained(name: str) -> Algorithm:
@@ -41,7 +41,8 @@ def trained(name: str) -> Algorithm:
     if name == "mappo":
         algo = Mappo(CFG)
     else:
-        algo = Maac(replace(CFG, maac={"type_prior": name == "maac"}))
+        maac = {"type_prior": name != "maac_no_prior", "relative": name != "maac_absolute"}
+        algo = Maac(replace(CFG, maac=maac))
     algo.iterate()
     return algo
 
@@ -53,7 +54,7 @@ def torch_logits(algo: Algorithm, flat: np.ndarray, mask: np.ndarray) -> np.ndar
         if isinstance(algo, Mappo):
             return masked_logits(algo.policy_logits(x), m).numpy()
         assert isinstance(algo, Maac)
-        return masked_logits(algo.policy(x) + algo.type_prior(m), m).numpy()
+        return algo.policy_logits(x, m).numpy()
 
 
 def test_np_flat_imports_only_numpy() -> None:
@@ -70,7 +71,9 @@ def test_np_flat_imports_only_numpy() -> None:
 def test_numpy_flat_actor_matches_torch(name: str, tmp_path: Path) -> None:
     algo = trained(name)
     actor = FlatActor.load(export_actor(algo, tmp_path / "actor.npz"))
-    assert actor.algo == algo.name and actor.type_prior == (name == "maac")
+    assert actor.algo == algo.name
+    assert actor.type_prior == (name in ("maac", "maac_absolute"))
+    assert actor.relative == (name != "maac_absolute")
     env = BatchEnv(CFG.env, CFG.risk, batch=6)
     obs = env.reset(11)
     for _ in range(4):  # past the first step, so that loads, queues and risk differ
