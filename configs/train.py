@@ -100,6 +100,16 @@ class TrainConfig:
         0,
     )
     bc_policy: str = doc("Local rule the warm start clones (a sim.policies name).", "nntm")
+    bc_value: bool = doc(
+        "PPO hybrids: during the warm start, fit the value net to the teacher's returns as well,"
+        " so RL starts with a critic of the cloned policy (off: the value net starts untrained).",
+        True,
+    )
+    bc_keep: float = doc(
+        "PPO hybrids: after the warm start, weight of the teacher's log-likelihood on the RL"
+        " rollouts (the teacher labels the learner's own states; 0 = pure RL).",
+        0.0,
+    )
 
     def __post_init__(self) -> None:
         require(self.algo in ALGOS, "train.algo", self.algo, " | ".join(ALGOS))
@@ -138,6 +148,7 @@ class TrainConfig:
         require(self.value_coef > 0, "train.value_coef", self.value_coef, "> 0")
         require(self.ppo_entropy_coef >= 0, "train.ppo_entropy_coef", self.ppo_entropy_coef, ">= 0")
         require(self.bc_steps >= 0, "train.bc_steps", self.bc_steps, ">= 0")
+        require(self.bc_keep >= 0, "train.bc_keep", self.bc_keep, ">= 0")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

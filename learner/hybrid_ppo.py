@@ -130,10 +130,11 @@ class HybridPPO(HybridBase):
 
     @torch.inference_mode()
     def _rollout(
-        self, teacher: Any = None, seeds: np.ndarray | None = None
+        self, teacher: Any = None, seeds: np.ndarray | None = None, labeller: Any = None
     ) -> dict[str, torch.Tensor]:
         """``n_envs`` episodes (fresh training seeds unless ``seeds``); ``teacher`` (a sim
-        policy) acts instead of the actor."""
+        policy) acts instead of the actor; ``labeller`` (a sim policy) only labels the actor's
+        states with its actions (``teacher_action``)."""
         env = self.env
         if seeds is None:
             seeds = train_seeds(self.tc.seed, self.iteration, env.B)
@@ -173,6 +174,8 @@ class HybridPPO(HybridBase):
                 "active": active,
                 **{f"snap_{k}": np.asarray(v) for k, v in snap.items()},
             }
+            if labeller is not None:
+                step["teacher_action"] = np.asarray(labeller(env, obs), np.int64)
             for k, v in step.items():
                 rows.setdefault(k, []).append(np.asarray(v))
             obs = next_obs
@@ -212,17 +215,23 @@ class HybridPPO(HybridBase):
         # agents with a choice (more than standby legal) in live episodes carry the loss
         weight = (b["mask"].sum(-1) > 1).float() * b["active"].float()[:, None]
         denom = weight.sum().clamp(min=1.0)
+        value = self.value(b["flat"], ctx.detach())
+        live = b["active"].float()[:, None].expand_as(value)
         if bc:
             loss = -(logp * weight).sum() / denom
             acc = ((logits.argmax(-1) == b["action"]).float() * weight).sum() / denom
-            return loss, {"bc_loss": loss.item(), "bc_accuracy": acc.item()}
+            stats = {"bc_loss": loss.item(), "bc_accuracy": acc.item()}
+            if self.tc.bc_value:
+                v_loss = (F.smooth_l1_loss(value, b["ret"], reduction="none") * live).sum()
+                v_loss = v_loss / live.sum()
+                loss = loss + self.tc.value_coef * v_loss
+                stats["v_loss"] = v_loss.item()
+            return loss, stats
         adv = b["adv"]
         ratio = torch.exp(logp - b["logp"])
         clip = self.tc.ppo_clip
         surrogate = torch.minimum(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
         pi_loss = -(surrogate * weight).sum() / denom
-        value = self.value(b["flat"], ctx.detach())
-        live = b["active"].float()[:, None].expand_as(value)
         v_loss = (F.smooth_l1_loss(value, b["ret"], reduction="none") * live).sum() / live.sum()
         probs = log_probs.exp()
         prior = self.actor.type_prior(parts, b["mask"], learnt=False)
@@ -232,12 +241,18 @@ class HybridPPO(HybridBase):
         loss = pi_loss + self.tc.value_coef * v_loss + self.tc.ppo_entropy_coef * kl_mean
         with torch.no_grad():
             approx_kl = (((ratio - 1) - (logp - b["logp"])) * weight).sum() / denom
-        return loss, {
+        stats = {
             "pi_loss": pi_loss.item(),
             "v_loss": v_loss.item(),
             "kl_prior": kl_mean.item(),
             "approx_kl": approx_kl.item(),
         }
+        if "teacher_action" in b:  # train.bc_keep: the teacher's labels of these states
+            keep = log_probs.gather(-1, b["teacher_action"][..., None])[..., 0]
+            keep_loss = -(keep * weight).sum() / denom
+            loss = loss + self.tc.bc_keep * keep_loss
+            stats["keep_loss"] = keep_loss.item()
+        return loss, stats
 
     def _optimise(self, data: dict[str, torch.Tensor], epochs: int, bc: bool) -> dict[str, float]:
         rows = torch.nonzero(data["active"].reshape(-1))[:, 0].numpy()  # live (t, b) steps
@@ -269,14 +284,20 @@ class HybridPPO(HybridBase):
         from sim.policies import make_policy
 
         bc = self.bc_done < self.tc.bc_steps
-        teacher = make_policy(self.tc.bc_policy, self.tc.seed) if bc else None
-        data = self._rollout(teacher, seeds)
+        keep = not bc and self.tc.bc_steps > 0 and self.tc.bc_keep > 0
+        teacher = make_policy(self.tc.bc_policy, self.tc.seed) if bc or keep else None
+        if keep:
+            data = self._rollout(None, seeds, labeller=teacher)
+        else:
+            data = self._rollout(teacher, seeds)
         env_steps = int(data["active"].sum())
         team = float(data["reward"].sum()) / self.env.B
         self.iteration += 1
         self.total_env_steps += env_steps
         if bc:
             self.bc_done += env_steps
+            if self.tc.bc_value:
+                data["ret"] = self._advantages(data)[1]
             stats = self._optimise(data, self.tc.ppo_epochs, bc=True)
         else:
             adv, ret = self._advantages(data)

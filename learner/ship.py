@@ -59,7 +59,7 @@ RECIPES: dict[str, Recipe] = {
         "configs/paper.toml",
         ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
          "train.eval_every=16000", "train.eval_episodes=16", "train.bc_steps=16000",
-         "train.bc_policy=nntm_horizon"),
+         "train.bc_policy=nntm_horizon", "train.bc_value=false"),
         "HAMRL at the paper setting, warm-started by cloning nntm_horizon (a local rule) for 16k "
         "env steps, then PPO, 30 min wall: a labelled extension, not the paper's from-scratch row",
     ),
@@ -67,7 +67,7 @@ RECIPES: dict[str, Recipe] = {
         "configs/paper.toml",
         ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
          "train.eval_every=16000", "train.eval_episodes=16", "train.bc_steps=32000",
-         "train.bc_policy=nntm_groups", "train.slot_message=true"),
+         "train.bc_policy=nntm_groups", "train.slot_message=true", "train.bc_value=false"),
         "HAMRL with the member-aware message (train.slot_message), warm-started by cloning the "
         "message rule nntm_groups for 32k env steps, then PPO, 30 min wall: a labelled extension "
         "(the cloning teaches the leaders' messages to announce their members' room)",

@@ -85,6 +85,41 @@ def test_warm_start_clones_the_teacher() -> None:
     assert last["bc_loss"] < first["bc_loss"]
 
 
+def test_warm_start_fits_the_value_to_the_teachers_returns() -> None:
+    """``train.bc_value``: the cloning passes train the value net too (its loss falls); off,
+    the value net is left as initialised."""
+    cfg = replace(CFG, train={"n_envs": 4, "bc_steps": 10_000})
+    algo = HybridPPO(cfg, "hamrl")
+    losses = [algo.iterate()["v_loss"] for _ in range(6)]
+    assert losses[-1] < losses[0], losses
+    off = HybridPPO(replace(cfg, train={"bc_value": False}), "hamrl")
+    before = [p.detach().clone() for p in off.value.parameters()]
+    assert "v_loss" not in off.iterate()
+    assert all(torch.equal(a, b) for a, b in zip(before, off.value.parameters(), strict=True))
+
+
+def test_keep_term_labels_the_learners_own_states() -> None:
+    """``train.bc_keep``: after cloning, the learner acts (its own sampled actions are stored)
+    and the teacher only labels those states; the term is in the loss."""
+    cfg = replace(CFG, train={"n_envs": 2, "bc_steps": 1, "bc_keep": 0.5})
+    algo = HybridPPO(cfg, "hamrl")
+    assert "bc_loss" in algo.iterate()  # the one cloning rollout
+    data = algo._rollout(None, labeller=algo_teacher(cfg))
+    assert data["teacher_action"].shape == data["action"].shape
+    assert not torch.equal(data["teacher_action"], data["action"])  # the actor acted
+    stats = algo.iterate()
+    assert "keep_loss" in stats and "pi_loss" in stats
+    pure = HybridPPO(replace(cfg, train={"bc_keep": 0.0}), "hamrl")
+    pure.iterate()
+    assert "pi_loss" in (after := pure.iterate()) and "keep_loss" not in after
+
+
+def algo_teacher(cfg: object) -> object:
+    from sim.policies import make_policy
+
+    return make_policy(cfg.train.bc_policy, cfg.train.seed)  # type: ignore[attr-defined]
+
+
 def test_export_runs_in_numpy(tmp_path: Path) -> None:
     from learner.export import export_actor
 
