@@ -173,11 +173,13 @@ class Uav:
         self.policy.load(msg.arrays, msg.version)
         self.weights_version = msg.version
 
-    def _wait(self, done: Any, deadline: float) -> bool:
+    def _wait(self, done: Any, deadline: float, tag: str, need: Any) -> bool:
+        """Handle inbox items until ``done()`` or the deadline; ``need()`` is how many more items
+        tagged ``tag`` it takes (the node wakes this process once for them)."""
         while not done():
             if self.stop:
                 return False
-            item = self.node.next(deadline - time.monotonic())
+            item = self.node.next(deadline - time.monotonic(), tag=tag, count=need())
             if item is None:
                 return done()  # type: ignore[no-any-return]
             self.handle(*item)
@@ -195,13 +197,23 @@ class Uav:
         got[self.uav] = obs.obs
         if not self.node.publish(keys.report(self.run_id, self.group, self.uav), report):
             self.counters["reports_skipped"] += 1  # the intra-group budget skipped it
-        if not self._wait(lambda: self.mates_present <= got.keys(), time.monotonic() + phase):
+        if not self._wait(
+            lambda: self.mates_present <= got.keys(),
+            time.monotonic() + phase,
+            "report",
+            lambda: len(self.mates_present - got.keys()),
+        ):
             self.counters["missed_reports"] += 1
         row = self.rows.assemble(self.uav, obs.obs, got)
         if self.policy.uses_messages:
             self._lead(ep, t, got, row)
             seen = self.msg_seen.setdefault((ep, t), set())
-            if not self._wait(lambda: self.groups_present <= seen, time.monotonic() + phase):
+            if not self._wait(
+                lambda: self.groups_present <= seen,
+                time.monotonic() + phase,
+                "msg",
+                lambda: len(self.groups_present - seen),
+            ):
                 self.counters["missed_msgs"] += 1
         ages = np.where(self.msg_t >= 0, t - self.msg_t, -1)
         action = self.policy.act(row, self.uav, self.msgs, ages, obs.mask)

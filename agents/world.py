@@ -155,7 +155,8 @@ class World:
                 expected = set(self.present)
                 deadline = time.monotonic() + deadline_s
                 while not expected.issubset(self.acts):
-                    item = self.node.next(deadline - time.monotonic())
+                    waiting = len(expected - self.acts.keys())  # one wake for all of them
+                    item = self.node.next(deadline - time.monotonic(), tag="act", count=waiting)
                     if item is None:
                         break
                     self.handle(*item)

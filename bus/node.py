@@ -7,16 +7,20 @@ and its counters (``bus.stats``, published on ``stats/<name>`` every ``bus.stats
 - ``subscribe(key, tag)`` / ``watch_alive(key)``: the process's one bounded inbox. Zenoh callbacks
   only hand the raw sample over (a full inbox is a counted drop); the process's own loop takes
   ``next``, decodes (bad payloads dropped and counted) and acts. Liveliness changes arrive through
-  the same inbox, so a process has one place to wait on.
+  the same inbox, so a process has one place to wait on. ``next(timeout, tag=T, count=k)`` on an
+  empty inbox sleeps until k items tagged T (or one item of another tag) have arrived: a process
+  that waits for a known number of messages (a UAV for its mates' reports, the world for the
+  actions) is woken once for them, not once per message.
 - ``subscription(key_expr, ...)``: a ``Subscriber`` with its own ring/fifo queue (tools, tests,
   benches that read one stream).
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
-import queue
+import threading
 import time
 from typing import Any
 
@@ -57,12 +61,16 @@ class Node:
         self.name = name
         self.budget = Budget(budget) if isinstance(budget, BudgetConfig) else budget
         self.session: zenoh.Session = open_session(cfg, **session_overrides)
-        # a C-implemented queue: a put or a get is one call with no Python-level lock or
-        # condition (queue.Queue's cost a wake-up dominated a UAV's CPU, docs/perf.md); the
-        # bound is checked before each put
-        self.inbox: queue.SimpleQueue[tuple[str, str, Any]] = queue.SimpleQueue()
+        # The inbox: a deque (an append or a popleft is one C call, safe across threads) and a
+        # gate, a C lock held while the owner may sleep and released by the Zenoh callback that
+        # completes what the owner waits for (docs/perf.md: a wake-up per message dominated a
+        # UAV's CPU). The bound is checked before each append (a full inbox is a counted drop).
+        self.inbox: collections.deque[tuple[str, str, Any]] = collections.deque()
         self.inbox_size = inbox_size
-        self._inbox_len, self._inbox_put = self.inbox.qsize, self.inbox.put
+        self._gate = threading.Lock()
+        self._gate.acquire()  # closed: the owner's acquire sleeps until a callback opens it
+        self._want_tag: str | None = None  # what a sleeping ``next`` waits for
+        self._want_left = 0
         self.stats = StatsRegistry()
         self._pubs: dict[str, Publisher] = {}
         self._keep: list[Any] = []
@@ -91,10 +99,24 @@ class Node:
 
     # ------------------------------------------------------------------ receive
     def _hand_off(self, tag: str, key: str, payload: Any) -> None:
-        if self._inbox_len() >= self.inbox_size:
+        inbox = self.inbox
+        if len(inbox) >= self.inbox_size:
             self.stats.get(key).dropped += 1  # a full inbox: counted, never blocking Zenoh
             return
-        self._inbox_put((tag, key, payload))
+        inbox.append((tag, key, payload))  # before the want is read: see ``next``
+        if tag == self._want_tag:
+            self._want_left -= 1
+            if self._want_left > 0:
+                return  # the owner sleeps on until the rest of what it waits for arrives
+        self._open_gate()
+
+    def _open_gate(self) -> None:
+        gate = self._gate
+        if gate.locked():
+            try:  # noqa: SIM105 - a hot path: try is cheaper than contextlib.suppress
+                gate.release()
+            except RuntimeError:  # opened meanwhile by another callback: one wake suffices
+                pass
 
     def subscribe(self, key: str, tag: str, *, remote_only: bool = False) -> None:
         """Deliver samples on ``key`` to the inbox as ``(tag, key, payload bytes)``;
@@ -159,14 +181,38 @@ class Node:
             log.warning("%s: dropped a bad message: %s", self.name, exc)
             return None
 
-    def next(self, timeout_s: float) -> tuple[str, str, Any] | None:
-        """The next inbox item, or None after ``timeout_s``; publishes stats when they are due."""
-        if self.cfg.stats_period_s > 0 and time.monotonic() >= self._next_stats:
-            self._next_stats = time.monotonic() + self.cfg.stats_period_s
+    def next(
+        self, timeout_s: float, *, tag: str | None = None, count: int = 1
+    ) -> tuple[str, str, Any] | None:
+        """The next inbox item, or None after ``timeout_s``; publishes stats when they are due.
+
+        On an empty inbox it sleeps until an item arrives, or, with ``tag`` and ``count`` > 1,
+        until ``count`` items tagged ``tag`` or one item of another tag have (what the caller
+        still waits for): one wake-up for a known number of messages. It may return earlier
+        (an item, never a false timeout), so the caller re-checks what it waits for.
+        """
+        now = time.monotonic()
+        if self.cfg.stats_period_s > 0 and now >= self._next_stats:
+            self._next_stats = now + self.cfg.stats_period_s
             self.publish_stats()
+        inbox = self.inbox
+        if not inbox:
+            deadline = now + max(timeout_s, 0.0)
+            left = max(count, 1) if tag is not None else 1
+            while not inbox:
+                # publish the want, then look again: an item appended before the callback read
+                # the want is seen here; one appended after it counts toward the want
+                self._want_tag, self._want_left = tag, left
+                if inbox:
+                    break
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._gate.acquire(timeout=remaining)
+            self._want_tag = None
         try:
-            return self.inbox.get(timeout=max(timeout_s, 0.0))
-        except queue.Empty:
+            return inbox.popleft()
+        except IndexError:
             return None
 
     # ------------------------------------------------------------------ send

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -355,3 +356,60 @@ def test_shared_memory_only_when_configured(cfg: BusConfig, setting: str, expect
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split()[-1] == expect
+
+
+def _inbox_pair(cfg: BusConfig, key: str) -> tuple[Node, Node]:
+    """A receiving node subscribed to ``key`` (tag "report") and a sending node, routed."""
+    rx, tx = Node(cfg, "uav-1"), Node(cfg, "uav-2")
+    rx.subscribe(key, "report")
+    ping = tx.session.declare_publisher(key)
+    deadline = time.monotonic() + 10
+    while not rx.inbox:
+        assert time.monotonic() < deadline, f"no route to {key} within 10 s"
+        ping.put(b"\x00")
+        time.sleep(0.02)
+    time.sleep(0.05)
+    rx.inbox.clear()
+    ping.undeclare()
+    return rx, tx
+
+
+def test_next_sleeps_until_the_count_it_waits_for(cfg: BusConfig) -> None:
+    """``next(tag=, count=k)`` on an empty inbox is woken by the k-th item, not the first: when
+    it returns, the later ones are already in the inbox."""
+    key = keys.report(cfg.run, 0, 2)
+    rx, tx = _inbox_pair(cfg, key)
+    with rx, tx:
+        pub = tx.session.declare_publisher(key)
+
+        def send() -> None:
+            pub.put(b"a")
+            pub.put(b"b")
+            time.sleep(0.05)  # a waiter woken by the first items would return before "c"
+            pub.put(b"c")
+
+        sender = threading.Thread(target=send)
+        sender.start()
+        item = rx.next(10.0, tag="report", count=3)
+        sender.join()
+        assert item is not None and item[2] == b"a"
+        assert [it[2] for it in rx.inbox] == [b"b", b"c"], "woken before the third item"
+        pub.undeclare()
+
+
+def test_next_wakes_for_another_tag_and_never_times_out_falsely(cfg: BusConfig) -> None:
+    key = keys.report(cfg.run, 0, 2)
+    rx, tx = _inbox_pair(cfg, key)
+    with rx, tx:
+        # an item of another tag wakes a waiter at once, whatever it still waits for
+        threading.Timer(0.05, rx._hand_off, ("__alive__", "k", True)).start()
+        item = rx.next(10.0, tag="report", count=4)
+        assert item == ("__alive__", "k", True)
+        # fewer items than the count before the deadline: the waiter returns them, not None
+        tx.session.put(key, b"x")
+        item = rx.next(0.5, tag="report", count=4)
+        assert item is not None and item[2] == b"x"
+        # nothing at all: None after the timeout, also with a stale open gate from above
+        rx._open_gate()
+        assert rx.next(0.1, tag="report", count=2) is None
+        assert rx.next(0.05) is None
