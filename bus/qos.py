@@ -39,13 +39,17 @@ _P = zenoh.Priority
 # may DROP.
 # In the lock-step swarm obs, report and msg sit on every step's critical path too: a drop there
 # is invisible to the framework (Zenoh does not report it) and costs a whole phase deadline, so they
-# BLOCK as well and go express (sent at once, not batched). Bandwidth is bounded by the budget.
+# BLOCK as well. Bandwidth is bounded by the budget. None goes express: Zenoh then batches what is
+# queued at once (the world's 50 observations, the router's reports to one UAV) into fewer frames
+# and system calls, and a lock step of 50 UAV processes on 2 cores ran 14% more steps per second
+# than with act/obs/report/msg express (docs/perf.md, "Batched frames"); a lone message is still
+# sent at once.
 PRESETS: dict[str, QoS] = {
     "ctl": QoS(_R, _BLOCK, _P.INTERACTIVE_HIGH, False, FIFO, 256),
-    "act": QoS(_R, _BLOCK, _P.INTERACTIVE_LOW, True, FIFO, 4096),
-    "obs": QoS(_R, _BLOCK, _P.DATA_HIGH, True, FIFO, 1024),
-    "msg": QoS(_R, _BLOCK, _P.DATA_HIGH, True, RING, 256),
-    "report": QoS(_R, _BLOCK, _P.DATA_HIGH, True, RING, 1024),
+    "act": QoS(_R, _BLOCK, _P.INTERACTIVE_LOW, False, FIFO, 4096),
+    "obs": QoS(_R, _BLOCK, _P.DATA_HIGH, False, FIFO, 1024),
+    "msg": QoS(_R, _BLOCK, _P.DATA_HIGH, False, RING, 256),
+    "report": QoS(_R, _BLOCK, _P.DATA_HIGH, False, RING, 1024),
     "step": QoS(_R, _BLOCK, _P.DATA, False, FIFO, 4096),
     "weights": QoS(_R, _BLOCK, _P.DATA_LOW, False, RING, 2),
     "stats": QoS(_BE, _DROP, _P.BACKGROUND, False, RING, 256),
