@@ -18,6 +18,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from agents.local_policy import LOCAL_POLICIES, LocalPolicy
+from agents.runtime import settle_gc
 from agents.swarm_core import RowCodec
 from bus import keys, messages
 from bus.errors import AuthError
@@ -279,6 +280,7 @@ class Uav:
         if self.policy.uses_messages:
             self.node.prepare(keys.group_msg(r, g), "msg", 0.0)
         self.node.token(keys.alive(r, "uav", str(self.uav)))
+        settle_gc()
         while not self.stop:
             item = self.node.next(0.5)
             if item is None:

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.runtime import settle_gc
 from agents.swarm_core import RowCodec
 from bus import keys, messages
 from bus.node import ALIVE, Node
@@ -123,6 +124,7 @@ class World:
         self.node.prepare(keys.ctl(self.run_id, "episode"), "ctl", 0.0)
         self.node.token(keys.alive(self.run_id, "world", "0"))
         self.wait_for_uavs()
+        settle_gc()
         budget = time.monotonic() + 2.0  # every UAV subscribed before its token: seconds at most
         for uav in range(self.N):
             self.node.prepare(keys.obs(self.run_id, uav), "obs", budget - time.monotonic())

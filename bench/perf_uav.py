@@ -110,7 +110,7 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=10.0, help="profiling time")
     p.add_argument("--freq", type=int, default=999, help="perf samples per second per CPU")
     p.add_argument(
-        "--episodes", type=int, default=12, help="episodes the swarm runs (longer than sampling)"
+        "--episodes", type=int, default=30, help="episodes the swarm runs (longer than sampling)"
     )
     p.add_argument("--out", default=str(ROOT / "results" / "bench" / "perf_uav.csv"))
     args = p.parse_args()
@@ -153,7 +153,7 @@ def main() -> None:
         span = time.monotonic() - t0
         after = {pid: task_counters(pid) for pid in pids}
         episodes_in = len(steps) - episodes_before
-        if rec.returncode != 0 or not data.exists():
+        if not data.exists() or data.stat().st_size == 0:  # a non-zero exit with data is fine
             raise SystemExit(f"perf record failed: {rec.stderr.strip()[-300:]}")
         by_dso = perf_report(data, "dso", 40)
         by_sym = perf_report(data, "dso,sym", 25)
@@ -161,7 +161,10 @@ def main() -> None:
         runner.join(timeout=600)
     # the steps in the window: whole episodes ended in it, at the horizon each (an estimate)
     rate = episodes_in * horizon / span if episodes_in else float("nan")
-    total = {k: sum(after[p][k] - before[p][k] for p in pids) / len(pids) for k in before[pids[0]]}
+    alive = [p for p in pids if after[p]["cpu_s"] > 0] or pids  # ended swarms read as zeros
+    if len(alive) < len(pids):
+        print(f"{len(pids) - len(alive)} profiled UAV processes ended in the window: run longer")
+    total = {k: sum(after[p][k] - before[p][k] for p in alive) / len(alive) for k in after[pids[0]]}
     per_step = {k: v / (rate * span) for k, v in total.items()} if rate == rate else {}
     libs: collections.Counter[str] = collections.Counter()
     for pct, dso in by_dso:
