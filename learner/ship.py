@@ -86,6 +86,14 @@ RECIPES: dict[str, Recipe] = {
         "MAPPO (agent-relative flat actor, central value, from scratch, the same credit and "
         "budget as paper-hamrl) at the paper setting, 30 min wall; sends no messages",
     ),
+    "paper-maac": Recipe(
+        "configs/paper.toml",
+        ("train.algo=maac", "train.hidden=64", "train.env_steps=8000000", "train.max_wall_s=1800",
+         "train.eval_every=16000", "train.eval_episodes=16"),
+        "MAAC (attention critic, discrete soft actor; agent-relative units and the exact expected"
+        " policy gradient, from scratch, the same credit and budget as paper-hamrl) at the paper"
+        " setting, 30 min wall; sends no messages",
+    ),
 }  # fmt: skip
 
 
