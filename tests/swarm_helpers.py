@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.launch import STOP_GRACE_S
 from bus import messages
 from bus.node import ALIVE, Node
 from configs.bus import BusConfig
@@ -156,8 +157,10 @@ class Swarm:
             handle(tag, key, msg)
 
     # -------------------------------------------------------------- stopping
-    def interrupt(self, timeout_s: float = 12.0) -> int:
-        """Ctrl-C the launcher; it must exit (after stopping every child) within ``timeout_s``."""
+    def interrupt(self, timeout_s: float = STOP_GRACE_S + 20.0) -> int:
+        """Ctrl-C the launcher; it must exit (after stopping every child) within ``timeout_s``:
+        the children's grace, then the summary (the references run in-process, then the plots:
+        4.4 s idle, over 12 s under the suite's load with training jobs beside it)."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         try:
