@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import itertools
 import logging
 import threading
 import time
@@ -69,8 +70,12 @@ class Node:
         self.inbox_size = inbox_size
         self._gate = threading.Lock()
         self._gate.acquire()  # closed: the owner's acquire sleeps until a callback opens it
-        self._want_tag: str | None = None  # what a sleeping ``next`` waits for
-        self._want_left = 0
+        # what a sleeping ``next`` waits for: items tagged ``_want_tag`` until the arrival counter
+        # reaches ``_want_until`` (``next`` on an itertools.count is one atomic C call, so no
+        # arrival is lost between Zenoh's callback threads)
+        self._want_tag: str | None = None
+        self._want_until = 0
+        self._arrivals = itertools.count()
         self.stats = StatsRegistry()
         self._pubs: dict[str, Publisher] = {}
         self._keep: list[Any] = []
@@ -104,10 +109,8 @@ class Node:
             self.stats.get(key).dropped += 1  # a full inbox: counted, never blocking Zenoh
             return
         inbox.append((tag, key, payload))  # before the want is read: see ``next``
-        if tag == self._want_tag:
-            self._want_left -= 1
-            if self._want_left > 0:
-                return  # the owner sleeps on until the rest of what it waits for arrives
+        if tag == self._want_tag and next(self._arrivals) < self._want_until:
+            return  # the owner sleeps on until the rest of what it waits for arrives
         self._open_gate()
 
     def _open_gate(self) -> None:
@@ -201,8 +204,11 @@ class Node:
             left = max(count, 1) if tag is not None else 1
             while not inbox:
                 # publish the want, then look again: an item appended before the callback read
-                # the want is seen here; one appended after it counts toward the want
-                self._want_tag, self._want_left = tag, left
+                # the want is seen here; one appended after it counts toward the want (the k-th
+                # arrival from now draws base + k from the counter). A stale, smaller target
+                # can only wake the owner early, never late.
+                self._want_until = next(self._arrivals) + left
+                self._want_tag = tag
                 if inbox:
                     break
                 remaining = deadline - time.monotonic()
