@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -174,15 +175,15 @@ class Uav:
         self.policy.load(msg.arrays, msg.version)
         self.weights_version = msg.version
 
-    def _wait(self, done: Any, deadline: float, tag: str, need: Any) -> bool:
-        """Handle inbox items until ``done()`` or the deadline; ``need()`` is how many more items
-        tagged ``tag`` it takes (the node wakes this process once for them)."""
-        while not done():
+    def _wait(self, deadline: float, tag: str, need: Callable[[], int]) -> bool:
+        """Handle inbox items until ``need()``, the number of items tagged ``tag`` still awaited,
+        is 0 (True) or the deadline passes (False); the node wakes this process once for them."""
+        while (left := need()) > 0:
             if self.stop:
                 return False
-            item = self.node.next(deadline - time.monotonic(), tag=tag, count=need())
+            item = self.node.next(deadline - time.monotonic(), tag=tag, count=left)
             if item is None:
-                return done()  # type: ignore[no-any-return]
+                return need() == 0
             self.handle(*item)
         return True
 
@@ -198,23 +199,15 @@ class Uav:
         got[self.uav] = obs.obs
         if not self.node.publish(keys.report(self.run_id, self.group, self.uav), report):
             self.counters["reports_skipped"] += 1  # the intra-group budget skipped it
-        if not self._wait(
-            lambda: self.mates_present <= got.keys(),
-            time.monotonic() + phase,
-            "report",
-            lambda: len(self.mates_present - got.keys()),
-        ):
+        missing_mates = lambda: len(self.mates_present - got.keys())  # noqa: E731 - re-read per item
+        if not self._wait(time.monotonic() + phase, "report", missing_mates):
             self.counters["missed_reports"] += 1
         row = self.rows.assemble(self.uav, obs.obs, got)
         if self.policy.uses_messages:
             self._lead(ep, t, got, row)
             seen = self.msg_seen.setdefault((ep, t), set())
-            if not self._wait(
-                lambda: self.groups_present <= seen,
-                time.monotonic() + phase,
-                "msg",
-                lambda: len(self.groups_present - seen),
-            ):
+            missing_groups = lambda: len(self.groups_present - seen)  # noqa: E731 - re-read per item
+            if not self._wait(time.monotonic() + phase, "msg", missing_groups):
                 self.counters["missed_msgs"] += 1
         ages = np.where(self.msg_t >= 0, t - self.msg_t, -1)
         action = self.policy.act(row, self.uav, self.msgs, ages, obs.mask)

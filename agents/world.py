@@ -157,7 +157,9 @@ class World:
                 expected = set(self.present)
                 deadline = time.monotonic() + deadline_s
                 while not expected.issubset(self.acts):
-                    waiting = len(expected - self.acts.keys())  # one wake for all of them
+                    # one wake for all of them (an act from outside ``expected`` can only make
+                    # this count low, waking the loop early, never late)
+                    waiting = len(expected) - len(self.acts)
                     item = self.node.next(deadline - time.monotonic(), tag="act", count=waiting)
                     if item is None:
                         break

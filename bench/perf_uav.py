@@ -30,15 +30,10 @@ import json  # noqa: E402
 import os  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
-import tempfile  # noqa: E402
-import threading  # noqa: E402
 import time  # noqa: E402
-from typing import Any  # noqa: E402
 
 import pandas as pd  # noqa: E402
-
-from agents.launch import Launcher  # noqa: E402
-from configs.run import load_config  # noqa: E402
+from swarm_common import scaled_config, warm_swarm  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TICK = os.sysconf("SC_CLK_TCK")
@@ -117,31 +112,15 @@ def main() -> None:
     if shutil.which("perf") is None:
         raise SystemExit("perf is not installed: apt-get install linux-perf (not a dependency)")
     n = args.uavs
-    cfg = load_config(
-        ROOT / "configs" / "ci.toml",
-        [f"env.n_uavs={n}", f"env.n_groups={max(2, n // 5)}", f"env.n_tasks={8 * n}",
-         f"swarm.episodes={args.episodes}", "swarm.learn=false", f'bus.run="perf{n}"'],
-    )  # fmt: skip
+    cfg = scaled_config(n, [f"swarm.episodes={args.episodes}", f'bus.run="perf{n}"'])
     steps: list[float] = []  # the world's steps, counted as each episode ends
-    warm = threading.Event()
-
-    def on_episode(row: dict[str, Any]) -> None:
-        steps.append(time.monotonic())
-        warm.set()
-
     horizon = cfg.env.horizon
-    with tempfile.TemporaryDirectory(prefix="perf-uav-") as tmp:
-        launcher = Launcher(cfg, Path(tmp), policy="nntm", record=False, on_episode=on_episode)
-        runner = threading.Thread(target=launcher.run, daemon=True)
-        runner.start()
-        if not warm.wait(timeout=300):
-            raise SystemExit("the swarm did not finish its first episode within 300 s")
-        pids = [
-            c.proc.pid
-            for name, c in sorted(launcher.children.items())
-            if name.startswith("uav-") and c.proc is not None and c.alive()
-        ][: args.sample]
-        data = Path(tmp) / "perf.data"
+    with warm_swarm(cfg, args.sample, lambda row: steps.append(time.monotonic())) as (
+        runner,
+        pids,
+        tmp,
+    ):
+        data = tmp / "perf.data"
         episodes_before = len(steps)
         before = {pid: task_counters(pid) for pid in pids}
         t0 = time.monotonic()

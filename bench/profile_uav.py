@@ -41,15 +41,11 @@ import json  # noqa: E402
 import os  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
-import tempfile  # noqa: E402
-import threading  # noqa: E402
 import time  # noqa: E402
 from typing import Any  # noqa: E402
 
 import pandas as pd  # noqa: E402
-
-from agents.launch import Launcher  # noqa: E402
-from configs.run import load_config  # noqa: E402
+from swarm_common import scaled_config, warm_swarm  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -127,30 +123,13 @@ def main() -> None:
     if not Path(spy).exists():
         raise SystemExit("py-spy is not installed: pip install py-spy (not a package dependency)")
     n = args.uavs
-    cfg = load_config(
-        ROOT / "configs" / "ci.toml",
-        [f"env.n_uavs={n}", f"env.n_groups={max(2, n // 5)}", f"env.n_tasks={8 * n}",
-         f"swarm.episodes={args.episodes}", "swarm.learn=false", f'bus.run="prof{n}"'],
-    )  # fmt: skip
-    warm = threading.Event()
-    with tempfile.TemporaryDirectory(prefix="profile-uav-") as tmp:
-        launcher = Launcher(
-            cfg, Path(tmp), policy="nntm", record=False, on_episode=lambda row: warm.set()
-        )
-        runner = threading.Thread(target=launcher.run, daemon=True)
-        runner.start()
-        if not warm.wait(timeout=300):
-            raise SystemExit("the swarm did not finish its first episode within 300 s")
-        pids = [
-            c.proc.pid
-            for name, c in sorted(launcher.children.items())
-            if name.startswith("uav-") and c.proc is not None and c.alive()
-        ][: args.sample]
+    cfg = scaled_config(n, [f"swarm.episodes={args.episodes}", f'bus.run="prof{n}"'])
+    with warm_swarm(cfg, args.sample) as (runner, pids, tmp):
         cpu_before = {pid: thread_cpu(pid) for pid in pids}
         t_before = time.monotonic()
         spies = []
         for pid in pids:
-            raw = Path(tmp) / f"uav-{pid}.txt"
+            raw = tmp / f"uav-{pid}.txt"
             cmd = [spy, "record", "--pid", str(pid), "--duration", str(int(args.seconds)),
                    "--rate", str(args.rate), "--format", "raw", "--threads",
                    "--nonblocking", "--output", str(raw)]  # fmt: skip

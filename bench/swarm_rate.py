@@ -25,8 +25,9 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
+from swarm_common import scaled_config  # noqa: E402
+
 from agents.launch import Launcher  # noqa: E402
-from configs.run import load_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGET_STEPS_PER_S = 20.0  # at 50 UAVs, with no missed deadline
@@ -90,19 +91,11 @@ class Sampler(threading.Thread):
 
 def run_size(n_uavs: int, episodes: int, horizon: int, deadline_ms: float) -> dict[str, Any]:
     groups = max(2, n_uavs // 5)
-    cfg = load_config(
-        ROOT / "configs" / "ci.toml",
-        [
-            f"env.n_uavs={n_uavs}",
-            f"env.n_groups={groups}",
-            f"env.n_tasks={8 * n_uavs}",
-            f"env.horizon={horizon}",
-            f"swarm.episodes={episodes}",
-            "swarm.learn=false",
-            f"swarm.phase_deadline_ms={deadline_ms}",
-            f'bus.run="bench{n_uavs}"',
-        ],
-    )
+    cfg = scaled_config(
+        n_uavs,
+        [f"env.horizon={horizon}", f"swarm.episodes={episodes}",
+         f"swarm.phase_deadline_ms={deadline_ms}", f'bus.run="bench{n_uavs}"'],
+    )  # fmt: skip
     with tempfile.TemporaryDirectory(prefix=f"swarm-rate-{n_uavs}-") as tmp:
         sampler: Sampler | None = None
 

@@ -21,15 +21,15 @@ import dataclasses  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
 
+from swarm_common import scaled_config  # noqa: E402
+
 from agents.swarm_core import RowCodec  # noqa: E402
 from agents.uav import Uav, make_uav_policy  # noqa: E402
 from bus import codec, keys, messages  # noqa: E402
 from bus.node import Node  # noqa: E402
 from bus.session import Router  # noqa: E402
-from configs.run import load_config  # noqa: E402
 from sim.env import BatchEnv  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
 RUN = "uavstep"
 
 
@@ -39,11 +39,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=2000, help="timed steps (after 100 warm-up)")
     args = p.parse_args()
     n = args.uavs
-    cfg = load_config(
-        ROOT / "configs" / "ci.toml",
-        [f"env.n_uavs={n}", f"env.n_groups={max(2, n // 5)}", f"env.n_tasks={8 * n}",
-         f'bus.run="{RUN}"', "bus.stats_period_s=0"],
-    )  # fmt: skip
+    cfg = scaled_config(n, [f'bus.run="{RUN}"', "bus.stats_period_s=0"])
     env = BatchEnv(cfg.env, cfg.risk, batch=1)
     obs = env.reset(0)
     rows = RowCodec(cfg.env)

@@ -215,15 +215,12 @@ class HybridPPO(HybridBase):
         # agents with a choice (more than standby legal) in live episodes carry the loss
         weight = (b["mask"].sum(-1) > 1).float() * b["active"].float()[:, None]
         denom = weight.sum().clamp(min=1.0)
-        value = self.value(b["flat"], ctx.detach())
-        live = b["active"].float()[:, None].expand_as(value)
         if bc:
             loss = -(logp * weight).sum() / denom
             acc = ((logits.argmax(-1) == b["action"]).float() * weight).sum() / denom
             stats = {"bc_loss": loss.item(), "bc_accuracy": acc.item()}
             if self.tc.bc_value:
-                v_loss = (F.smooth_l1_loss(value, b["ret"], reduction="none") * live).sum()
-                v_loss = v_loss / live.sum()
+                v_loss = self._value_loss(b, ctx)
                 loss = loss + self.tc.value_coef * v_loss
                 stats["v_loss"] = v_loss.item()
             return loss, stats
@@ -232,7 +229,7 @@ class HybridPPO(HybridBase):
         clip = self.tc.ppo_clip
         surrogate = torch.minimum(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
         pi_loss = -(surrogate * weight).sum() / denom
-        v_loss = (F.smooth_l1_loss(value, b["ret"], reduction="none") * live).sum() / live.sum()
+        v_loss = self._value_loss(b, ctx)
         probs = log_probs.exp()
         prior = self.actor.type_prior(parts, b["mask"], learnt=False)
         log_q = torch.log_softmax(torch.where(b["mask"], prior, ILLEGAL_LOGIT), -1)
@@ -253,6 +250,13 @@ class HybridPPO(HybridBase):
             loss = loss + self.tc.bc_keep * keep_loss
             stats["keep_loss"] = keep_loss.item()
         return loss, stats
+
+    def _value_loss(self, b: dict[str, torch.Tensor], ctx: torch.Tensor) -> torch.Tensor:
+        """Huber loss of the value net against the normalised returns ``b["ret"]`` over the live
+        steps (the inter-group context detached: the value does not train the messages)."""
+        value = self.value(b["flat"], ctx.detach())
+        live = b["active"].float()[:, None].expand_as(value)
+        return (F.smooth_l1_loss(value, b["ret"], reduction="none") * live).sum() / live.sum()
 
     def _optimise(self, data: dict[str, torch.Tensor], epochs: int, bc: bool) -> dict[str, float]:
         rows = torch.nonzero(data["active"].reshape(-1))[:, 0].numpy()  # live (t, b) steps
