@@ -66,6 +66,39 @@ class TokenBuckets:
         return ok
 
 
+class Bucket:
+    """One token bucket in plain floats: ``TokenBuckets`` of shape ``()`` without numpy.
+
+    The same arithmetic in the same IEEE doubles (refill ``min(tokens + rate * dt, depth)``, take
+    where ``tokens >= nbytes``), at a fraction of the cost per message: a publisher charges one
+    bucket per put, where numpy's per-call overhead dominated (15 us of a 1 kB report's put).
+    """
+
+    __slots__ = ("rate", "depth", "tokens", "unlimited")
+
+    def __init__(self, rate: float, depth: float) -> None:
+        if rate < 0 or depth < 0:
+            raise ValueError(f"rate={rate} and depth={depth} must be >= 0 bytes")
+        self.rate = float(rate)
+        self.depth = float(depth)
+        self.tokens = self.depth
+        self.unlimited = self.rate == 0.0
+
+    def refill(self, dt_s: float) -> None:
+        """Add ``rate * dt_s`` bytes, capped at the depth."""
+        if dt_s > 0:
+            self.tokens = min(self.tokens + self.rate * dt_s, self.depth)
+
+    def take(self, nbytes: int) -> bool:
+        """Take ``nbytes`` if they fit; whether they did (always, when unlimited)."""
+        if self.unlimited:
+            return True
+        if self.tokens >= nbytes:
+            self.tokens -= float(nbytes)
+            return True
+        return False
+
+
 def choose_bits(
     tokens: np.ndarray | float,
     n_values: np.ndarray | int,
@@ -111,15 +144,16 @@ class LinkCounters:
 class Budget:
     """The budget of one process: a bucket per (sender, link class), counters per link class.
 
-    Each bucket is a scalar ``TokenBuckets`` (the one bucket arithmetic, shared with the trainer's
-    ``BatchBudget``), refilled from ``clock`` (``clock = "wall"``) or by ``step()``.
+    Each bucket is a ``Bucket`` (``TokenBuckets``' arithmetic in plain floats; the trainer's
+    ``BatchBudget`` runs the numpy one), refilled from ``clock`` (``clock = "wall"``) or by
+    ``step()``.
     """
 
     def __init__(self, cfg: BudgetConfig, clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg
         self._clock = clock
         self._wall = cfg.clock == "wall"
-        self._buckets: dict[tuple[str, str], TokenBuckets] = {}
+        self._buckets: dict[tuple[str, str], Bucket] = {}
         self._last: dict[tuple[str, str], float] = {}
         self.counters = {link: LinkCounters() for link in LINKS}
 
@@ -127,12 +161,12 @@ class Budget:
         """Bytes/s of a link class (0 = unlimited)."""
         return self.cfg.intra_bytes_per_s if link == INTRA else self.cfg.inter_bytes_per_s
 
-    def _bucket(self, sender: str, link: str) -> TokenBuckets:
+    def _bucket(self, sender: str, link: str) -> Bucket:
         at = (sender, link)
         bucket = self._buckets.get(at)
         if bucket is None:
             rate = self.rate(link)
-            bucket = self._buckets[at] = TokenBuckets(rate, rate * self.cfg.burst_s)
+            bucket = self._buckets[at] = Bucket(rate, rate * self.cfg.burst_s)
             self._last[at] = self._clock()
         elif self._wall and not bucket.unlimited:
             now = self._clock()
@@ -148,10 +182,7 @@ class Budget:
     def tokens(self, sender: str, link: str) -> float:
         """Bytes left in a sender's bucket (inf when unlimited)."""
         bucket = self._bucket(sender, link)
-        return float("inf") if bucket.unlimited else float(bucket.tokens)
-
-    def _take(self, bucket: TokenBuckets, nbytes: int) -> bool:
-        return bool(bucket.take(nbytes))
+        return float("inf") if bucket.unlimited else bucket.tokens
 
     def admit(self, sender: str, link: str, nbytes: int) -> bool:
         """Charge a message of ``nbytes`` if it fits (counted as sent), else count it skipped."""
@@ -160,7 +191,7 @@ class Budget:
         if link == INTER and self.cfg.no_messages:
             self.skip(link, nbytes)
             return False
-        if self._take(self._bucket(sender, link), nbytes):
+        if self._bucket(sender, link).take(nbytes):
             c = self.counters[link]
             c.sent_msgs += 1
             c.sent_bytes += nbytes
@@ -183,7 +214,7 @@ class Budget:
 
     def charge(self, sender: str, link: str, nbytes: int, full_bytes: int) -> bool:
         """Charge a message sent at ``nbytes`` (``full_bytes`` at full bits) if it fits."""
-        if not self._take(self._bucket(sender, link), nbytes):
+        if not self._bucket(sender, link).take(nbytes):
             self.skip(link, full_bytes)
             return False
         c = self.counters[link]

@@ -144,36 +144,51 @@ def _unpack(payload: bytes, key: str | None) -> Any:
         raise DecodeError(key, f"not msgpack ({type(exc).__name__}: {exc})") from None
 
 
+class _KeyPlan(NamedTuple):
+    """What decoding needs of a key: its kind, and the fields its path fixes (uav, group)."""
+
+    kind: str | None  # the key's message kind, None when not a message kind
+    fixed: tuple[tuple[str, int], ...]  # (field, value) the message must agree with
+
+
 # Parsed keys by key string (a subscriber sees the same few keys again and again); bounded.
-_KEY_CACHE: dict[str, keys.Key | KeyExprError] = {}
+_KEY_CACHE: dict[str, _KeyPlan | KeyExprError] = {}
 _KEY_CACHE_MAX = 4096
 
 
-def _parse_key(key: str) -> keys.Key:
+def _key_plan(key: str) -> _KeyPlan:
     got = _KEY_CACHE.get(key)
     if got is None:
         try:
-            got = keys.parse(key)
+            parsed = keys.parse(key)
+            got = _KeyPlan(
+                parsed.kind if parsed.kind in SCHEMA else None,
+                tuple(
+                    (name, value)
+                    for name in ("uav", "group")
+                    if (value := getattr(parsed, name)) is not None
+                ),
+            )
         except KeyExprError as exc:
             got = exc
         if len(_KEY_CACHE) >= _KEY_CACHE_MAX:
             _KEY_CACHE.clear()
         _KEY_CACHE[key] = got
-    if isinstance(got, KeyExprError):
+    if type(got) is not _KeyPlan:
         raise got
     return got
 
 
-def _expected_kind(key: str | None, kind: str | None) -> tuple[str | None, keys.Key | None]:
-    parsed = None
+def _expected_kind(key: str | None, kind: str | None) -> tuple[str | None, _KeyPlan | None]:
+    plan = None
     if key is not None:
         try:
-            parsed = _parse_key(key)
+            plan = _key_plan(key)
         except KeyExprError as exc:
             raise DecodeError(key, str(exc)) from None
-        if kind is None and parsed.kind in SCHEMA:
-            kind = parsed.kind
-    return kind, parsed
+        if kind is None:
+            kind = plan.kind
+    return kind, plan
 
 
 _ANY_LIMIT = max(MAX_BYTES.values())
@@ -236,19 +251,20 @@ def decode(
         raise DecodeError(key, str(exc)) from None
     except KeyError as exc:
         raise DecodeError(key, f"field {exc} is missing") from None
-    if parsed is not None and (parsed.uav is not None or parsed.group is not None):
-        _check_key_fields(parsed, fields, key)
+    if parsed is not None and parsed.fixed:
+        _check_key_fields(parsed.fixed, fields, key)
     # Every field was checked above: build the frozen dataclass without its generated __init__.
     message = object.__new__(MESSAGE_TYPES[got])
     message.__dict__.update(fields)
     return message  # type: ignore[no-any-return]
 
 
-def _check_key_fields(parsed: keys.Key, fields: Mapping[str, Any], key: str | None) -> None:
+def _check_key_fields(
+    fixed: tuple[tuple[str, int], ...], fields: Mapping[str, Any], key: str | None
+) -> None:
     """A message must agree with its key (a UAV cannot speak for another through the payload)."""
-    for name in ("uav", "group"):
-        want = getattr(parsed, name)
-        if want is not None and name in fields and fields[name] != want:
+    for name, want in fixed:
+        if name in fields and fields[name] != want:
             raise DecodeError(key, f"{name}={fields[name]} in the message, {want} in the key")
 
 

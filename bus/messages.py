@@ -329,11 +329,62 @@ def _dict(v: Any, where: str, value: Callable[[Any, str], Any]) -> dict[str, Any
 Check = Callable[[Any, str], Any]
 
 
+def _finite(a: np.ndarray) -> bool:
+    """Whether a 1-D float array holds only finite values, in one numpy call where it can: the
+    sum of squares ``a . a`` is finite unless a value is inf or nan (squares cannot cancel) or it
+    overflowed (values beyond about 1.8e19; numpy may warn of it), and then the values are
+    checked one by one."""
+    return math.isfinite(a.dot(a)) or bool(np.isfinite(a).all())
+
+
 def _arr(dtype: str, ndim: int | None) -> tuple[Check, Check]:
-    return (
-        lambda v, w: _pack_array(v, w, dtype, ndim),
-        lambda v, w: _unpack_array(v, w, dtype, ndim),
-    )
+    """The pack and unpack checks of an array field; 1-D fields get a fast path for the common
+    case (native byte order, contiguous, an accepted dtype) that falls back to the full checks
+    on anything else, so both accept and reject the very same arrays with the same errors."""
+
+    def pack(v: Any, w: str) -> dict[str, Any]:
+        return _pack_array(v, w, dtype, ndim)
+
+    def unpack(v: Any, w: str) -> np.ndarray:
+        return _unpack_array(v, w, dtype, ndim)
+
+    if ndim != 1:
+        return pack, unpack
+    kinds = _DTYPE_RULES[dtype][0]
+    accepted = {
+        s: _NP_DTYPES[s]
+        for s in ALLOWED_DTYPES
+        if _NP_DTYPES[s].kind in kinds and (dtype != "f4" or _NP_DTYPES[s] == _F4)
+    }
+    wire_of = {np_dtype: s for s, np_dtype in accepted.items() if np_dtype.byteorder != ">"}
+    floats = "f" in kinds
+    ndarray, frombuffer = np.ndarray, np.frombuffer
+
+    def pack_1d(v: Any, w: str) -> dict[str, Any]:
+        if type(v) is ndarray and v.ndim == 1 and v.flags.c_contiguous:
+            wire = wire_of.get(v.dtype)
+            if wire is not None and (not floats or not v.size or _finite(v)):
+                return {"dtype": wire, "shape": [v.shape[0]], "data": v.data}
+        return _pack_array(v, w, dtype, ndim)
+
+    def unpack_1d(v: Any, w: str) -> np.ndarray:
+        if type(v) is dict and len(v) == 3:
+            dt, shape, data = v.get("dtype"), v.get("shape"), v.get("data")
+            np_dtype = accepted.get(dt) if type(dt) is str else None
+            if np_dtype is not None and type(shape) is list and len(shape) == 1:
+                n = shape[0]
+                if (
+                    type(n) is int
+                    and 0 <= n < 2**31
+                    and type(data) is bytes
+                    and n * np_dtype.itemsize == len(data)
+                ):
+                    a = frombuffer(data, np_dtype)
+                    if not floats or not n or _finite(a):
+                        return a
+        return _unpack_array(v, w, dtype, ndim)
+
+    return pack_1d, unpack_1d
 
 
 def _same(check: Check) -> tuple[Check, Check]:

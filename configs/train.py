@@ -189,9 +189,20 @@ class MaacConfig:
         " the counterfactual baseline.",
         True,
     )
+    target_entropy: float = doc(
+        "Auto-tuned entropy weight (discrete SAC, Christodoulou 2019): the policy's entropy is"
+        " held at this fraction of log(#legal actions) of each state by learning log alpha,"
+        " started at 1 / reward_scale; 0: the fixed weight 1 / reward_scale (the reference's).",
+        0.0,
+    )
+    alpha_lr: float = doc("Adam learning rate of log alpha (maac.target_entropy > 0).", 1e-3)
 
     def __post_init__(self) -> None:
         require(self.reward_scale > 0, "maac.reward_scale", self.reward_scale, "> 0")
+        require(
+            0 <= self.target_entropy < 1, "maac.target_entropy", self.target_entropy, "0 <= x < 1"
+        )
+        require(self.alpha_lr > 0, "maac.alpha_lr", self.alpha_lr, "> 0")
         require(self.attend_heads >= 1, "maac.attend_heads", self.attend_heads, ">= 1")
         require(
             self.critic_weight_decay >= 0,

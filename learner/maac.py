@@ -24,6 +24,9 @@ indices makes "execute" a different unit for each of the N agents sharing the ne
 policy loss is the exact expectation ``sum_a pi(a) (log pi(a) / reward_scale - Q(a))`` over the
 critic's Q of every action of the agent (discrete SAC), other agents' actions drawn from their
 current policies, where the reference uses one sampled action and the counterfactual baseline.
+A third, off by default: ``maac.target_entropy > 0`` learns the entropy weight (discrete SAC's
+automatic temperature), holding the policy's entropy at that fraction of ``log(#legal actions)``
+of each state, where the reference fixes it at ``1 / reward_scale``.
 
 Deviations, all deliberate: the reference's input BatchNorm is left out (observations are already
 scaled to about [0, 1]); the entropy term of the target is inside the discount and cut at terminal
@@ -192,6 +195,11 @@ class Maac(Algorithm):
         )
         self.rng = np.random.default_rng([self.tc.seed, 0x4D41])  # minibatch draws
         self.generator = torch.Generator().manual_seed(self.tc.seed + 0x4D41)  # action draws
+        # the entropy weight: log alpha, learned when maac.target_entropy > 0
+        self.alpha = nn.ParameterDict(
+            {"log": nn.Parameter(torch.tensor(-math.log(self.mc.reward_scale)))}
+        )
+        self.alpha_opt = torch.optim.Adam(self.alpha.parameters(), lr=self.mc.alpha_lr)
         self.iteration = 0
         self.total_env_steps = 0
         self.total_updates = 0
@@ -303,7 +311,7 @@ class Maac(Algorithm):
         mc, gamma = self.mc, self.tc.gamma
         b = self.buffer.sample(self.joint_batch, self.rng)
         reward = b["reward"] / self.N if mc.reward_per_agent else b["reward"]
-        alpha = 1.0 / mc.reward_scale
+        alpha = self.alpha["log"].exp().item() if mc.target_entropy > 0 else 1.0 / mc.reward_scale
         # critic
         with torch.no_grad():
             next_a, next_logp = self._policy_actions(
@@ -346,12 +354,22 @@ class Maac(Algorithm):
         self.policy_opt.step()
         soft_update(self.target_critic, self.critic, self.tc.tau)
         soft_update(self.target_policy, self.policy, self.tc.tau)
-        entropy = -(probs * log_probs).sum(-1).mean()
+        with torch.no_grad():
+            safe = torch.where(b["mask"], log_probs, torch.zeros_like(log_probs))
+            state_entropy = -(probs * safe).sum(-1)  # [S, N]
+        if mc.target_entropy > 0:
+            # J(alpha) = alpha (H - H_target): alpha falls while the entropy is above its target
+            want = mc.target_entropy * torch.log(b["mask"].sum(-1).clamp(min=1).float())
+            alpha_loss = (self.alpha["log"].exp() * (state_entropy - want)).mean()
+            self.alpha_opt.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_opt.step()
         return {
             "q_loss": q_loss.item(),
             "pol_loss": pol_loss.item(),
-            "entropy": entropy.item(),
+            "entropy": state_entropy.mean().item(),
             "q_mean": q.mean().item(),
+            "alpha": alpha,
         }
 
     def iterate(self) -> dict[str, float]:
@@ -391,6 +409,8 @@ class Maac(Algorithm):
         "policy_opt",
         "critic_opt",
         "buffer",
+        "alpha",
+        "alpha_opt",
     )
 
 

@@ -32,6 +32,28 @@ def test_bucket_refill_and_cap() -> None:
     assert float(b.tokens) == 150.0  # capped at the depth
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    rate=st.floats(0, 1e6),
+    depth=st.floats(0, 1e6),
+    ops=st.lists(
+        st.tuples(st.booleans(), st.floats(0, 1e3), st.integers(0, 10**6)), max_size=40
+    ),
+)
+def test_scalar_bucket_is_the_numpy_bucket(
+    rate: float, depth: float, ops: list[tuple[bool, float, int]]
+) -> None:
+    """The publishers' plain-float Bucket and the trainer's TokenBuckets agree bit for bit."""
+    scalar, array = budget.Bucket(rate, depth), budget.TokenBuckets(rate, depth)
+    for refill, dt, nbytes in ops:
+        if refill:
+            scalar.refill(dt)
+            array.refill(dt)
+        else:
+            assert scalar.take(nbytes) == bool(array.take(nbytes))
+        assert scalar.tokens == float(array.tokens)
+
+
 def test_step_budget_skip_policy() -> None:
     cfg = BudgetConfig(inter_bytes_per_s=1000.0, burst_s=0.1, step_s=0.05)  # depth 100, +50/step
     b = budget.Budget(cfg)

@@ -338,3 +338,72 @@ def test_step_round_trip_property(
 def test_ctl_round_trip_property(command: str, args: dict[str, object]) -> None:
     m = messages.Ctl(command=command, args=args)
     assert codec.equal(codec.decode(codec.encode(m)), m)
+
+
+_ARRAY_CASES = st.one_of(
+    st.builds(
+        lambda values, dtype, step, order: (
+            np.asarray(values).astype(np.dtype(dtype).newbyteorder(order))[::step]
+        ),
+        st.lists(
+            st.one_of(
+                st.floats(allow_nan=True, allow_infinity=True, width=32),
+                st.floats(-1e6, 1e6, width=32),
+                st.sampled_from([3.0e38, -3.0e38, 1.9e19]),
+            ),
+            max_size=12,
+        ),
+        st.sampled_from(["f4", "f8", "f2", "i4", "u1", "?"]),
+        st.sampled_from([1, 2]),
+        st.sampled_from(["<", ">", "="]),
+    ),
+    st.builds(lambda n: np.zeros((n, 2), np.float32), st.integers(0, 3)),
+    st.sampled_from([[1.0, 2.0], None, "x", 3]),
+)
+
+
+def _outcome(fn: object, value: object) -> object:
+    try:
+        return ("ok", fn(value, "f"))  # type: ignore[operator]
+    except messages.FieldError as exc:
+        return ("error", str(exc))
+
+
+def _same_outcome(a: object, b: object) -> bool:
+    if a[0] != b[0]:  # type: ignore[index]
+        return False
+    x, y = a[1], b[1]  # type: ignore[index]
+    if isinstance(x, dict):
+        return x["dtype"] == y["dtype"] and x["shape"] == y["shape"] and bytes(x["data"]) == bytes(
+            y["data"]
+        )
+    if isinstance(x, np.ndarray):
+        return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+    return bool(x == y)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # casts and a . a of huge values
+@settings(max_examples=examples(300))
+@given(value=_ARRAY_CASES, rule=st.sampled_from(["f4", "b1"]))
+def test_fast_array_checks_are_the_full_ones(value: object, rule: str) -> None:
+    """The 1-D fields' fast pack/unpack accept and reject exactly what the full checks do."""
+    pack, unpack = messages._arr(rule, 1)
+    full_pack = lambda v, w: messages._pack_array(v, w, rule, 1)  # noqa: E731
+    full_unpack = lambda v, w: messages._unpack_array(v, w, rule, 1)  # noqa: E731
+    packed = _outcome(pack, value)
+    assert _same_outcome(packed, _outcome(full_pack, value))
+    wire = packed[1] if packed[0] == "ok" else None  # type: ignore[index]
+    if isinstance(value, np.ndarray):  # the map as it arrives, also for arrays encode refuses
+        wire = {"dtype": value.dtype.str, "shape": list(value.shape), "data": value.tobytes()}
+    if isinstance(wire, dict):
+        wire = {**wire, "data": bytes(wire["data"])}
+        assert _same_outcome(_outcome(unpack, wire), _outcome(full_unpack, wire))
+
+
+@pytest.mark.parametrize(
+    "values", [[3.0e38, 3.0e38], [1.9e19], [np.inf], [np.nan, 1.0], [-np.inf, np.inf], []]
+)
+def test_finiteness_check_survives_overflow(values: list[float]) -> None:
+    a = np.asarray(values, np.float32)
+    with np.errstate(over="ignore"):  # a . a overflows for the huge finite values
+        assert messages._finite(a) == bool(np.isfinite(a).all())

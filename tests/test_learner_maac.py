@@ -74,3 +74,33 @@ def test_type_prior_gives_every_legal_type_equal_mass() -> None:
     probs = torch.softmax(algo.type_prior(mask), -1)[0, 0]  # agent 0: mates 1, 2; others 3-5
     by_type = [probs[0], probs[1], probs[2] + probs[3], probs[4:].sum()]
     torch.testing.assert_close(torch.stack(by_type), torch.full((4,), 0.25))
+
+
+def test_auto_entropy_weight_moves_toward_its_target(cfg: RunConfig) -> None:
+    """maac.target_entropy: alpha falls while the entropy is above the target, rises below it."""
+    for target, rises in ((0.01, False), (0.99, True)):
+        algo = Maac(
+            replace(
+                cfg, train={"warmup_steps": 80}, maac={"target_entropy": target, "alpha_lr": 0.05}
+            )
+        )
+        start = algo.alpha["log"].item()
+        for _ in range(3):
+            algo.iterate()
+        moved = algo.alpha["log"].item() - start
+        assert algo.total_updates > 0
+        assert (moved > 0) == rises, f"target {target}: log alpha moved by {moved:+.3f}"
+
+
+def test_fixed_entropy_weight_is_the_reference(cfg: RunConfig) -> None:
+    algo = Maac(replace(cfg, train={"warmup_steps": 80}))
+    start = algo.alpha["log"].item()
+    for _ in range(2):
+        stats = algo.iterate()
+    assert algo.alpha["log"].item() == start
+    assert stats["alpha"] == pytest.approx(1.0 / algo.mc.reward_scale)
+
+
+def test_resume_with_a_learned_entropy_weight(cfg: RunConfig) -> None:
+    small = replace(cfg, train={"warmup_steps": 80}, maac={"target_entropy": 0.3})
+    check_resume(lambda: Maac(small), before=2, after=2)
