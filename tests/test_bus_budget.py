@@ -36,9 +36,7 @@ def test_bucket_refill_and_cap() -> None:
 @given(
     rate=st.floats(0, 1e6),
     depth=st.floats(0, 1e6),
-    ops=st.lists(
-        st.tuples(st.booleans(), st.floats(0, 1e3), st.integers(0, 10**6)), max_size=40
-    ),
+    ops=st.lists(st.tuples(st.booleans(), st.floats(0, 1e3), st.integers(0, 10**6)), max_size=40),
 )
 def test_scalar_bucket_is_the_numpy_bucket(
     rate: float, depth: float, ops: list[tuple[bool, float, int]]

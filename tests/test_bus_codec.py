@@ -342,9 +342,9 @@ def test_ctl_round_trip_property(command: str, args: dict[str, object]) -> None:
 
 _ARRAY_CASES = st.one_of(
     st.builds(
-        lambda values, dtype, step, order: (
-            np.asarray(values).astype(np.dtype(dtype).newbyteorder(order))[::step]
-        ),
+        lambda values, dtype, step, order: np.asarray(values).astype(
+            np.dtype(dtype).newbyteorder(order)
+        )[::step],
         st.lists(
             st.one_of(
                 st.floats(allow_nan=True, allow_infinity=True, width=32),
@@ -374,8 +374,10 @@ def _same_outcome(a: object, b: object) -> bool:
         return False
     x, y = a[1], b[1]  # type: ignore[index]
     if isinstance(x, dict):
-        return x["dtype"] == y["dtype"] and x["shape"] == y["shape"] and bytes(x["data"]) == bytes(
-            y["data"]
+        return (
+            x["dtype"] == y["dtype"]
+            and x["shape"] == y["shape"]
+            and bytes(x["data"]) == bytes(y["data"])
         )
     if isinstance(x, np.ndarray):
         return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
