@@ -174,7 +174,7 @@ def _key_plan(key: str) -> _KeyPlan:
         if len(_KEY_CACHE) >= _KEY_CACHE_MAX:
             _KEY_CACHE.clear()
         _KEY_CACHE[key] = got
-    if type(got) is not _KeyPlan:
+    if isinstance(got, KeyExprError):
         raise got
     return got
 
