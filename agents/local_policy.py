@@ -20,6 +20,8 @@ from sim.obs import MateField, Observation, ObsLayout, OwnField, static_parts
 
 # (flat [..., D], uav ids [...]) -> actions [...]
 LocalPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
+# (one flat row [D], its uav id) -> its action: the same rule on one row in plain Python
+OneRow = Callable[[np.ndarray, int], int]
 
 
 def nntm_local(env: EnvConfig) -> LocalPolicy:
@@ -50,7 +52,43 @@ def nntm_local(env: EnvConfig) -> LocalPolicy:
             has_task & overloaded & found, target + 1, np.where(has_task, ids + 1, 0)
         ).astype(np.int64)
 
+    act.one = nntm_one_row(env)  # type: ignore[attr-defined]
     return act
+
+
+def nntm_one_row(env: EnvConfig) -> OneRow:
+    """``nntm_local`` for one UAV's row in plain Python: the same action, without the ~20 numpy
+    calls per row that dominated a UAV process's policy time (``tests/test_sim_policies.py``
+    checks the two agree)."""
+    layout = ObsLayout.from_config(env)
+    sizes = np.asarray(env.sizes)
+    mate_ids = static_parts(sizes, np.repeat(np.arange(len(sizes)), sizes))[0].tolist()
+    queue_length, alive = layout.own_col(OwnField.QUEUE_LENGTH), layout.own_col(OwnField.ALIVE)
+    load = layout.own_col(OwnField.LOAD)
+    start = layout.own_dim  # the mates' rows, then their mask
+    width, slots = len(MateField), layout.max_group
+    mask_at = start + slots * width
+
+    def one(flat: np.ndarray, uav: int) -> int:
+        row = flat.tolist()
+        if not (row[queue_length] > 0 and row[alive] > 0.5):
+            return 0
+        if not row[load] > 1.0:
+            return uav + 1
+        best, slot = float("inf"), -1
+        for j in range(slots):
+            m = start + j * width
+            if (
+                row[mask_at + j] > 0.5
+                and row[m + MateField.ALIVE] > 0.5
+                and row[m + MateField.LOAD] < 1.0
+                and row[m + MateField.IS_SELF] < 0.5
+                and row[m + MateField.INTRA_COST] < best
+            ):
+                best, slot = row[m + MateField.INTRA_COST], j
+        return mate_ids[uav][slot] + 1 if slot >= 0 else uav + 1
+
+    return one
 
 
 def as_policy(local: LocalPolicy) -> Callable[[BatchEnv, Observation], np.ndarray]:

@@ -66,6 +66,7 @@ class LocalAdapter:
 
     def __init__(self, local: LocalPolicy) -> None:
         self.local = local
+        self.one = getattr(local, "one", None)  # the rule on one row, where it has one
 
     def message(self, row: np.ndarray) -> np.ndarray:
         return np.zeros(0, np.float32)
@@ -73,6 +74,8 @@ class LocalAdapter:
     def act(
         self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
     ) -> int:
+        if self.one is not None:
+            return int(self.one(row, uav))
         return int(self.local(row[None], np.array([uav]))[0])
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:

@@ -38,6 +38,10 @@ from configs.bus import BudgetConfig, BusConfig  # noqa: E402
 
 RUN = "bench"
 SIZES = (100, 1000, 10000)
+# raw: payload bytes only; codec: raw zenoh-python plus the codec (encode per put, validated
+# decode on Zenoh's callback thread): the floor any Python layer with this wire format pays;
+# bus: bus.pubsub's Publisher and Subscriber (budget, stats, the hand-off to the owner's thread)
+LAYERS = ("raw", "codec", "bus")
 # reports: the budgeted link class; BLOCK so neither path drops under load (fair comparison)
 QOS = dataclasses.replace(preset("report"), congestion_control=preset("step").congestion_control)
 KEY = keys.report(RUN, 0, 1)
@@ -80,11 +84,14 @@ def _receive(session: Any, layer: str, n: int) -> dict[str, float]:
     count = 0
     first = last = 0.0
     done = threading.Event()
-    if layer == "raw":
+    if layer in ("raw", "codec"):
+        decode = layer == "codec"
 
         def on_sample(sample: Any) -> None:
             nonlocal count, first, last
-            sample.payload.to_bytes()
+            payload = sample.payload.to_bytes()
+            if decode:  # the floor: validated decode on Zenoh's thread, no hand-off
+                codec.decode(payload, key=str(sample.key_expr), kind="report")
             count += 1
             now = time.perf_counter()
             if count == 1:
@@ -125,13 +132,19 @@ def _conn_ready() -> None:
 def _echo(session: Any, layer: str, n: int, conn: Any) -> None:
     import zenoh
 
-    if layer == "raw":
+    if layer in ("raw", "codec"):
         sub = session.declare_subscriber(KEY, zenoh.handlers.FifoChannel(1024))
         pub = session.declare_publisher(PONG, **QOS.publisher_kwargs())
         conn.send(("subscribed",))
-        for _ in range(n):
+        for i in range(n):
             sample = sub.recv()
-            pub.put(sample.payload.to_bytes())
+            payload = sample.payload.to_bytes()
+            if layer == "codec":
+                got = codec.decode(payload, key=str(sample.key_expr), kind="report")
+                payload = codec.encode(
+                    dataclasses.replace(got, uav=2), seq=i + 1, sender="echo", ts=time.time_ns()
+                )
+            pub.put(payload)
     else:
         bsub = Subscriber(session, KEY, kind="report", queue_kind="fifo", capacity=1024)
         bpub = Publisher(session, PONG, sender="echo", qos=QOS, budget=Budget(BUDGET))
@@ -168,13 +181,20 @@ def throughput(session: Any, conn: Any, layer: str, size: int, n: int) -> dict[s
         data = bytes(payload_len)
         for _ in range(n):
             pub.put(data)
+    elif layer == "codec":  # the floor: encode each message, no budget, stats or checks
+        pub = session.declare_publisher(KEY, **QOS.publisher_kwargs())
+        for i in range(n):
+            pub.put(codec.encode(msg, seq=i + 1, sender="bench", ts=time.time_ns()))
     else:
         bpub = Publisher(session, KEY, sender="bench", qos=QOS, budget=Budget(BUDGET))
         for _ in range(n):
             bpub.put(msg)
     send_s = time.perf_counter() - t0
     result = conn.recv()
-    (pub if layer == "raw" else bpub).undeclare() if layer == "raw" else bpub.close()
+    if layer == "bus":
+        bpub.close()
+    else:
+        pub.undeclare()
     rate = result["count"] / result["elapsed"] if result["elapsed"] > 0 else 0.0
     return {
         "msgs_per_s": rate,
@@ -194,15 +214,20 @@ def round_trip(session: Any, conn: Any, layer: str, size: int, n: int) -> dict[s
     assert conn.recv() == ("subscribed",)
     time.sleep(0.3)
     rtts: list[float] = []
-    if layer == "raw":
+    if layer in ("raw", "codec"):
         sub = session.declare_subscriber(PONG, zenoh.handlers.FifoChannel(1024))
         pub = session.declare_publisher(KEY, **QOS.publisher_kwargs())
         time.sleep(0.2)
         data = bytes(len(codec.encode(msg)))
         for i in range(n + 20):
             t0 = time.perf_counter_ns()
-            pub.put(data)
-            sub.recv()
+            if layer == "codec":
+                pub.put(codec.encode(msg, seq=i + 1, sender="bench", ts=time.time_ns()))
+                got = sub.recv()
+                codec.decode(got.payload.to_bytes(), key=str(got.key_expr), kind="report")
+            else:
+                pub.put(data)
+                sub.recv()
             if i >= 20:  # warm-up
                 rtts.append((time.perf_counter_ns() - t0) / 1e6)
         pub.undeclare()
@@ -269,17 +294,17 @@ def main(argv: list[str] | None = None) -> int:
         with open_session(cfg) as session:
             for size in SIZES:
                 n = args.messages if size < 10000 else max(1, args.messages // 4)
-                runs: dict[str, list[dict[str, Any]]] = {"raw": [], "bus": []}
+                runs: dict[str, list[dict[str, Any]]] = {layer: [] for layer in LAYERS}
                 for _ in range(max(1, args.repeats)):
-                    for layer in ("raw", "bus"):
+                    for layer in LAYERS:
                         one = throughput(session, parent_conn, layer, size, n)
                         one.update(round_trip(session, parent_conn, layer, size, args.pings))
                         runs[layer].append(one)
-                for layer in ("raw", "bus"):
+                for layer in LAYERS:
                     row = _best(size, layer, runs[layer])
                     rows.append(row)
                     print(
-                        f"{layer:>3} {size:>6} B: {row['msgs_per_s']:>10.0f} msg/s "
+                        f"{layer:>5} {size:>6} B: {row['msgs_per_s']:>10.0f} msg/s "
                         f"(recv {row['received']}/{row['sent']}; runs {row['all_msgs_per_s']}), "
                         f"rtt p50 {row['rtt_p50_ms']:.3f} ms p99 {row['rtt_p99_ms']:.3f} ms",
                         flush=True,
@@ -299,15 +324,24 @@ def main(argv: list[str] | None = None) -> int:
     for size in SIZES:
         raw = next(r for r in rows if r["size"] == size and r["layer"] == "raw")
         bus = next(r for r in rows if r["size"] == size and r["layer"] == "bus")
+        floor = next(r for r in rows if r["size"] == size and r["layer"] == "codec")
         summary[f"{size}B"] = {
             "raw_msgs_per_s": round(raw["msgs_per_s"]),
+            "codec_msgs_per_s": round(floor["msgs_per_s"]),
             "bus_msgs_per_s": round(bus["msgs_per_s"]),
+            "codec_ratio": round(floor["msgs_per_s"] / raw["msgs_per_s"], 3)
+            if raw["msgs_per_s"]
+            else None,
+            "bus_of_codec": round(bus["msgs_per_s"] / floor["msgs_per_s"], 3)
+            if floor["msgs_per_s"]
+            else None,
             "ratio": round(bus["msgs_per_s"] / raw["msgs_per_s"], 3) if raw["msgs_per_s"] else None,
             "ratio_of_medians": round(bus["median_msgs_per_s"] / raw["median_msgs_per_s"], 3)
             if raw["median_msgs_per_s"]
             else None,
             "bus_lost": bus["lost"],
             "raw_rtt_p50_ms": round(raw["rtt_p50_ms"], 4),
+            "codec_rtt_p50_ms": round(floor["rtt_p50_ms"], 4),
             "bus_rtt_p50_ms": round(bus["rtt_p50_ms"], 4),
             "raw_rtt_p99_ms": round(raw["rtt_p99_ms"], 4),
             "bus_rtt_p99_ms": round(bus["rtt_p99_ms"], 4),
@@ -316,7 +350,6 @@ def main(argv: list[str] | None = None) -> int:
     summary["target_ratio_1kB_ge_0.5"] = bool(one_k["ratio"] and one_k["ratio"] >= 0.5)
     summary["target_rtt_p50_lt_1ms"] = bool(one_k["bus_rtt_p50_ms"] < 1.0)
     summary["repeats"] = args.repeats
-    summary["express"] = QOS.express
     summary["express"] = QOS.express
     summary["load_avg_1m"] = round(os.getloadavg()[0], 2)
     summary["cpus"] = os.cpu_count()

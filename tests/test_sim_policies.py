@@ -174,3 +174,37 @@ def test_bound_by_hand() -> None:
     sim.state.remaining[0] = [6.0, 5.0]  # 11 > capacity 8: 8 units; only the 5 fits
     assert upper_bound(sim)[0] == pytest.approx(2.0)
     assert completion_bound(sim)[0] == 0.5
+
+
+@pytest.mark.parametrize("env", [SMALL, EnvConfig(n_uavs=12, n_groups=3, n_tasks=96, horizon=20)])
+def test_uav_rule_on_one_row_is_the_vectorised_rule(env: EnvConfig) -> None:
+    """agents.local_policy: a UAV process's plain-Python NNTM row gives the batched rule's action,
+    on the simulator's rows and on rows pushed to the thresholds (loads at 1, tied costs)."""
+    from agents.local_policy import nntm_local
+    from sim.obs import MateField, ObsLayout, OwnField
+
+    rule = nntm_local(env)
+    one = rule.one  # type: ignore[attr-defined]
+    layout = ObsLayout.from_config(env)
+    rng = np.random.default_rng(7)
+    batch = BatchEnv(env, RiskConfig(), batch=4)
+    obs = batch.reset([0, 1, 2, 3])
+    rows = []
+    for _ in range(env.horizon):
+        rows.append(obs.flat.reshape(-1, obs.flat.shape[-1]).copy())
+        obs, *_ = batch.step(make_policy("nntm", 0)(batch, obs))
+    flat = np.concatenate(rows)
+    edited = flat.copy()
+    start, width = layout.own_dim, len(MateField)
+    for r in edited:
+        r[layout.own_col(OwnField.LOAD)] = rng.choice([0.5, 1.0, np.nextafter(1.0, 2.0), 2.0])
+        for j in range(layout.max_group):
+            m = start + j * width
+            r[m + MateField.LOAD] = rng.choice([0.2, np.nextafter(1.0, 0.0), 1.0])
+            r[m + MateField.INTRA_COST] = rng.choice([1.0, 2.0])  # ties: the lower slot wins
+    flat = np.concatenate([flat, edited]).astype(np.float32)
+    ids = np.tile(np.arange(env.n_uavs), len(flat) // env.n_uavs)
+    want = rule(flat, ids)
+    got = np.array([one(row, int(i)) for row, i in zip(flat, ids, strict=True)])
+    assert (want > 0).any() and (want != ids + 1).any(), "no migration among the rows"
+    np.testing.assert_array_equal(got, want)
