@@ -42,6 +42,7 @@ class RowCodec:
         self.report_cols = slot_start[:, None] + np.arange(REPORT_FIELDS)[None, :]  # [G, 4]
         self.slot_cols = slot_start[:, None] + np.arange(MATE_FIELDS)[None, :]  # [G, 6]
         self.mask_cols = own + G * MATE_FIELDS + np.arange(G)  # [G]
+        self._mate_lists: list[list[int]] = self.mate_ids.tolist()  # plain ints: the hot loop
 
     def strip(self, rows: np.ndarray) -> np.ndarray:
         """World side: zero the mates' report columns of rows ``[..., D]`` (a copy)."""
@@ -61,15 +62,20 @@ class RowCodec:
         a row gets a zero slot and a False mask, like padding.
         """
         full = np.array(stripped, dtype=np.float32, copy=True)
-        for slot, mate in enumerate(self.mate_ids[uav]):
+        have: list[int] = []
+        values: list[np.ndarray] = []
+        for slot, mate in enumerate(self._mate_lists[uav]):
             if mate < 0:
                 continue
-            got = rows.get(int(mate))
-            if got is None:
+            got = rows.get(mate)
+            if got is None:  # rare: a zero slot and a False mask, like padding
                 full[self.slot_cols[slot]] = 0.0
                 full[self.mask_cols[slot]] = 0.0
             else:
-                full[self.report_cols[slot]] = self.report_values(got)
+                have.append(slot)
+                values.append(got)
+        if have:  # one gather and one scatter for every reported mate
+            full[self.report_cols[have]] = np.stack(values)[:, self.report_from_own]
         return full
 
     def leader_of(self, group: int, rows: dict[int, np.ndarray], lost: AbstractSet[int]) -> int:

@@ -126,7 +126,14 @@ class Uav:
             "weights_rejected": 0,
             "missed_reports": 0,
             "missed_msgs": 0,
+            "reports_malformed": 0,
         }
+        self.row_width = self.rows.layout.flat_dim
+        # this UAV's own keys, built once
+        r = self.run_id
+        self.report_key = keys.report(r, self.group, uav)
+        self.act_key = keys.act(r, uav)
+        self.msg_key = keys.group_msg(r, self.group)
 
     # ------------------------------------------------------------------ inbox
     def handle(self, tag: str, key: str, payload: Any) -> None:
@@ -143,6 +150,11 @@ class Uav:
             self._enter_episode(msg.episode)
             self.current = msg
         elif isinstance(msg, messages.Report) and msg.group == self.group:
+            if msg.state.shape[0] != self.row_width:  # not a row of this run's layout
+                self.counters["reports_malformed"] += 1
+                log.warning("uav %d: dropped a report of %d values from uav %d, expected %d",
+                            self.uav, msg.state.shape[0], msg.uav, self.row_width)  # fmt: skip
+                return
             self.reports.setdefault((msg.episode, msg.t), {})[msg.uav] = msg.state
         elif isinstance(msg, messages.GroupMsg) and msg.episode >= self.episode:
             self._enter_episode(msg.episode)
@@ -200,7 +212,7 @@ class Uav:
         report = messages.Report(uav=self.uav, group=self.group, episode=ep, t=t, state=obs.obs)
         got = self.reports.setdefault((ep, t), {})
         got[self.uav] = obs.obs
-        if not self.node.publish(keys.report(self.run_id, self.group, self.uav), report):
+        if not self.node.publish(self.report_key, report):
             self.counters["reports_skipped"] += 1  # the intra-group budget skipped it
         missing_mates = lambda: len(self.mates_present - got.keys())  # noqa: E731 - re-read per item
         if not self._wait(time.monotonic() + phase, "report", missing_mates):
@@ -217,8 +229,7 @@ class Uav:
         if not (0 <= action < obs.mask.size and obs.mask[action]):
             action = 0
         self.node.publish(
-            keys.act(self.run_id, self.uav),
-            messages.Act(uav=self.uav, episode=ep, t=t, action=int(action)),
+            self.act_key, messages.Act(uav=self.uav, episode=ep, t=t, action=int(action))
         )
         for old in [k for k in self.reports if k < (ep, t - 1)]:
             del self.reports[old]
@@ -230,7 +241,7 @@ class Uav:
         if self.rows.leader_of(self.group, got, lost) != self.uav:
             return
         values = self.policy.message(row)
-        key = keys.group_msg(self.run_id, self.group)
+        key = self.msg_key
         bits = self.policy.bits
         msg = messages.GroupMsg.build(
             group=self.group, leader=self.uav, episode=ep, t=t, values=values, bits=bits
