@@ -96,7 +96,8 @@ class TrainConfig:
     )
     bc_steps: int = doc(
         "Warm start (a labelled extension, not the paper's from-scratch setting): environment"
-        " steps of behaviour cloning from the local rule bc_policy before RL; 0 = from scratch.",
+        " steps of behaviour cloning from the local rule bc_policy before RL (the PPO hybrids and"
+        " MAAC); 0 = from scratch.",
         0,
     )
     bc_policy: str = doc("Local rule the warm start clones (a sim.policies name).", "nntm")
@@ -148,6 +149,12 @@ class TrainConfig:
         require(self.value_coef > 0, "train.value_coef", self.value_coef, "> 0")
         require(self.ppo_entropy_coef >= 0, "train.ppo_entropy_coef", self.ppo_entropy_coef, ">= 0")
         require(self.bc_steps >= 0, "train.bc_steps", self.bc_steps, ">= 0")
+        require(
+            self.bc_steps == 0 or self.algo != "mappo",
+            "train.bc_steps",
+            self.bc_steps,
+            "0 with train.algo = mappo (the warm start is built for the PPO hybrids and MAAC)",
+        )
         require(self.bc_keep >= 0, "train.bc_keep", self.bc_keep, ">= 0")
 
 

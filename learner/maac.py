@@ -203,6 +203,15 @@ class Maac(Algorithm):
         self.iteration = 0
         self.total_env_steps = 0
         self.total_updates = 0
+        self.bc_done = 0  # env steps of the warm start (train.bc_steps) done
+        self._cloning = False
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**self.common_state(), "bc_done": self.bc_done}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.load_common_state(state)
+        self.bc_done = int(state.get("bc_done", 0))
 
     # ----------------------------------------------------------------------------- acting
     def type_prior(self, mask: torch.Tensor) -> torch.Tensor:
@@ -278,8 +287,9 @@ class Maac(Algorithm):
         return self._policy_actions(flat, mask, deterministic=False)[0].numpy()
 
     # ----------------------------------------------------------------------------- training
-    def _collect(self) -> tuple[int, int, float]:
-        """Run n_envs fresh training episodes with the stochastic policy into the buffer."""
+    def _collect(self, teacher: Any = None) -> tuple[int, int, float]:
+        """Run n_envs fresh training episodes with the stochastic policy (or the warm start's
+        ``teacher``) into the buffer."""
         env = self.env
         obs = env.reset(train_seeds(self.tc.seed, self.iteration, env.B).tolist())
         batched_steps = env_steps = 0
@@ -287,7 +297,10 @@ class Maac(Algorithm):
         assert env.state is not None
         while not env.state.done.all():
             active = ~env.state.done
-            actions = self.act(env, obs, deterministic=False)
+            if teacher is not None:
+                actions = np.asarray(teacher(env, obs), dtype=np.int64)
+            else:
+                actions = self.act(env, obs, deterministic=False)
             next_obs, reward, done, info = env.step(actions)
             rewards = torch.from_numpy(agent_rewards(info, self.tc))
             credit = credit_mix(rewards, self._group_mean, self.tc)
@@ -338,7 +351,9 @@ class Maac(Algorithm):
             sampled = gumbel_sample(logits, self.generator)
             q_all_pi, _ = self._q(self.critic, b["obs"], sampled)
         legal = b["mask"].to(raw.dtype)
-        if mc.expected_pg:  # sum over the legal actions: illegal ones have probability 0
+        if self._cloning:  # the warm start: the teacher's actions, which the buffer holds
+            pol_loss = -log_probs.gather(-1, b["action"][..., None]).mean()
+        elif mc.expected_pg:  # sum over the legal actions: illegal ones have probability 0
             safe_logp = torch.where(b["mask"], log_probs, torch.zeros_like(log_probs))
             per_action = probs * (alpha * safe_logp - q_all_pi.masked_fill(~b["mask"], 0.0))
             pol_loss = per_action.sum(-1).mean()
@@ -357,7 +372,7 @@ class Maac(Algorithm):
         with torch.no_grad():
             safe = torch.where(b["mask"], log_probs, torch.zeros_like(log_probs))
             state_entropy = -(probs * safe).sum(-1)  # [S, N]
-        if mc.target_entropy > 0:
+        if mc.target_entropy > 0 and not self._cloning:
             # J(alpha) = alpha (H - H_target): alpha falls while the entropy is above its target
             want = mc.target_entropy * torch.log(b["mask"].sum(-1).clamp(min=1).float())
             alpha_loss = (self.alpha["log"].exp() * (state_entropy - want)).mean()
@@ -373,8 +388,16 @@ class Maac(Algorithm):
         }
 
     def iterate(self) -> dict[str, float]:
-        """n_envs full training episodes, then updates_per_step updates per batched step taken."""
-        batched_steps, env_steps, episode_reward = self._collect()
+        """n_envs full training episodes, then updates_per_step updates per batched step taken;
+        during the warm start (``train.bc_steps``) the teacher ``train.bc_policy`` acts and the
+        policy is fitted to its actions (the critic learns as always)."""
+        from sim.policies import make_policy
+
+        self._cloning = self.bc_done < self.tc.bc_steps
+        teacher = make_policy(self.tc.bc_policy, self.tc.seed) if self._cloning else None
+        batched_steps, env_steps, episode_reward = self._collect(teacher)
+        if self._cloning:
+            self.bc_done += env_steps
         self.iteration += 1
         self.total_env_steps += env_steps
         stats: dict[str, float] = {

@@ -104,3 +104,31 @@ def test_fixed_entropy_weight_is_the_reference(cfg: RunConfig) -> None:
 def test_resume_with_a_learned_entropy_weight(cfg: RunConfig) -> None:
     small = replace(cfg, train={"warmup_steps": 80}, maac={"target_entropy": 0.3})
     check_resume(lambda: Maac(small), before=2, after=2)
+
+
+def test_warm_start_clones_the_teacher_then_hands_over(cfg: RunConfig) -> None:
+    """train.bc_steps: the teacher acts and the policy learns its actions, then MAAC's own."""
+    from sim.policies import make_policy
+
+    algo = Maac(replace(cfg, train={"warmup_steps": 80, "bc_steps": 800, "bc_policy": "nntm"}))
+    teacher = make_policy("nntm", 0)
+
+    def agreement() -> float:  # on the teacher's own episodes, held-out seeds
+        env = algo.env
+        obs = env.reset(list(range(10**6, 10**6 + env.B)))
+        same = []
+        assert env.state is not None
+        while not env.state.done.all():
+            want, active = teacher(env, obs), ~env.state.done
+            same.append((algo.act(env, obs) == want)[active])
+            obs, *_ = env.step(want)
+        return float(np.concatenate(same).mean())
+
+    before = agreement()
+    while algo.bc_done < 800:
+        algo.iterate()
+    after = agreement()
+    assert algo.total_updates > 0
+    assert after > 0.85 and after > before + 0.2, f"agreement {before:.3f} -> {after:.3f}"
+    algo.iterate()  # past bc_steps: its own stochastic policy acts, SAC's loss
+    assert not algo._cloning and algo.bc_done < 800 + 200

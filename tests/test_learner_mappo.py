@@ -99,3 +99,10 @@ def test_relative_orders_put_execute_and_own_group_first() -> None:
     rel = flat[obs_index[2]][groups].reshape(3, 2)
     absolute = flat[groups].reshape(3, 2)
     np.testing.assert_array_equal(rel, absolute[[1, 2, 0]])  # own group's row first
+
+
+def test_a_warm_start_is_refused_for_mappo() -> None:
+    from configs.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"train.bc_steps=100 is not allowed: expected 0 with"):
+        load_config("configs/ci.toml", ["train.algo=mappo", "train.bc_steps=100"])
