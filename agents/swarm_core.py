@@ -42,7 +42,14 @@ class RowCodec:
         self.report_cols = slot_start[:, None] + np.arange(REPORT_FIELDS)[None, :]  # [G, 4]
         self.slot_cols = slot_start[:, None] + np.arange(MATE_FIELDS)[None, :]  # [G, 6]
         self.mask_cols = own + G * MATE_FIELDS + np.arange(G)  # [G]
-        self._mate_lists: list[list[int]] = self.mate_ids.tolist()  # plain ints: the hot loop
+        # per UAV, for assemble's hot path: its mates and their slots as plain ints, and the
+        # report columns of those slots in one flat index
+        self._slots_of = [
+            [s for s, m in enumerate(ids) if m >= 0] for ids in self.mate_ids.tolist()
+        ]
+        self._mates_of = [[int(self.mate_ids[u, s]) for s in slots]
+                          for u, slots in enumerate(self._slots_of)]  # fmt: skip
+        self._report_flat = [self.report_cols[slots].ravel() for slots in self._slots_of]
 
     def strip(self, rows: np.ndarray) -> np.ndarray:
         """World side: zero the mates' report columns of rows ``[..., D]`` (a copy)."""
@@ -62,20 +69,18 @@ class RowCodec:
         a row gets a zero slot and a False mask, like padding.
         """
         full = np.array(stripped, dtype=np.float32, copy=True)
-        have: list[int] = []
-        values: list[np.ndarray] = []
-        for slot, mate in enumerate(self._mate_lists[uav]):
-            if mate < 0:
-                continue
-            got = rows.get(mate)
-            if got is None:  # rare: a zero slot and a False mask, like padding
+        take = self.report_from_own
+        mates = self._mates_of[uav]
+        got = [rows.get(mate) for mate in mates]
+        if all(row is not None for row in got):  # every mate reported: a gather each, one scatter
+            full[self._report_flat[uav]] = np.concatenate([row[take] for row in got])  # type: ignore[index]
+            return full
+        for slot, row in zip(self._slots_of[uav], got, strict=True):
+            if row is None:  # a zero slot and a False mask, like padding
                 full[self.slot_cols[slot]] = 0.0
                 full[self.mask_cols[slot]] = 0.0
             else:
-                have.append(slot)
-                values.append(got)
-        if have:  # one gather and one scatter for every reported mate
-            full[self.report_cols[have]] = np.stack(values)[:, self.report_from_own]
+                full[self.report_cols[slot]] = row[take]
         return full
 
     def leader_of(self, group: int, rows: dict[int, np.ndarray], lost: AbstractSet[int]) -> int:
