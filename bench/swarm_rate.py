@@ -31,6 +31,7 @@ from agents.launch import Launcher  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGET_STEPS_PER_S = 20.0  # at 50 UAVs, with no missed deadline
+TARGET_CPU_MS = 1.0  # UAV CPU per lock step at 50 UAV processes (issue 15)
 TARGET_RSS_MB = 60.0
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -177,11 +178,16 @@ def main() -> None:
         "csv": str(out),
     }
     if big is not None:
-        summary["target_met"] = bool(
-            big["steps_per_s"] >= TARGET_STEPS_PER_S
-            and big["missed_deadlines"] == 0
-            and all(r["uav_rss_mb_max"] < TARGET_RSS_MB for r in results)
-        )
+        summary["targets"] = {
+            f"steps_per_s_ge_{TARGET_STEPS_PER_S:g}": big["steps_per_s"] >= TARGET_STEPS_PER_S,
+            "missed_deadlines_0": big["missed_deadlines"] == 0,
+            f"uav_cpu_ms_per_step_le_{TARGET_CPU_MS:g}": big["uav_cpu_ms_per_step"]
+            <= TARGET_CPU_MS,
+            f"uav_rss_mb_lt_{TARGET_RSS_MB:g}": all(
+                r["uav_rss_mb_max"] < TARGET_RSS_MB for r in results
+            ),
+        }
+        summary["target_met"] = all(summary["targets"].values())
     print(json.dumps(summary))
 
 
