@@ -203,6 +203,11 @@ class MaacConfig:
         0.0,
     )
     alpha_lr: float = doc("Adam learning rate of log alpha (maac.target_entropy > 0).", 1e-3)
+    twin_q: bool = doc(
+        "Two critics, the smaller of their Q in the soft target and the policy loss (clipped"
+        " double Q, as discrete SAC); off: the reference's one critic.",
+        False,
+    )
 
     def __post_init__(self) -> None:
         require(self.reward_scale > 0, "maac.reward_scale", self.reward_scale, "> 0")

@@ -26,7 +26,10 @@ critic's Q of every action of the agent (discrete SAC), other agents' actions dr
 current policies, where the reference uses one sampled action and the counterfactual baseline.
 A third, off by default: ``maac.target_entropy > 0`` learns the entropy weight (discrete SAC's
 automatic temperature), holding the policy's entropy at that fraction of ``log(#legal actions)``
-of each state, where the reference fixes it at ``1 / reward_scale``.
+of each state, where the reference fixes it at ``1 / reward_scale``. A fourth, off by default:
+``maac.twin_q`` trains two critics and uses the smaller Q in the soft target and the policy loss
+(clipped double Q, Fujimoto et al. 2018, as discrete SAC does), against the critic's
+overestimation that the greedy policy step feeds on.
 
 Deviations, all deliberate: the reference's input BatchNorm is left out (observations are already
 scaled to about [0, 1]); the entropy term of the target is inside the discount and cut at terminal
@@ -182,8 +185,16 @@ class Maac(Algorithm):
             torch.manual_seed(self.tc.seed)
             self.policy = DiscretePolicy(self.D, self.A, self.tc.hidden)
             self.critic = AttentionCritic(self.D, self.A, self.tc.hidden, self.mc.attend_heads)
+            # maac.twin_q: the second critic (made after the others: their init is unchanged)
+            self.critic2 = AttentionCritic(self.D, self.A, self.tc.hidden, self.mc.attend_heads)
         self.target_policy = copy.deepcopy(self.policy).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.target_critic2 = copy.deepcopy(self.critic2).requires_grad_(False)
+        self.critic2_opt = torch.optim.Adam(
+            self.critic2.parameters(), lr=self.tc.lr, weight_decay=self.mc.critic_weight_decay
+        )
+        if self.mc.twin_q:
+            self.stateful = (*type(self).stateful, "critic2", "target_critic2", "critic2_opt")
         self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=self.tc.lr)
         self.critic_opt = torch.optim.Adam(
             self.critic.parameters(), lr=self.tc.lr, weight_decay=self.mc.critic_weight_decay
@@ -331,6 +342,10 @@ class Maac(Algorithm):
                 b["next_obs"], b["next_mask"], deterministic=False, target=True
             )
             next_q_all, _ = self._q(self.target_critic, b["next_obs"], next_a)
+            if mc.twin_q:
+                next_q_all = torch.minimum(
+                    next_q_all, self._q(self.target_critic2, b["next_obs"], next_a)[0]
+                )
             next_q = next_q_all.gather(-1, next_a[..., None])[..., 0]
             not_done = (1.0 - b["done"])[:, None]
             target = reward + gamma * not_done * (next_q - alpha * next_logp)
@@ -342,6 +357,14 @@ class Maac(Algorithm):
         (q_loss + attend_pen).backward()
         nn.utils.clip_grad_norm_(self.critic.parameters(), mc.critic_clip)
         self.critic_opt.step()
+        if mc.twin_q:
+            q2_all, attend2 = self._q(self.critic2, b["obs"], b["action"])
+            q2 = q2_all.gather(-1, b["action"][..., None])[..., 0]
+            loss2 = F.mse_loss(q2, target) + mc.attend_reg * mc.attend_heads * attend2.pow(2).mean()
+            self.critic2_opt.zero_grad(set_to_none=True)
+            loss2.backward()
+            nn.utils.clip_grad_norm_(self.critic2.parameters(), mc.critic_clip)
+            self.critic2_opt.step()
         # policy, with actions of all agents drawn from the current policy
         raw = self._raw(self.policy, b["obs"])
         logits = masked_logits(raw + self.type_prior(b["mask"]), b["mask"])
@@ -350,6 +373,8 @@ class Maac(Algorithm):
         with torch.no_grad():
             sampled = gumbel_sample(logits, self.generator)
             q_all_pi, _ = self._q(self.critic, b["obs"], sampled)
+            if mc.twin_q:
+                q_all_pi = torch.minimum(q_all_pi, self._q(self.critic2, b["obs"], sampled)[0])
         legal = b["mask"].to(raw.dtype)
         if self._cloning:  # the warm start: the teacher's actions, which the buffer holds
             pol_loss = -log_probs.gather(-1, b["action"][..., None]).mean()
@@ -368,6 +393,8 @@ class Maac(Algorithm):
         nn.utils.clip_grad_norm_(self.policy.parameters(), mc.policy_clip)
         self.policy_opt.step()
         soft_update(self.target_critic, self.critic, self.tc.tau)
+        if mc.twin_q:
+            soft_update(self.target_critic2, self.critic2, self.tc.tau)
         soft_update(self.target_policy, self.policy, self.tc.tau)
         with torch.no_grad():
             safe = torch.where(b["mask"], log_probs, torch.zeros_like(log_probs))

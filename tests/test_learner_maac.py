@@ -132,3 +132,22 @@ def test_warm_start_clones_the_teacher_then_hands_over(cfg: RunConfig) -> None:
     assert after > 0.85 and after > before + 0.2, f"agreement {before:.3f} -> {after:.3f}"
     algo.iterate()  # past bc_steps: its own stochastic policy acts, SAC's loss
     assert not algo._cloning and algo.bc_done < 800 + 200
+
+
+def test_twin_critics_train_only_when_asked(cfg: RunConfig) -> None:
+    for twin in (False, True):
+        algo = Maac(replace(cfg, train={"warmup_steps": 80}, maac={"twin_q": twin}))
+        before = [p.detach().clone() for p in algo.critic2.parameters()]
+        for _ in range(2):
+            algo.iterate()
+        moved = any(
+            not torch.equal(a, p) for a, p in zip(before, algo.critic2.parameters(), strict=True)
+        )
+        assert algo.total_updates > 0
+        assert moved == twin, f"twin_q={twin}: the second critic moved={moved}"
+        assert ("critic2" in algo.stateful) == twin
+
+
+def test_resume_with_twin_critics(cfg: RunConfig) -> None:
+    small = replace(cfg, train={"warmup_steps": 80}, maac={"twin_q": True})
+    check_resume(lambda: Maac(small), before=2, after=2)
