@@ -451,7 +451,7 @@ class Maac(Algorithm):
         )
 
     # ----------------------------------------------------------------------------- checkpoints
-    stateful = (
+    stateful: tuple[str, ...] = (
         "policy",
         "critic",
         "target_policy",
