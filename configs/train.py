@@ -203,6 +203,12 @@ class MaacConfig:
         0.0,
     )
     alpha_lr: float = doc("Adam learning rate of log alpha (maac.target_entropy > 0).", 1e-3)
+    n_step: int = doc(
+        "Steps of the critic's target: the discounted credit of the next n steps, then the"
+        " bootstrapped soft value (the entropy terms inside the n steps left out); 1: the"
+        " reference's one-step target.",
+        1,
+    )
     twin_q: bool = doc(
         "Two critics, the smaller of their Q in the soft target and the policy loss (clipped"
         " double Q, as discrete SAC); off: the reference's one critic.",
@@ -215,6 +221,7 @@ class MaacConfig:
             0 <= self.target_entropy < 1, "maac.target_entropy", self.target_entropy, "0 <= x < 1"
         )
         require(self.alpha_lr > 0, "maac.alpha_lr", self.alpha_lr, "> 0")
+        require(1 <= self.n_step <= 1000, "maac.n_step", self.n_step, "1..1000")
         require(self.attend_heads >= 1, "maac.attend_heads", self.attend_heads, ">= 1")
         require(
             self.critic_weight_decay >= 0,

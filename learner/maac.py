@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -119,13 +119,23 @@ class AttentionCritic(nn.Module):
         return q_all, logits.masked_fill(~others, 0.0)
 
 
+class _Next(NamedTuple):
+    """The observations to bootstrap from, gathered per env from different steps."""
+
+    flat: np.ndarray  # [B, N, D]
+    action_mask: np.ndarray  # [B, N, A]
+
+
 class JointReplay:
     """Ring buffer of joint transitions (all N agents of one episode step), numpy storage."""
 
-    FIELDS = ("obs", "mask", "action", "reward", "next_obs", "next_mask", "done")
+    FIELDS = ("obs", "mask", "action", "reward", "next_obs", "next_mask", "done", "discount")
 
-    def __init__(self, capacity: int, n_agents: int, obs_dim: int, n_actions: int) -> None:
+    def __init__(
+        self, capacity: int, n_agents: int, obs_dim: int, n_actions: int, gamma: float = 0.99
+    ) -> None:
         self.capacity = capacity
+        self.gamma = gamma
         N, D, A = n_agents, obs_dim, n_actions
         self.data = {
             "obs": np.zeros((capacity, N, D), np.float32),
@@ -135,6 +145,8 @@ class JointReplay:
             "next_obs": np.zeros((capacity, N, D), np.float32),
             "next_mask": np.zeros((capacity, N, A), bool),
             "done": np.zeros(capacity, np.float32),
+            # the factor of the bootstrapped value in the target: gamma^k, 0 after the end
+            "discount": np.zeros(capacity, np.float32),
         }
         self.cursor = 0
         self.size = 0
@@ -160,6 +172,8 @@ class JointReplay:
         self.cursor, self.size = int(state["cursor"]), int(state["size"])
         for name, tensor in state["data"].items():
             self.data[name][: self.size] = tensor.numpy()
+        if "discount" not in state["data"]:  # a buffer saved before maac.n_step: one step
+            self.data["discount"][: self.size] = self.gamma * (1.0 - self.data["done"][: self.size])
 
 
 class Maac(Algorithm):
@@ -202,7 +216,11 @@ class Maac(Algorithm):
         # buffer_size and batch_size count agent transitions; a joint transition holds N of them
         self.joint_batch = max(1, math.ceil(self.tc.batch_size / self.N))
         self.buffer = JointReplay(
-            max(self.joint_batch, math.ceil(self.tc.buffer_size / self.N)), self.N, self.D, self.A
+            max(self.joint_batch, math.ceil(self.tc.buffer_size / self.N)),
+            self.N,
+            self.D,
+            self.A,
+            self.tc.gamma,
         )
         self.rng = np.random.default_rng([self.tc.seed, 0x4D41])  # minibatch draws
         self.generator = torch.Generator().manual_seed(self.tc.seed + 0x4D41)  # action draws
@@ -305,6 +323,7 @@ class Maac(Algorithm):
         obs = env.reset(train_seeds(self.tc.seed, self.iteration, env.B).tolist())
         batched_steps = env_steps = 0
         episode_reward = 0.0
+        steps: list[tuple[Any, np.ndarray, np.ndarray, Any, np.ndarray, np.ndarray]] = []
         assert env.state is not None
         while not env.state.done.all():
             active = ~env.state.done
@@ -314,21 +333,57 @@ class Maac(Algorithm):
                 actions = self.act(env, obs, deterministic=False)
             next_obs, reward, done, info = env.step(actions)
             rewards = torch.from_numpy(agent_rewards(info, self.tc))
-            credit = credit_mix(rewards, self._group_mean, self.tc)
-            self.buffer.add(
-                obs=obs.flat[active],
-                mask=obs.action_mask[active],
-                action=actions[active],
-                reward=credit.numpy()[active].astype(np.float32),
-                next_obs=next_obs.flat[active],
-                next_mask=next_obs.action_mask[active],
-                done=done[active].astype(np.float32),
-            )
+            credit = credit_mix(rewards, self._group_mean, self.tc).numpy().astype(np.float32)
+            steps.append((obs, actions, credit, next_obs, done.copy(), active))
             episode_reward += float(reward.sum())
             batched_steps += 1
             env_steps += int(active.sum())
             obs = next_obs
+        for t, row in enumerate(self._targets(steps)):
+            o, actions, _, _, _, active = steps[t]
+            ret, nxt, ended, discount = row
+            self.buffer.add(
+                obs=o.flat[active],
+                mask=o.action_mask[active],
+                action=actions[active],
+                reward=ret[active],
+                next_obs=nxt.flat[active],
+                next_mask=nxt.action_mask[active],
+                done=ended[active].astype(np.float32),
+                discount=discount[active].astype(np.float32),
+            )
         return batched_steps, env_steps, episode_reward / env.B
+
+    def _targets(
+        self, steps: list[tuple[Any, np.ndarray, np.ndarray, Any, np.ndarray, np.ndarray]]
+    ) -> list[tuple[np.ndarray, Any, np.ndarray, np.ndarray]]:
+        """Per collected step t: the credit of steps t..t+n-1 discounted ``[B, N]``, the
+        observation to bootstrap from (after step t+m-1, m <= n), whether the episode ended
+        within the window ``[B]``, and the bootstrap factor ``gamma^m`` (0 if it ended)."""
+        n, gamma = self.mc.n_step, self.tc.gamma
+        T = len(steps)
+        out = []
+        for t in range(T):
+            ret = np.zeros_like(steps[t][2])
+            factor = np.ones(ret.shape[0], np.float64)
+            ended = np.zeros(ret.shape[0], bool)
+            last = np.full(ret.shape[0], t)
+            for s in range(t, min(t + n, T)):
+                use = steps[s][5] & ~ended
+                ret += (factor * use)[:, None].astype(np.float32) * steps[s][2]
+                last = np.where(use, s, last)
+                ended |= use & steps[s][4]
+                factor = np.where(use, factor * gamma, factor)
+            if n == 1:  # the reference's target: the same values without the window
+                out.append((steps[t][2], steps[t][3], steps[t][4], gamma * (1.0 - steps[t][4])))
+                continue
+            nxt = steps[t][3]
+            if (last != t).any():  # the bootstrap observation of each env: after step last
+                flat = np.stack([steps[int(s)][3].flat[b] for b, s in enumerate(last)])
+                mask = np.stack([steps[int(s)][3].action_mask[b] for b, s in enumerate(last)])
+                nxt = _Next(flat, mask)
+            out.append((ret, nxt, ended, np.where(ended, 0.0, factor)))
+        return out
 
     def _update(self) -> dict[str, float]:
         """One critic update, one policy update and the soft target updates (reference order)."""
@@ -347,8 +402,11 @@ class Maac(Algorithm):
                     next_q_all, self._q(self.target_critic2, b["next_obs"], next_a)[0]
                 )
             next_q = next_q_all.gather(-1, next_a[..., None])[..., 0]
-            not_done = (1.0 - b["done"])[:, None]
-            target = reward + gamma * not_done * (next_q - alpha * next_logp)
+            if mc.n_step == 1:
+                not_done = (1.0 - b["done"])[:, None]
+                target = reward + gamma * not_done * (next_q - alpha * next_logp)
+            else:  # discount = gamma^m, 0 when the episode ended within the n steps
+                target = reward + b["discount"][:, None] * (next_q - alpha * next_logp)
         q_all, attend_logits = self._q(self.critic, b["obs"], b["action"])
         q = q_all.gather(-1, b["action"][..., None])[..., 0]
         q_loss = F.mse_loss(q, target)

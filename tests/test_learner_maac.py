@@ -151,3 +151,48 @@ def test_twin_critics_train_only_when_asked(cfg: RunConfig) -> None:
 def test_resume_with_twin_critics(cfg: RunConfig) -> None:
     small = replace(cfg, train={"warmup_steps": 80}, maac={"twin_q": True})
     check_resume(lambda: Maac(small), before=2, after=2)
+
+
+def test_n_step_targets_by_hand(cfg: RunConfig) -> None:
+    """maac.n_step=3 over 2 envs: env 0 ends after step 1, env 1 after step 3 (gamma 0.5)."""
+    from types import SimpleNamespace
+
+    algo = Maac(replace(cfg, train={"gamma": 0.5}, maac={"n_step": 3}))
+    N = 2
+
+    def obs(t: int) -> SimpleNamespace:  # the observation after step t: its values say t
+        return SimpleNamespace(
+            flat=np.full((2, N, 1), t, np.float32), action_mask=np.full((2, N, 1), t > 0)
+        )
+
+    credit = [np.array([[1.0, 2.0], [10.0, 20.0]], np.float32) * (t + 1) for t in range(4)]
+    done = [np.array([False, False]), np.array([True, False]), np.array([True, False]),
+            np.array([True, True])]  # fmt: skip
+    active = [np.array([True, True]), np.array([True, True]), np.array([False, True]),
+              np.array([False, True])]  # fmt: skip
+    steps = [(obs(t - 1), None, credit[t], obs(t), done[t], active[t]) for t in range(4)]
+    rows = algo._targets(steps)  # type: ignore[arg-type]
+    ret, nxt, ended, discount = rows[0]
+    # env 0: steps 0, 1, then the end -> 1 + 0.5 * 2 (x [1, 2]); env 1: steps 0..2, bootstrap
+    np.testing.assert_allclose(ret[0], [2.0, 4.0])
+    np.testing.assert_allclose(ret[1], np.array([10.0, 20.0]) * (1 + 0.5 * 2 + 0.25 * 3))
+    assert list(ended) == [True, False]
+    np.testing.assert_allclose(discount, [0.0, 0.125])
+    assert nxt.flat[1, 0, 0] == 2  # env 1 bootstraps from the observation after step 2
+    ret, nxt, ended, discount = rows[2]  # env 1 only: steps 2, 3, then the end
+    np.testing.assert_allclose(ret[1], np.array([10.0, 20.0]) * (3 + 0.5 * 4))
+    assert ended[1] and discount[1] == 0.0
+
+
+def test_n_step_learns_and_resumes(cfg: RunConfig) -> None:
+    small = replace(cfg, train={"warmup_steps": 80}, maac={"n_step": 5})
+    algo = Maac(small)
+    for _ in range(2):
+        algo.iterate()
+    buf = algo.buffer
+    d = buf.data
+    kept = slice(0, buf.size)
+    assert algo.total_updates > 0
+    assert ((d["discount"][kept] == 0) == (d["done"][kept] > 0)).all()
+    assert (d["discount"][kept][d["done"][kept] == 0] <= algo.tc.gamma**1 + 1e-6).all()
+    check_resume(lambda: Maac(small), before=2, after=2)
