@@ -88,11 +88,13 @@ RECIPES: dict[str, Recipe] = {
     ),
     "paper-maac": Recipe(
         "configs/paper.toml",
-        ("train.algo=maac", "train.hidden=64", "train.env_steps=8000000", "train.max_wall_s=1800",
-         "train.eval_every=16000", "train.eval_episodes=16", "train.updates_per_step=4"),
-        "MAAC (attention critic, discrete soft actor; agent-relative units and the exact expected"
-        " policy gradient, 4 updates per batched step, from scratch, the same credit and budget as"
-        " paper-hamrl) at the paper setting, 30 min wall; sends no messages",
+        ("train.algo=maac", "train.hidden=64", "train.env_steps=8000000", "train.max_wall_s=1500",
+         "train.eval_every=16000", "train.eval_episodes=16", "train.updates_per_step=4",
+         "maac.n_step=10"),
+        "MAAC (attention critic, discrete soft actor; agent-relative units, the exact expected"
+        " policy gradient and 10-step critic targets, 4 updates per batched step, from scratch,"
+        " the same credit and budget as paper-hamrl) at the paper setting, 25 min wall; sends no"
+        " messages",
     ),
 }  # fmt: skip
 
