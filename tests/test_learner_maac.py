@@ -15,6 +15,7 @@ from learner_conformance import (
 
 from configs.run import RunConfig, load_config, replace
 from learner.maac import AttentionCritic, Maac
+from learner.maac_replay import n_step_targets
 
 LEARN_ITERATIONS = 60  # 60 x 4 episodes x 20 steps = 4800 environment steps
 MARGIN = 100.0  # held-out reward over the random policy's (random: about -124 on ci.toml)
@@ -171,7 +172,7 @@ def test_n_step_targets_by_hand(cfg: RunConfig) -> None:
     active = [np.array([True, True]), np.array([True, True]), np.array([False, True]),
               np.array([False, True])]  # fmt: skip
     steps = [(obs(t - 1), None, credit[t], obs(t), done[t], active[t]) for t in range(4)]
-    rows = algo._targets(steps)  # type: ignore[arg-type]
+    rows = n_step_targets(steps, algo.mc.n_step, algo.tc.gamma)  # type: ignore[arg-type]
     ret, nxt, ended, discount = rows[0]
     # env 0: steps 0, 1, then the end -> 1 + 0.5 * 2 (x [1, 2]); env 1: steps 0..2, bootstrap
     np.testing.assert_allclose(ret[0], [2.0, 4.0])
