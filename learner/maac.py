@@ -297,9 +297,28 @@ class Maac(Algorithm):
             )
         return batched_steps, env_steps, episode_reward / env.B
 
+    def _critic_step(
+        self,
+        critic: AttentionCritic,
+        opt: torch.optim.Optimizer,
+        b: dict[str, torch.Tensor],
+        target: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step of ``critic`` toward ``target`` on the batch's actions; (Q, its MSE)."""
+        mc = self.mc
+        q_all, attend_logits = self._q(critic, b["obs"], b["action"])
+        q = q_all.gather(-1, b["action"][..., None])[..., 0]
+        q_loss = F.mse_loss(q, target)
+        attend_pen = mc.attend_reg * mc.attend_heads * attend_logits.pow(2).mean()
+        opt.zero_grad(set_to_none=True)
+        (q_loss + attend_pen).backward()
+        nn.utils.clip_grad_norm_(critic.parameters(), mc.critic_clip)
+        opt.step()
+        return q, q_loss
+
     def _update(self) -> dict[str, float]:
         """One critic update, one policy update and the soft target updates (reference order)."""
-        mc, gamma = self.mc, self.tc.gamma
+        mc = self.mc
         b = self.buffer.sample(self.joint_batch, self.rng)
         reward = b["reward"] / self.N if mc.reward_per_agent else b["reward"]
         alpha = self.alpha["log"].exp().item() if mc.target_entropy > 0 else 1.0 / mc.reward_scale
@@ -314,27 +333,11 @@ class Maac(Algorithm):
                     next_q_all, self._q(self.target_critic2, b["next_obs"], next_a)[0]
                 )
             next_q = next_q_all.gather(-1, next_a[..., None])[..., 0]
-            if mc.n_step == 1:
-                not_done = (1.0 - b["done"])[:, None]
-                target = reward + gamma * not_done * (next_q - alpha * next_logp)
-            else:  # discount = gamma^m, 0 when the episode ended within the n steps
-                target = reward + b["discount"][:, None] * (next_q - alpha * next_logp)
-        q_all, attend_logits = self._q(self.critic, b["obs"], b["action"])
-        q = q_all.gather(-1, b["action"][..., None])[..., 0]
-        q_loss = F.mse_loss(q, target)
-        attend_pen = mc.attend_reg * mc.attend_heads * attend_logits.pow(2).mean()
-        self.critic_opt.zero_grad(set_to_none=True)
-        (q_loss + attend_pen).backward()
-        nn.utils.clip_grad_norm_(self.critic.parameters(), mc.critic_clip)
-        self.critic_opt.step()
+            # discount = gamma^m of the n-step window, 0 when the episode ended inside it
+            target = reward + b["discount"][:, None] * (next_q - alpha * next_logp)
+        q, q_loss = self._critic_step(self.critic, self.critic_opt, b, target)
         if mc.twin_q:
-            q2_all, attend2 = self._q(self.critic2, b["obs"], b["action"])
-            q2 = q2_all.gather(-1, b["action"][..., None])[..., 0]
-            loss2 = F.mse_loss(q2, target) + mc.attend_reg * mc.attend_heads * attend2.pow(2).mean()
-            self.critic2_opt.zero_grad(set_to_none=True)
-            loss2.backward()
-            nn.utils.clip_grad_norm_(self.critic2.parameters(), mc.critic_clip)
-            self.critic2_opt.step()
+            self._critic_step(self.critic2, self.critic2_opt, b, target)
         # policy, with actions of all agents drawn from the current policy
         raw = self._raw(self.policy, b["obs"])
         logits = masked_logits(raw + self.type_prior(b["mask"]), b["mask"])

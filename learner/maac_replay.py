@@ -95,10 +95,7 @@ def n_step_targets(
             last = np.where(use, s, last)
             ended |= use & steps[s][4]
             factor = np.where(use, factor * gamma, factor)
-        if n == 1:  # the reference's target: the same values without the window
-            out.append((steps[t][2], steps[t][3], steps[t][4], gamma * (1.0 - steps[t][4])))
-            continue
-        nxt = steps[t][3]
+        nxt = steps[t][3]  # n = 1: the next observation, discount gamma (1 - done)
         if (last != t).any():  # the bootstrap observation of each env: after step last
             flat = np.stack([steps[int(s)][3].flat[b] for b, s in enumerate(last)])
             mask = np.stack([steps[int(s)][3].action_mask[b] for b, s in enumerate(last)])
