@@ -23,7 +23,9 @@ POLICY_NAMES = (
     "always_execute",
     "random",
     "standby",
+    "horizon_dp",
     "planner",
+    "planner_causal",
     "planner_greedy",
 )
 """The reference policies of ``sim.policies.POLICIES`` (a test keeps the two the same)."""

@@ -21,6 +21,7 @@ Its distance to the LP bound (``sim.bound_lp``) is the measure of what this gree
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from sim.env import BatchEnv
 from sim.equations import queue_loads
 from sim.obs import Observation
 from sim.queue_dp import queue_values
+
+if TYPE_CHECKING:
+    from sim.forecast import RiskForecast
 
 
 def _queues(
@@ -41,6 +45,35 @@ def _queues(
     keep = rank < width
     out[row[keep], rank[keep]] = wk[keep]
     return out, queue_loads(row, wk, rows)
+
+
+def dp_execute(env: BatchEnv, obs: Observation, window: np.ndarray,
+               extra_rows: np.ndarray | None = None,
+               extra_work: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """[B, N] where executing now is on the best single-UAV schedule (``sim.queue_dp``) of each
+    UAV's queue, plus ``extra_work`` on its way to flat UAV ``extra_rows`` (b * N + i), on the
+    risk ``window`` [B, M, L + T] (the true one, or a forecast); legal executions only."""
+    st = env.state
+    assert st is not None
+    B, N = env.B, env.N
+    live = st.owner >= 0
+    bb = np.broadcast_to(np.arange(B)[:, None], st.owner.shape)[live]
+    none_i, none_w = np.zeros(0, dtype=np.int64), np.zeros(0)
+    rows = np.r_[bb * N + st.owner[live], none_i if extra_rows is None else extra_rows]
+    work = np.r_[st.remaining[live], none_w if extra_work is None else extra_work]
+    S = max(env.T - int(st.t.min()), 1)
+    q, load = _queues(rows, work, B * N, S)
+    t0 = np.minimum(st.t, env.T - 1)
+    cols = env.L - 1 + t0[:, None] + np.arange(S)[None, :]  # [B, S]
+    cols = np.minimum(cols, env.L - 1 + env.T - 1)
+    gr = window[np.arange(B)[:, None, None], env.group_of[None, :, None], cols[:, None, :]]
+    left = (env.T - t0)[:, None, None] > np.arange(S)[None, None, :]
+    risk = np.where(left, gr, np.inf).reshape(B * N, S)  # steps past T never pay
+    c = env.cfg
+    res = queue_values(q, load, st.speed.reshape(-1), risk, c.eta, c.kappa, c.h_cap)
+    return np.asarray(
+        res.execute_now.reshape(B, N) & obs.action_mask[:, np.arange(N), np.arange(N) + 1]
+    )
 
 
 class RewardPlanner:
@@ -62,6 +95,7 @@ class RewardPlanner:
         self.moves = 0
         self._sends: dict[int, list[list[int]]] = {}  # episode row -> per UAV targets, in order
         self._incoming: dict[int, list[list[float]]] = {}  # per UAV workloads on their way
+        self._belief = np.zeros((0, 0, 0))  # this step's risk window (``_window``)
 
     def stats(self) -> dict[str, float]:
         """Counters of the planning so far (for the CLI's JSON)."""
@@ -69,11 +103,15 @@ class RewardPlanner:
                 "plan_seconds": self.plan_seconds, "planned_migrations": self.moves}  # fmt: skip
 
     # ----------------------------------------------------------------------------- helpers
+    def _window(self, env: BatchEnv) -> np.ndarray:
+        """[B, M, L + T] the risk window the plan is made on: the true one (full information;
+        ``CausalPlanner`` replaces its future by a forecast)."""
+        assert env.state is not None
+        return env.state.risk
+
     def _risk(self, env: BatchEnv, b: int, t0: int) -> np.ndarray:
-        st = env.state
-        assert st is not None
         cols = env.L - 1 + np.arange(t0, env.T)
-        return np.asarray(st.risk[b][:, cols][env.group_of])  # [N, T - t0]
+        return np.asarray(self._belief[b][:, cols][env.group_of])  # [N, T - t0]
 
     def _values(self, env: BatchEnv, queues: np.ndarray, load: np.ndarray, speed: np.ndarray,
                 risk: np.ndarray) -> np.ndarray:  # fmt: skip
@@ -172,6 +210,7 @@ class RewardPlanner:
         st, dv = env.state, env.derived
         assert st is not None and dv is not None
         B, N = env.B, env.N
+        self._belief = self._window(env)
         for b in range(B):
             t0 = int(st.t[b])
             if not st.done[b] and (t0 % self.replan_every == 0 or b not in self._sends):
@@ -181,21 +220,7 @@ class RewardPlanner:
                for j, works in enumerate(inc) for h in works]  # fmt: skip
         vr = np.asarray([r for r, _ in way], dtype=np.int64)
         vw = np.asarray([h for _, h in way], dtype=float)
-        live = st.owner >= 0
-        bb = np.broadcast_to(np.arange(B)[:, None], st.owner.shape)[live]
-        rows = np.r_[bb * N + st.owner[live], vr]
-        work = np.r_[st.remaining[live], vw]
-        S = max(env.T - int(st.t.min()), 1)
-        q, load = _queues(rows, work, B * N, S)
-        t0 = np.minimum(st.t, env.T - 1)
-        cols = env.L - 1 + t0[:, None] + np.arange(S)[None, :]  # [B, S]
-        cols = np.minimum(cols, env.L - 1 + env.T - 1)
-        gr = st.risk[np.arange(B)[:, None, None], env.group_of[None, :, None], cols[:, None, :]]
-        left = (env.T - t0)[:, None, None] > np.arange(S)[None, None, :]
-        risk = np.where(left, gr, np.inf).reshape(B * N, S)  # steps past T never pay
-        c = env.cfg
-        res = queue_values(q, load, st.speed.reshape(-1), risk, c.eta, c.kappa, c.h_cap)
-        execute = res.execute_now.reshape(B, N) & obs.action_mask[:, np.arange(N), np.arange(N) + 1]
+        execute = dp_execute(env, obs, self._belief, vr, vw)
         actions = np.where(execute, np.arange(N) + 1, 0)
         for b in range(B):
             sends, incoming = self._sends.get(b), self._incoming.get(b)
@@ -209,3 +234,23 @@ class RewardPlanner:
                         incoming[j].remove(h)
                     actions[b, i] = j + 1
         return actions.astype(np.int64)
+
+
+class CausalPlanner(RewardPlanner):
+    """The same planner without foresight (``planner_causal``): every queue and every position,
+    but the future risk is the forecast ``sim.forecast.RiskForecast`` makes from each region's
+    last L values; re-planned on the new forecast as the risk comes in."""
+
+    def __init__(self, **kwargs: float) -> None:
+        super().__init__(**kwargs)  # type: ignore[arg-type]
+        self._forecast: tuple[int, RiskForecast] | None = None
+
+    def _window(self, env: BatchEnv) -> np.ndarray:
+        from sim.forecast import RiskForecast
+
+        st = env.state
+        assert st is not None
+        if self._forecast is None or self._forecast[0] != id(env.series):
+            fc = RiskForecast(env.series, env.risk_cfg.stride, env.L, env.T)
+            self._forecast = (id(env.series), fc)
+        return self._forecast[1].window(st.risk, st.t)

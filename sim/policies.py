@@ -180,6 +180,18 @@ def _planner(seed: int) -> Policy:
     return RewardPlanner()
 
 
+def _planner_causal(seed: int) -> Policy:
+    from sim.planner_reward import CausalPlanner
+
+    return CausalPlanner()
+
+
+def _horizon_dp(seed: int) -> Policy:
+    from sim.local_dp import HorizonDP
+
+    return HorizonDP(nntm_horizon_targets)
+
+
 def _planner_greedy(seed: int) -> Policy:
     from sim.planner import Planner
 
@@ -196,7 +208,9 @@ POLICIES: dict[str, Callable[[int], Policy]] = {
     "always_execute": lambda seed: always_execute,
     "random": RandomLegal,
     "standby": lambda seed: standby,
+    "horizon_dp": _horizon_dp,
     "planner": _planner,
+    "planner_causal": _planner_causal,
     "planner_greedy": _planner_greedy,
 }
 """name -> factory(seed) of each reference policy (``configs.run.POLICY_NAMES``, in this order);

@@ -1,0 +1,57 @@
+"""``horizon_dp``: ``nntm_horizon``'s migrations with executions timed by each UAV's own DP.
+
+A local rule (no leader, no message, nothing beyond the agent's reach):
+
+- **Migrations** as ``nntm_horizon``: a UAV that cannot finish its queue by step ``T`` sends its
+  head to the group mate with the most spare capacity, if that mate has room for it (its own
+  speed, load and step, its mates' speed and load: their reports in the swarm).
+- **Executions** where the best single-UAV schedule of its own queue executes now
+  (``sim.queue_dp``, the planner's DP), on the risk its region will have as forecast from the
+  last L values it observed (``sim.forecast.RiskForecast``). It waits through a high risk when
+  calmer steps are expected and its queue still fits in them; otherwise it executes, and it
+  stands by where no execution of its queue will pay.
+
+Built to measure how much of what the learners found over ``nntm_horizon`` is the timing of
+executions (docs/model.md, "Local rules with timed executions"). The forecast's coefficients are
+fitted once per risk series: the series' statistics, as a learner learns them from its training
+episodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from sim.env import BatchEnv
+from sim.forecast import RiskForecast
+from sim.obs import Observation
+
+
+class HorizonDP:
+    """The ``horizon_dp`` rule (a ``Policy``); caches the forecast of the env's risk series.
+
+    ``migrate``: ``sim.policies.nntm_horizon_targets`` (passed in: ``sim.policies`` makes this
+    rule), ``[B, N]`` target + 1 of each migration, 0 where the UAV keeps its head.
+    """
+
+    def __init__(self, migrate: Callable[[BatchEnv, Observation], np.ndarray]) -> None:
+        self.migrate = migrate
+        self._forecast: tuple[int, RiskForecast] | None = None
+
+    def window(self, env: BatchEnv) -> np.ndarray:
+        """[B, M, L + T] the risk window as each region knows it now (future forecast)."""
+        st = env.state
+        assert st is not None
+        if self._forecast is None or self._forecast[0] != id(env.series):
+            fc = RiskForecast(env.series, env.risk_cfg.stride, env.L, env.T)
+            self._forecast = (id(env.series), fc)
+        return self._forecast[1].window(st.risk, st.t)
+
+    def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
+        from sim.planner_reward import dp_execute
+
+        migrate = self.migrate(env, obs)
+        execute = dp_execute(env, obs, self.window(env))
+        idle = np.where(execute, np.arange(env.N) + 1, 0)
+        return np.where(migrate > 0, migrate, idle).astype(np.int64)
