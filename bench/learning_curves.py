@@ -107,7 +107,8 @@ def plot(df: pd.DataFrame, lines: dict[str, float], png: Path, title: str) -> No
         mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
         ax.plot(grid, mean, label=algo)
         ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
-    for (name, value), style in zip(lines.items(), (":", "--", "-."), strict=False):
+    styles = (":", "--", "-.", (0, (1, 3)), (0, (5, 2, 1, 2)), (0, (8, 3)), "-")
+    for (name, value), style in zip(lines.items(), styles, strict=False):  # every reference
         ax.axhline(value, color="gray", linestyle=style, label=name)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("evaluation reward per episode")
@@ -186,7 +187,7 @@ def main() -> None:
 
     def references(seed: int) -> dict[str, dict[str, float]]:
         out = {}
-        for name in ("nntm", "nntm_pays", "nntm_horizon", "exec_if_pays", "planner"):
+        for name in ("nntm", "nntm_pays", "nntm_horizon", "horizon_dp", "exec_if_pays", "planner"):
             ep = run_episodes(cfg.env, cfg.risk, make_policy(name, 0), n, seed)
             out[name] = {"reward": float(ep["reward"].mean()),
                          "completion": float(ep["completion_rate"].mean())}  # fmt: skip

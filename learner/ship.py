@@ -29,7 +29,15 @@ ROOT = Path(__file__).resolve().parent.parent
 MODELS = ROOT / "models"
 TEST_SEED = 2_000_000  # reported seeds: neither training (learner.policy_ops) nor validation
 TEST_EPISODES = 16
-REFERENCES = ("nntm", "nntm_pays", "nntm_horizon", "nntm_groups", "exec_if_pays", "planner")
+REFERENCES = (
+    "nntm",
+    "nntm_pays",
+    "nntm_horizon",
+    "nntm_groups",
+    "horizon_dp",
+    "exec_if_pays",
+    "planner",
+)
 MAX_BYTES = 2 * 1024 * 1024
 
 

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim.errors import SimError
+
 
 class RiskForecast:
     """Direct multi-horizon least-squares forecasts of a risk series.
@@ -30,7 +32,7 @@ class RiskForecast:
         L, H = history, horizon
         span = (L - 1 + H) * stride
         if len(s) <= span:
-            raise ValueError(
+            raise SimError(
                 f"risk series has {len(s)} samples; a forecast of {H} steps from {L} needs more"
                 f" than {span} (stride {stride})"
             )

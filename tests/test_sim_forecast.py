@@ -7,6 +7,7 @@ import pytest
 
 from configs.env import EnvConfig, RiskConfig
 from sim.env import BatchEnv
+from sim.errors import SimError
 from sim.evaluate import run_episodes
 from sim.forecast import RiskForecast
 from sim.planner_reward import CausalPlanner, RewardPlanner
@@ -39,7 +40,7 @@ def test_forecast_of_a_constant_series_is_exact() -> None:
 
 
 def test_too_short_a_series_is_a_clear_error() -> None:
-    with pytest.raises(ValueError, match="risk series has 10 samples"):
+    with pytest.raises(SimError, match="risk series has 10 samples"):
         RiskForecast(np.zeros(10), stride=6, history=8, horizon=40)
 
 
