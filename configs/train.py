@@ -209,6 +209,11 @@ class MaacConfig:
         " reference's one-step target.",
         1,
     )
+    policy_lr: float = doc(
+        "Adam learning rate of the policy (0: train.lr, the reference's one rate for both); a"
+        " slower policy follows the critic's Q more smoothly.",
+        0.0,
+    )
     twin_q: bool = doc(
         "Two critics, the smaller of their Q in the soft target and the policy loss (clipped"
         " double Q, as discrete SAC); off: the reference's one critic.",
@@ -222,6 +227,7 @@ class MaacConfig:
         )
         require(self.alpha_lr > 0, "maac.alpha_lr", self.alpha_lr, "> 0")
         require(1 <= self.n_step <= 1000, "maac.n_step", self.n_step, "1..1000")
+        require(self.policy_lr >= 0, "maac.policy_lr", self.policy_lr, ">= 0 (0: train.lr)")
         require(self.attend_heads >= 1, "maac.attend_heads", self.attend_heads, ">= 1")
         require(
             self.critic_weight_decay >= 0,

@@ -152,7 +152,9 @@ class Maac(Algorithm):
         )
         if self.mc.twin_q:
             self.stateful = (*type(self).stateful, "critic2", "target_critic2", "critic2_opt")
-        self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=self.tc.lr)
+        self.policy_opt = torch.optim.Adam(
+            self.policy.parameters(), lr=self.mc.policy_lr or self.tc.lr
+        )
         self.critic_opt = torch.optim.Adam(
             self.critic.parameters(), lr=self.tc.lr, weight_decay=self.mc.critic_weight_decay
         )

@@ -13,6 +13,7 @@ from learner_conformance import (
     random_reward,
 )
 
+from configs.errors import ConfigError
 from configs.run import RunConfig, load_config, replace
 from learner.maac import AttentionCritic, Maac
 from learner.maac_replay import n_step_targets
@@ -197,3 +198,13 @@ def test_n_step_learns_and_resumes(cfg: RunConfig) -> None:
     assert ((d["discount"][kept] == 0) == (d["done"][kept] > 0)).all()
     assert (d["discount"][kept][d["done"][kept] == 0] <= algo.tc.gamma**1 + 1e-6).all()
     check_resume(lambda: Maac(small), before=2, after=2)
+
+
+def test_policy_lr_sets_only_the_policy_rate(cfg: RunConfig) -> None:
+    algo = Maac(replace(cfg, maac={"policy_lr": 1e-4}))
+    assert algo.policy_opt.param_groups[0]["lr"] == 1e-4
+    assert algo.critic_opt.param_groups[0]["lr"] == cfg.train.lr
+    default = Maac(cfg)
+    assert default.policy_opt.param_groups[0]["lr"] == cfg.train.lr
+    with pytest.raises(ConfigError, match="maac.policy_lr=-1.0 is not allowed"):
+        replace(cfg, maac={"policy_lr": -1.0})
