@@ -15,9 +15,14 @@ swing) are in its coefficients. Each group is forecast from its own history only
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from sim.errors import SimError
+
+if TYPE_CHECKING:
+    from sim.env import BatchEnv
 
 
 class RiskForecast:
@@ -68,3 +73,20 @@ class RiskForecast:
         k = np.clip(ahead, 0, self.horizon)
         guess = np.take_along_axis(pred, np.broadcast_to(k[:, None, :], (B, M, width)), axis=2)
         return np.where(future[:, None, :], guess, out)
+
+
+class ForecastCache:
+    """The forecast window of an env's current step, the fit made once per risk series."""
+
+    def __init__(self) -> None:
+        self._series: np.ndarray | None = None  # held, so ``is`` cannot match a new array
+        self._forecast: RiskForecast | None = None
+
+    def window(self, env: BatchEnv) -> np.ndarray:
+        """[B, M, L + T] the risk window as each region knows it now (the future forecast)."""
+        st = env.state
+        assert st is not None
+        if self._forecast is None or self._series is not env.series:
+            self._forecast = RiskForecast(env.series, env.risk_cfg.stride, env.L, env.T)
+            self._series = env.series
+        return self._forecast.window(st.risk, st.t)

@@ -24,8 +24,9 @@ from collections.abc import Callable
 import numpy as np
 
 from sim.env import BatchEnv
-from sim.forecast import RiskForecast
+from sim.forecast import ForecastCache
 from sim.obs import Observation
+from sim.planner_reward import dp_execute
 
 
 class HorizonDP:
@@ -37,21 +38,10 @@ class HorizonDP:
 
     def __init__(self, migrate: Callable[[BatchEnv, Observation], np.ndarray]) -> None:
         self.migrate = migrate
-        self._forecast: tuple[int, RiskForecast] | None = None
-
-    def window(self, env: BatchEnv) -> np.ndarray:
-        """[B, M, L + T] the risk window as each region knows it now (future forecast)."""
-        st = env.state
-        assert st is not None
-        if self._forecast is None or self._forecast[0] != id(env.series):
-            fc = RiskForecast(env.series, env.risk_cfg.stride, env.L, env.T)
-            self._forecast = (id(env.series), fc)
-        return self._forecast[1].window(st.risk, st.t)
+        self.forecast = ForecastCache()
 
     def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
-        from sim.planner_reward import dp_execute
-
         migrate = self.migrate(env, obs)
-        execute = dp_execute(env, obs, self.window(env))
+        execute = dp_execute(env, obs, self.forecast.window(env))
         idle = np.where(execute, np.arange(env.N) + 1, 0)
         return np.where(migrate > 0, migrate, idle).astype(np.int64)

@@ -21,17 +21,14 @@ Its distance to the LP bound (``sim.bound_lp``) is the measure of what this gree
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sim.env import BatchEnv
 from sim.equations import queue_loads
+from sim.forecast import ForecastCache
 from sim.obs import Observation
 from sim.queue_dp import queue_values
-
-if TYPE_CHECKING:
-    from sim.forecast import RiskForecast
 
 
 def _queues(
@@ -241,16 +238,11 @@ class CausalPlanner(RewardPlanner):
     but the future risk is the forecast ``sim.forecast.RiskForecast`` makes from each region's
     last L values; re-planned on the new forecast as the risk comes in."""
 
-    def __init__(self, **kwargs: float) -> None:
-        super().__init__(**kwargs)  # type: ignore[arg-type]
-        self._forecast: tuple[int, RiskForecast] | None = None
+    def __init__(
+        self, replan_every: int = 2, time_limit_s: float = 30.0, min_gain: float = 1e-6
+    ) -> None:
+        super().__init__(replan_every, time_limit_s, min_gain)
+        self.forecast = ForecastCache()
 
     def _window(self, env: BatchEnv) -> np.ndarray:
-        from sim.forecast import RiskForecast
-
-        st = env.state
-        assert st is not None
-        if self._forecast is None or self._forecast[0] != id(env.series):
-            fc = RiskForecast(env.series, env.risk_cfg.stride, env.L, env.T)
-            self._forecast = (id(env.series), fc)
-        return self._forecast[1].window(st.risk, st.t)
+        return self.forecast.window(env)
