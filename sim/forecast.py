@@ -66,13 +66,10 @@ class RiskForecast:
         cols = t[:, None] + np.arange(L)[None, :]  # [B, L]: v_{t-L+1} .. v_t
         hist = np.take_along_axis(risk, np.broadcast_to(cols[:, None, :], (B, M, L)), axis=2)
         pred = self.predict(hist)  # [B, M, H + 1], k = 0 is v_t
-        out = np.array(risk, dtype=float, copy=True)
-        col = np.arange(width)
-        ahead = col[None, :] - (L - 1 + t)[:, None]  # [B, width] steps after t
-        future = ahead > 0
+        ahead = np.arange(width)[None, :] - (L - 1 + t)[:, None]  # [B, width] steps after t
         k = np.clip(ahead, 0, self.horizon)
         guess = np.take_along_axis(pred, np.broadcast_to(k[:, None, :], (B, M, width)), axis=2)
-        return np.where(future[:, None, :], guess, out)
+        return np.where((ahead > 0)[:, None, :], guess, risk)
 
 
 class ForecastCache:

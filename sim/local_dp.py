@@ -12,7 +12,7 @@ A local rule (no leader, no message, nothing beyond the agent's reach):
   stands by where no execution of its queue will pay.
 
 Built to measure how much of what the learners found over ``nntm_horizon`` is the timing of
-executions (docs/model.md, "Local rules with timed executions"). The forecast's coefficients are
+executions (docs/model.md, "Reference policies"). The forecast's coefficients are
 fitted once per risk series: the series' statistics, as a learner learns them from its training
 episodes.
 """

@@ -77,11 +77,17 @@ class RewardPlanner:
     """Centralised reward-maximising planner (full information); a ``Policy``.
 
     ``replan_every``: steps between re-plans of the migrations; ``time_limit_s``: wall time of
-    one episode's plan; ``min_gain``: smallest reward gain a migration must bring.
+    one episode's plan; ``min_gain``: smallest reward gain a migration must bring; ``causal``:
+    plan without foresight (``planner_causal``): the risk after the current step is the forecast
+    ``sim.forecast.RiskForecast`` makes from each region's last L values, re-made every step.
     """
 
     def __init__(
-        self, replan_every: int = 2, time_limit_s: float = 30.0, min_gain: float = 1e-6
+        self,
+        replan_every: int = 2,
+        time_limit_s: float = 30.0,
+        min_gain: float = 1e-6,
+        causal: bool = False,
     ) -> None:
         self.replan_every = replan_every
         self.time_limit_s = time_limit_s
@@ -92,7 +98,7 @@ class RewardPlanner:
         self.moves = 0
         self._sends: dict[int, list[list[int]]] = {}  # episode row -> per UAV targets, in order
         self._incoming: dict[int, list[list[float]]] = {}  # per UAV workloads on their way
-        self._belief = np.zeros((0, 0, 0))  # this step's risk window (``_window``)
+        self.forecast = ForecastCache() if causal else None
 
     def stats(self) -> dict[str, float]:
         """Counters of the planning so far (for the CLI's JSON)."""
@@ -101,14 +107,10 @@ class RewardPlanner:
 
     # ----------------------------------------------------------------------------- helpers
     def _window(self, env: BatchEnv) -> np.ndarray:
-        """[B, M, L + T] the risk window the plan is made on: the true one (full information;
-        ``CausalPlanner`` replaces its future by a forecast)."""
+        """[B, M, L + T] the risk window the plan is made on: the true one (full information),
+        or with its future forecast (``causal``)."""
         assert env.state is not None
-        return env.state.risk
-
-    def _risk(self, env: BatchEnv, b: int, t0: int) -> np.ndarray:
-        cols = env.L - 1 + np.arange(t0, env.T)
-        return np.asarray(self._belief[b][:, cols][env.group_of])  # [N, T - t0]
+        return env.state.risk if self.forecast is None else self.forecast.window(env)
 
     def _values(self, env: BatchEnv, queues: np.ndarray, load: np.ndarray, speed: np.ndarray,
                 risk: np.ndarray) -> np.ndarray:  # fmt: skip
@@ -116,8 +118,9 @@ class RewardPlanner:
         return queue_values(queues, load, speed, risk, c.eta, c.kappa, c.h_cap).value_from
 
     # ----------------------------------------------------------------------------- planning
-    def _plan(self, env: BatchEnv, b: int, t0: int) -> None:
-        """Greedy migrations of episode row ``b`` from step ``t0`` (see the module docstring)."""
+    def _plan(self, env: BatchEnv, b: int, t0: int, window: np.ndarray) -> None:
+        """Greedy migrations of episode row ``b`` from step ``t0`` on the risk ``window``
+        (``_window``; see the module docstring)."""
         st, c = env.state, env.cfg
         assert st is not None
         start = time.monotonic_ns()
@@ -126,7 +129,8 @@ class RewardPlanner:
         own, wk = st.owner[b][live], st.remaining[b][live]
         q, load = _queues(own, wk, N, S + 1)
         qlen = np.bincount(own, minlength=N)
-        speed, risk = st.speed[b], self._risk(env, b, t0)
+        speed = st.speed[b]
+        risk = window[b][:, env.L - 1 + np.arange(t0, env.T)][env.group_of]  # [N, T - t0]
         h_max = int(wk.max()) if wk.size else 0
         sends: list[list[int]] = [[] for _ in range(N)]
         incoming: list[list[float]] = [[] for _ in range(N)]
@@ -207,17 +211,17 @@ class RewardPlanner:
         st, dv = env.state, env.derived
         assert st is not None and dv is not None
         B, N = env.B, env.N
-        self._belief = self._window(env)
+        window = self._window(env)
         for b in range(B):
             t0 = int(st.t[b])
             if not st.done[b] and (t0 % self.replan_every == 0 or b not in self._sends):
-                self._plan(env, b, t0)
+                self._plan(env, b, t0, window)
         # tasks on their way (planned, not yet sent) count in their receivers' queues
         way = [(b * N + j, h) for b, inc in self._incoming.items() if b < B
                for j, works in enumerate(inc) for h in works]  # fmt: skip
         vr = np.asarray([r for r, _ in way], dtype=np.int64)
         vw = np.asarray([h for _, h in way], dtype=float)
-        execute = dp_execute(env, obs, self._belief, vr, vw)
+        execute = dp_execute(env, obs, window, vr, vw)
         actions = np.where(execute, np.arange(N) + 1, 0)
         for b in range(B):
             sends, incoming = self._sends.get(b), self._incoming.get(b)
@@ -231,18 +235,3 @@ class RewardPlanner:
                         incoming[j].remove(h)
                     actions[b, i] = j + 1
         return actions.astype(np.int64)
-
-
-class CausalPlanner(RewardPlanner):
-    """The same planner without foresight (``planner_causal``): every queue and every position,
-    but the future risk is the forecast ``sim.forecast.RiskForecast`` makes from each region's
-    last L values; re-planned on the new forecast as the risk comes in."""
-
-    def __init__(
-        self, replan_every: int = 2, time_limit_s: float = 30.0, min_gain: float = 1e-6
-    ) -> None:
-        super().__init__(replan_every, time_limit_s, min_gain)
-        self.forecast = ForecastCache()
-
-    def _window(self, env: BatchEnv) -> np.ndarray:
-        return self.forecast.window(env)

@@ -181,9 +181,9 @@ def _planner(seed: int) -> Policy:
 
 
 def _planner_causal(seed: int) -> Policy:
-    from sim.planner_reward import CausalPlanner
+    from sim.planner_reward import RewardPlanner
 
-    return CausalPlanner()
+    return RewardPlanner(causal=True)
 
 
 def _horizon_dp(seed: int) -> Policy:

@@ -10,7 +10,7 @@ from sim.env import BatchEnv
 from sim.errors import SimError
 from sim.evaluate import run_episodes
 from sim.forecast import RiskForecast
-from sim.planner_reward import CausalPlanner, RewardPlanner
+from sim.planner_reward import RewardPlanner
 
 SMALL = EnvConfig(n_uavs=9, n_groups=3, n_tasks=90, horizon=15)
 
@@ -75,7 +75,9 @@ def test_causal_planner_acts_the_same_on_any_future() -> None:
     now = a.L - 1  # step 0
     b.state.risk[:, :, now + 1 :] = 0.0  # a perfectly calm future
     obs_a, obs_b = a.observe(), b.observe()
-    assert np.array_equal(CausalPlanner()(a, obs_a), CausalPlanner()(b, obs_b))
+    assert np.array_equal(
+        RewardPlanner(causal=True)(a, obs_a), RewardPlanner(causal=True)(b, obs_b)
+    )
     assert not np.array_equal(RewardPlanner()(a, obs_a), RewardPlanner()(b, obs_b))
 
 
@@ -89,14 +91,14 @@ def test_causal_planner_matches_the_planner_on_a_constant_risk() -> None:
     fc = RiskForecast(env.series, risk.stride, env.L, env.T)
     assert np.allclose(fc.window(env.state.risk, np.array([0, 4])), 0.3, atol=1e-9)
     full = run_episodes(SMALL, risk, RewardPlanner(), 3, 11)
-    causal = run_episodes(SMALL, risk, CausalPlanner(), 3, 11)
+    causal = run_episodes(SMALL, risk, RewardPlanner(causal=True), 3, 11)
     assert np.allclose(full["reward"], causal["reward"], rtol=0.01)
     assert full["reward"].abs().sum() > 0
 
 
 def test_causal_planner_is_legal_and_below_the_full_information_one() -> None:
     full = run_episodes(SMALL, RiskConfig(), RewardPlanner(), 6, 11)
-    causal = run_episodes(SMALL, RiskConfig(), CausalPlanner(), 6, 11)
+    causal = run_episodes(SMALL, RiskConfig(), RewardPlanner(causal=True), 6, 11)
     assert causal["illegal_actions"].sum() == 0
     assert causal["reward"].mean() < full["reward"].mean()
 
