@@ -114,9 +114,18 @@ class RiskConfig:
     synthetic_seed: int = doc(
         "Seed of the built-in synthetic series (fixed: same series every run).", 2017
     )
+    forecast_fit: str = doc(
+        "Series the causal risk forecast (planner_causal, horizon_dp) is fitted on: empty = the"
+        " episodes' own series; a source name = that series (e.g. the training data's, to"
+        " evaluate the rules on other wave data as a learner is: without its statistics).",
+        "",
+    )
 
     def __post_init__(self) -> None:
         require(self.source in RISK_SOURCES, "risk.source", self.source, " | ".join(RISK_SOURCES))
+        fit = self.forecast_fit
+        require(fit in ("", *RISK_SOURCES), "risk.forecast_fit", fit,
+                "empty (own series) | " + " | ".join(RISK_SOURCES))  # fmt: skip
         require(self.stride >= 1, "risk.stride", self.stride, "an integer >= 1")
         require(self.group_lag >= 0, "risk.group_lag", self.group_lag, "an integer >= 0")
         require(0 <= self.constant <= 1, "risk.constant", self.constant, "0..1")

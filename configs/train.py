@@ -214,6 +214,13 @@ class MaacConfig:
         " slower policy follows the critic's Q more smoothly.",
         0.0,
     )
+    eval_ema: float = doc(
+        "Rate of a Polyak average of the policy's weights, updated after every policy step"
+        " (0.001: about the last 1,000 updates); evaluation, the exported actor and the best"
+        " actor use the average, training episodes the current policy; 0: the current policy"
+        " everywhere (the reference's).",
+        0.0,
+    )
     twin_q: bool = doc(
         "Two critics, the smaller of their Q in the soft target and the policy loss (clipped"
         " double Q, as discrete SAC); off: the reference's one critic.",
@@ -228,6 +235,7 @@ class MaacConfig:
         require(self.alpha_lr > 0, "maac.alpha_lr", self.alpha_lr, "> 0")
         require(1 <= self.n_step <= 1000, "maac.n_step", self.n_step, "1..1000")
         require(self.policy_lr >= 0, "maac.policy_lr", self.policy_lr, ">= 0 (0: train.lr)")
+        require(0 <= self.eval_ema <= 1, "maac.eval_ema", self.eval_ema, "0..1 (0: off)")
         require(self.attend_heads >= 1, "maac.attend_heads", self.attend_heads, ">= 1")
         require(
             self.critic_weight_decay >= 0,

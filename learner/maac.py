@@ -145,6 +145,8 @@ class Maac(Algorithm):
             # maac.twin_q: the second critic (made after the others: their init is unchanged)
             self.critic2 = AttentionCritic(self.D, self.A, self.tc.hidden, self.mc.attend_heads)
         self.target_policy = copy.deepcopy(self.policy).requires_grad_(False)
+        # maac.eval_ema: the averaged policy that evaluation and export use
+        self.eval_policy = copy.deepcopy(self.policy).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.target_critic2 = copy.deepcopy(self.critic2).requires_grad_(False)
         self.critic2_opt = torch.optim.Adam(
@@ -152,6 +154,8 @@ class Maac(Algorithm):
         )
         if self.mc.twin_q:
             self.stateful = (*type(self).stateful, "critic2", "target_critic2", "critic2_opt")
+        if self.mc.eval_ema > 0:
+            self.stateful = (*self.stateful, "eval_policy")
         self.policy_opt = torch.optim.Adam(
             self.policy.parameters(), lr=self.mc.policy_lr or self.tc.lr
         )
@@ -257,7 +261,8 @@ class Maac(Algorithm):
         mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
         flat = torch.from_numpy(obs.flat)
         if deterministic:
-            return legal_argmax(self._raw(self.policy, flat) + self.type_prior(mask), mask).numpy()
+            net = self.eval_policy if self.mc.eval_ema > 0 else self.policy
+            return legal_argmax(self._raw(net, flat) + self.type_prior(mask), mask).numpy()
         return self._policy_actions(flat, mask, deterministic=False)[0].numpy()
 
     # ----------------------------------------------------------------------------- training
@@ -371,6 +376,8 @@ class Maac(Algorithm):
         if mc.twin_q:
             soft_update(self.target_critic2, self.critic2, self.tc.tau)
         soft_update(self.target_policy, self.policy, self.tc.tau)
+        if mc.eval_ema > 0:
+            soft_update(self.eval_policy, self.policy, mc.eval_ema)
         with torch.no_grad():
             safe = torch.where(b["mask"], log_probs, torch.zeros_like(log_probs))
             state_entropy = -(probs * safe).sum(-1)  # [S, N]
@@ -414,13 +421,14 @@ class Maac(Algorithm):
 
     # ----------------------------------------------------------------------------- export
     def export_actor(self) -> dict[str, np.ndarray]:
-        """The policy network (not the target) as plain arrays (``learner.np_flat``)."""
+        """The policy network (not the target; its average with ``maac.eval_ema``) as plain
+        arrays (``learner.np_flat``)."""
         from learner.export import flat_actor_arrays
 
         tables = {"unit_of_action": self._unit.numpy(), "obs_index": self._obs_index.numpy()}
         return flat_actor_arrays(
             self,
-            self.policy.net,
+            (self.eval_policy if self.mc.eval_ema > 0 else self.policy).net,
             type_prior=self.mc.type_prior,
             relative=tables if self.mc.relative else None,
         )

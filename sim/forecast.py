@@ -73,7 +73,8 @@ class RiskForecast:
 
 
 class ForecastCache:
-    """The forecast window of an env's current step, the fit made once per risk series."""
+    """The forecast window of an env's current step, the fit made once per risk series: the
+    env's own, or the one ``risk.forecast_fit`` names (same stride and history)."""
 
     def __init__(self) -> None:
         self._series: np.ndarray | None = None  # held, so ``is`` cannot match a new array
@@ -84,6 +85,14 @@ class ForecastCache:
         st = env.state
         assert st is not None
         if self._forecast is None or self._series is not env.series:
-            self._forecast = RiskForecast(env.series, env.risk_cfg.stride, env.L, env.T)
+            rc = env.risk_cfg
+            fit = env.series
+            if rc.forecast_fit:
+                from dataclasses import replace
+
+                from sim.risk import risk_series
+
+                fit = risk_series(replace(rc, source=rc.forecast_fit, forecast_fit=""))
+            self._forecast = RiskForecast(fit, rc.stride, env.L, env.T)
             self._series = env.series
         return self._forecast.window(st.risk, st.t)

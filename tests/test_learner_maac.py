@@ -208,3 +208,41 @@ def test_policy_lr_sets_only_the_policy_rate(cfg: RunConfig) -> None:
     assert default.policy_opt.param_groups[0]["lr"] == cfg.train.lr
     with pytest.raises(ConfigError, match="maac.policy_lr=-1.0 is not allowed"):
         replace(cfg, maac={"policy_lr": -1.0})
+
+
+def test_eval_ema_averages_only_what_is_evaluated(cfg: RunConfig) -> None:
+    """maac.eval_ema: training follows the current policy bit for bit; evaluation and export use
+    the average, which lags it; rate 1 is the current policy again."""
+    small = replace(cfg, train={"warmup_steps": 80})
+    runs = {}
+    for rate in (0.0, 0.01, 1.0):
+        algo = Maac(replace(small, maac={"eval_ema": rate}))
+        for _ in range(2):
+            algo.iterate()
+        assert algo.total_updates > 0
+        assert ("eval_policy" in algo.stateful) == (rate > 0)
+        runs[rate] = algo
+    plain, averaged, full = runs[0.0], runs[0.01], runs[1.0]
+    for a, b in zip(plain.policy.parameters(), averaged.policy.parameters(), strict=True):
+        assert torch.equal(a, b), "the average changed what training did"
+    pairs = zip(averaged.policy.parameters(), averaged.eval_policy.parameters(), strict=True)
+    assert all(not torch.equal(a, b) for a, b in pairs), "the average does not lag"
+    for a, b in zip(full.policy.parameters(), full.eval_policy.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+    exported = averaged.export_actor()
+    current = plain.export_actor()
+    assert exported.keys() == current.keys()
+    assert any(not np.array_equal(exported[k], current[k]) for k in exported)
+    np.testing.assert_allclose(
+        exported["p.0.weight"], averaged.eval_policy.net[0].weight.numpy(), rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        current["p.0.weight"], plain.policy.net[0].weight.detach().numpy(), rtol=1e-6
+    )
+    with pytest.raises(ConfigError, match="maac.eval_ema=2.0 is not allowed"):
+        replace(cfg, maac={"eval_ema": 2.0})
+
+
+def test_resume_with_eval_ema(cfg: RunConfig) -> None:
+    small = replace(cfg, train={"warmup_steps": 80}, maac={"eval_ema": 0.01})
+    check_resume(lambda: Maac(small), before=2, after=2)

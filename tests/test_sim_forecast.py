@@ -120,3 +120,31 @@ def test_horizon_dp_is_local_and_times_its_executions() -> None:
     assert timed["illegal_actions"].sum() == 0
     assert timed["reward"].mean() > plain["reward"].mean()  # timing pays
     assert timed["mean_exec_risk"].mean() < plain["mean_exec_risk"].mean()
+
+
+def test_forecast_fit_on_another_series() -> None:
+    """risk.forecast_fit: the forecast is fitted on the named source's series, not the episodes'
+    own; naming the own source changes nothing; anything else is a one-line ConfigError."""
+    from configs.errors import ConfigError
+    from sim.forecast import ForecastCache
+
+    own = fresh()
+    same = BatchEnv(SMALL, RiskConfig(forecast_fit="synthetic"), batch=2)
+    same.reset(5)
+    np.testing.assert_array_equal(ForecastCache().window(own), ForecastCache().window(same))
+    # a constant episode risk, its forecast fitted on the synthetic series: the future it
+    # expects is not the constant, where the own fit predicts the constant exactly
+    flat = RiskConfig(source="constant", constant=0.3)
+    flat_own = BatchEnv(SMALL, flat, batch=2)
+    flat_fit = BatchEnv(
+        SMALL, RiskConfig(source="constant", constant=0.3, forecast_fit="synthetic"), batch=2
+    )
+    for env in (flat_own, flat_fit):
+        env.reset(5)
+    L = flat_own.L
+    np.testing.assert_allclose(ForecastCache().window(flat_own)[..., L:], 0.3)
+    fitted = ForecastCache().window(flat_fit)
+    np.testing.assert_allclose(fitted[..., :L], 0.3)  # the past is kept
+    assert np.abs(fitted[..., L:] - 0.3).max() > 0.01
+    with pytest.raises(ConfigError, match="risk.forecast_fit='waves' is not allowed"):
+        RiskConfig(forecast_fit="waves")
