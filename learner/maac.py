@@ -29,7 +29,8 @@ automatic temperature), holding the policy's entropy at that fraction of ``log(#
 of each state, where the reference fixes it at ``1 / reward_scale``. A fourth, off by default:
 ``maac.twin_q`` trains two critics and uses the smaller Q in the soft target and the policy loss
 (clipped double Q, Fujimoto et al. 2018, as discrete SAC does), against the critic's
-overestimation that the greedy policy step feeds on.
+overestimation that the greedy policy step feeds on. A fifth, off by default: ``maac.eval_ema > 0``
+evaluates and exports a Polyak average of the policy's weights (training unchanged).
 
 Deviations, all deliberate: the reference's input BatchNorm is left out (observations are already
 scaled to about [0, 1]); the entropy term of the target is inside the discount and cut at terminal
@@ -256,13 +257,17 @@ class Maac(Algorithm):
         log_p = torch.log_softmax(logits, dim=-1).gather(-1, actions[..., None])[..., 0]
         return actions, log_p
 
+    def _eval_net(self) -> nn.Module:
+        """The policy that evaluation and export use: its average with ``maac.eval_ema``."""
+        return self.eval_policy if self.mc.eval_ema > 0 else self.policy
+
     @torch.no_grad()
     def act(self, env: BatchEnv, obs: Observation, deterministic: bool = True) -> np.ndarray:
         mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
         flat = torch.from_numpy(obs.flat)
         if deterministic:
-            net = self.eval_policy if self.mc.eval_ema > 0 else self.policy
-            return legal_argmax(self._raw(net, flat) + self.type_prior(mask), mask).numpy()
+            raw = self._raw(self._eval_net(), flat)
+            return legal_argmax(raw + self.type_prior(mask), mask).numpy()
         return self._policy_actions(flat, mask, deterministic=False)[0].numpy()
 
     # ----------------------------------------------------------------------------- training
@@ -428,7 +433,7 @@ class Maac(Algorithm):
         tables = {"unit_of_action": self._unit.numpy(), "obs_index": self._obs_index.numpy()}
         return flat_actor_arrays(
             self,
-            (self.eval_policy if self.mc.eval_ema > 0 else self.policy).net,
+            self._eval_net().net,
             type_prior=self.mc.type_prior,
             relative=tables if self.mc.relative else None,
         )
