@@ -201,7 +201,8 @@ def build(
         "overrides": list(overrides),
         "commit": commit,
         "algo": cfg.train.algo,
-        "update": cfg.train.update,
+        # MAAC and MAPPO have one trainer each; train.update picks the hybrids' trainer only
+        "update": {"maac": "sac", "mappo": "ppo"}.get(cfg.train.algo, cfg.train.update),
         "warm_start": (
             {"bc_policy": cfg.train.bc_policy, "bc_steps": cfg.train.bc_steps}
             if cfg.train.bc_steps

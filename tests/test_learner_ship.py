@@ -21,6 +21,7 @@ def test_build_writes_a_model_folder_that_hamrl_eval_runs(tmp_path: Path, capsys
     assert {p.name for p in folder.iterdir()} == {"actor.npz", "config.toml", "train.json"}
     saved = json.loads((folder / "train.json").read_text())
     assert saved["command"] == "python -m learner.ship --only ci-hamrl"
+    assert saved["algo"] == "hamrl" and saved["update"] == "ppo"
     assert saved["env_steps"] >= 400 and saved["wall_s"] > 0 and len(saved["commit"]) >= 7
     assert saved["selected"]["env_steps"] in (200, 400) or saved["selected"]["env_steps"] > 0
     table = saved["evaluation"]["table"]
