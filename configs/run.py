@@ -24,6 +24,7 @@ POLICY_NAMES = (
     "random",
     "standby",
     "horizon_dp",
+    "dp_sends",
     "planner",
     "planner_causal",
     "planner_greedy",

@@ -31,7 +31,7 @@ from sim.obs import Observation
 from sim.queue_dp import queue_values
 
 
-def _queues(
+def queue_table(
     row: np.ndarray, work: np.ndarray, rows: int, width: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """[rows, width] ascending workloads of each row's queue (0 padded) and [rows] total loads."""
@@ -59,7 +59,7 @@ def dp_execute(env: BatchEnv, obs: Observation, window: np.ndarray,
     rows = np.r_[bb * N + st.owner[live], none_i if extra_rows is None else extra_rows]
     work = np.r_[st.remaining[live], none_w if extra_work is None else extra_work]
     S = max(env.T - int(st.t.min()), 1)
-    q, load = _queues(rows, work, B * N, S)
+    q, load = queue_table(rows, work, B * N, S)
     t0 = np.minimum(st.t, env.T - 1)
     cols = env.L - 1 + t0[:, None] + np.arange(S)[None, :]  # [B, S]
     cols = np.minimum(cols, env.L - 1 + env.T - 1)
@@ -127,7 +127,7 @@ class RewardPlanner:
         N, S = env.N, env.T - t0
         live = st.owner[b] >= 0
         own, wk = st.owner[b][live], st.remaining[b][live]
-        q, load = _queues(own, wk, N, S + 1)
+        q, load = queue_table(own, wk, N, S + 1)
         qlen = np.bincount(own, minlength=N)
         speed = st.speed[b]
         risk = window[b][:, env.L - 1 + np.arange(t0, env.T)][env.group_of]  # [N, T - t0]

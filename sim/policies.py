@@ -192,6 +192,12 @@ def _horizon_dp(seed: int) -> Policy:
     return HorizonDP(nntm_horizon_targets)
 
 
+def _dp_sends(seed: int) -> Policy:
+    from sim.value_sends import ValueSends
+
+    return ValueSends(group_offers, horizon_room)
+
+
 def _planner_greedy(seed: int) -> Policy:
     from sim.planner import Planner
 
@@ -209,6 +215,7 @@ POLICIES: dict[str, Callable[[int], Policy]] = {
     "random": RandomLegal,
     "standby": lambda seed: standby,
     "horizon_dp": _horizon_dp,
+    "dp_sends": _dp_sends,
     "planner": _planner,
     "planner_causal": _planner_causal,
     "planner_greedy": _planner_greedy,

@@ -1,0 +1,110 @@
+"""``dp_sends``: migrations chosen by their value to the two queues, executions timed by the DP.
+
+A message rule (local information plus what a leader could announce), built to test whether the
+planner's way of choosing migrations, by the exact gain in the two queues' DP values, carries over
+to what an agent knows (docs/model.md, "Reference policies"):
+
+- every UAV values its own queue by the single-UAV DP (``sim.queue_dp``) on its region's risk
+  forecast (``sim.forecast``), and the loss of sending its head now: the queue without the head,
+  one step later, against the queue as it is;
+- it values a receiver's gain from that head on the receiver's reported speed, load and queue
+  length (the queue taken as that many equal tasks): a group mate from the mates' reports,
+  another group's offered member (``sim.policies.group_offers``: the member with the most room,
+  which its leader announces with its speed, load and queue length);
+- it sends to the receiver with the best gain net of the migration cost, where that is above
+  ``margin``; otherwise it executes where its own DP executes now (as ``horizon_dp``).
+
+The senders do not see each other's choices, so several may send to one receiver in a step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from sim.env import BatchEnv
+from sim.forecast import ForecastCache
+from sim.obs import Observation
+from sim.planner_reward import dp_execute, queue_table
+from sim.queue_dp import queue_values
+
+MARGIN = 0.75
+"""Least net gain a send must bring (chosen among 0 / 0.25 / 0.5 / 0.75 / 1 / 2 on the validation
+seeds 1,000,000.. of configs/paper.toml: 2487.6 / 2546.3 / 2576.0 / 2577.5 / 2562.4 / 2532.4)."""
+
+
+class ValueSends:
+    """The ``dp_sends`` rule (a ``Policy``); ``offers(env, room)`` is
+    ``sim.policies.group_offers`` and ``room(env)`` ``sim.policies.horizon_room`` (passed in:
+    ``sim.policies`` makes this rule)."""
+
+    def __init__(
+        self,
+        offers: Callable[[BatchEnv, np.ndarray], np.ndarray],
+        room: Callable[[BatchEnv], np.ndarray],
+        margin: float = MARGIN,
+    ) -> None:
+        self.offers, self.room, self.margin = offers, room, margin
+        self.forecast = ForecastCache()
+
+    def _values(self, env: BatchEnv, q: np.ndarray, load: np.ndarray, speed: np.ndarray,
+                risk: np.ndarray) -> np.ndarray:  # fmt: skip
+        c = env.cfg
+        return queue_values(q, load, speed, risk, c.eta, c.kappa, c.h_cap).value_from
+
+    def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
+        st, dv = env.state, env.derived
+        assert st is not None and dv is not None
+        B, N = env.B, env.N
+        window = self.forecast.window(env)
+        execute = dp_execute(env, obs, window)
+        idle = np.where(execute, np.arange(N) + 1, 0)
+        S = max(env.T - int(st.t.min()), 2)
+        t0 = np.minimum(st.t, env.T - 1)
+        cols = np.minimum(env.L - 1 + t0[:, None] + np.arange(S)[None, :], env.L + env.T - 2)
+        gr = window[np.arange(B)[:, None, None], env.group_of[None, :, None], cols[:, None, :]]
+        left = (env.T - t0)[:, None, None] > np.arange(S)[None, None, :]
+        risk = np.where(left, gr, np.inf).reshape(B * N, S)
+        speed = st.speed.reshape(-1).astype(float)
+        # the sender's own queue, exactly: its value now, and without the head one step later
+        live = st.owner >= 0
+        bb = np.broadcast_to(np.arange(B)[:, None], st.owner.shape)[live]
+        q, load = queue_table(bb * N + st.owner[live], st.remaining[live], B * N, S + 1)
+        keep = self._values(env, q, load, speed, risk)[:, 0]
+        rest = np.concatenate([q[:, 1:], np.zeros((B * N, 1))], axis=1)
+        head = q[:, 0]
+        lose = self._values(env, rest, load - head, speed, risk)[:, 1] - keep  # [B * N]
+        # a receiver's gain from one more task of each size, on its reported speed, load, length
+        h_max = max(int(np.ceil(head.max())), 1)
+        qlen = dv.qlen.reshape(-1)
+        H = dv.load.reshape(-1)
+        each = np.where(qlen > 0, H / np.maximum(qlen, 1), 0.0)
+        approx = np.where(np.arange(S + 1)[None, :] < qlen[:, None], each[:, None], 0.0)
+        base = self._values(env, approx, H, speed, risk)[:, 0]
+        sizes = np.arange(1, h_max + 1, dtype=float)
+        rows = np.repeat(np.arange(B * N), h_max)
+        extra = np.tile(sizes, B * N)
+        merged = np.where(approx[rows] > 0, approx[rows], np.inf)
+        merged = np.sort(np.concatenate([merged, extra[:, None]], axis=1), axis=1)[:, : S + 1]
+        merged = np.where(np.isfinite(merged), merged, 0.0)
+        got = self._values(env, merged, H[rows] + extra, speed[rows], risk[rows])[:, 0]
+        gain = (got - base[rows]).reshape(B, N, h_max)  # [B, receiver, size]
+        # candidates: the group mates, and each other group's offered member
+        offer = self.offers(env, self.room(env))  # [B, M]
+        same = env.group_of[:, None] == env.group_of[None, :]
+        np.fill_diagonal(same, False)
+        offered = np.zeros((B, N), dtype=bool)
+        np.put_along_axis(offered, offer, True, axis=1)
+        other = env.group_of[:, None] != env.group_of[None, :]
+        reach = same[None] | (other[None] & offered[:, None, :])  # [B, sender, receiver]
+        ok = reach & obs.action_mask[:, :, 1:] & st.alive[:, None, :]
+        size = np.clip(np.ceil(head).astype(np.int64), 1, h_max).reshape(B, N) - 1
+        g_ij = np.take_along_axis(gain, np.broadcast_to(size[:, None, :], (B, N, N)), axis=2)
+        # g_ij[b, j, i]: receiver j's gain from sender i's head -> transpose to [b, i, j]
+        score = lose.reshape(B, N)[:, :, None] + np.swapaxes(g_ij, 1, 2) - st.cost
+        score = np.where(ok & (head.reshape(B, N) > 0)[:, :, None], score, -np.inf)
+        best = score.argmax(axis=2)
+        best_score = np.take_along_axis(score, best[:, :, None], 2)[:, :, 0]
+        send = best_score > self.margin
+        return np.where(send, best + 1, idle).astype(np.int64)

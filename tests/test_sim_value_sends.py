@@ -1,0 +1,69 @@
+"""``dp_sends``: migrations valued by the two queues' DP, executions timed by the DP (a message
+rule: local information plus the leaders' offers)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from configs.env import EnvConfig, RiskConfig
+from sim.env import BatchEnv
+from sim.evaluate import run_episodes
+from sim.planner_reward import dp_execute
+from sim.policies import group_offers, horizon_room, make_policy
+from sim.value_sends import ValueSends
+
+SMALL = EnvConfig(n_uavs=9, n_groups=3, n_tasks=90, horizon=15)
+
+
+def fresh(seed: int = 5) -> BatchEnv:
+    env = BatchEnv(SMALL, RiskConfig(), batch=4)
+    env.reset(seed)
+    return env
+
+
+def test_sends_go_to_mates_or_offered_members_only() -> None:
+    env = fresh()
+    assert env.state is not None
+    sent = 0
+    rule = ValueSends(group_offers, horizon_room)
+    obs = env.observe()
+    while not env.state.done.all():
+        act = rule(env, obs)
+        offer = group_offers(env, horizon_room(env))  # [B, M]
+        b, i = np.nonzero((act > 0) & (act != np.arange(env.N) + 1))
+        for bi, ii in zip(b, i, strict=True):
+            j = act[bi, ii] - 1
+            mate = env.group_of[j] == env.group_of[ii]
+            assert mate or j == offer[bi, env.group_of[j]], f"send {ii}->{j} is to no one offered"
+            assert obs.action_mask[bi, ii, j + 1]
+        sent += len(b)
+        obs, *_ = env.step(act)
+    assert sent > 0
+
+
+def test_it_cannot_see_the_future() -> None:
+    a, b = fresh(), fresh()
+    assert a.state is not None and b.state is not None
+    b.state.risk[:, :, a.L :] = 0.0  # another future, the same past
+    rule = ValueSends(group_offers, horizon_room)
+    assert np.array_equal(
+        rule(a, a.observe()), ValueSends(group_offers, horizon_room)(b, b.observe())
+    )
+
+
+def test_with_no_send_worth_it_it_is_the_dp_timing_alone() -> None:
+    env = fresh()
+    obs = env.observe()
+    act = ValueSends(group_offers, horizon_room, margin=np.inf)(env, obs)
+    timed = dp_execute(env, obs, ValueSends(group_offers, horizon_room).forecast.window(env))
+    assert np.array_equal(act, np.where(timed, np.arange(env.N) + 1, 0))
+
+
+def test_valued_sends_beat_the_capacity_rule() -> None:
+    """On the same episodes: above horizon_dp (same timing, nntm_horizon's migrations), with
+    inter-group migrations, and legal."""
+    sends = run_episodes(SMALL, RiskConfig(), make_policy("dp_sends"), 6, 11)
+    timed = run_episodes(SMALL, RiskConfig(), make_policy("horizon_dp"), 6, 11)
+    assert sends["illegal_actions"].sum() == 0
+    assert sends["cost_inter"].sum() > 0
+    assert sends["reward"].mean() > timed["reward"].mean()
