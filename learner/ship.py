@@ -35,6 +35,7 @@ REFERENCES = (
     "nntm_horizon",
     "nntm_groups",
     "horizon_dp",
+    "dp_sends",
     "exec_if_pays",
     "planner",
 )
@@ -79,6 +80,15 @@ RECIPES: dict[str, Recipe] = {
         "HAMRL with the member-aware message (train.slot_message), warm-started by cloning the "
         "message rule nntm_groups for 32k env steps, then PPO, 30 min wall: a labelled extension "
         "(the cloning teaches the leaders' messages to announce their members' room)",
+    ),
+    "paper-hamrl-sends": Recipe(
+        "configs/paper.toml",
+        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
+         "train.eval_every=16000", "train.eval_episodes=16", "train.bc_steps=64000",
+         "train.bc_policy=dp_sends", "train.slot_message=true", "train.bc_value=false"),
+        "HAMRL with the member-aware message (train.slot_message), cloning the message rule "
+        "dp_sends (migrations valued by the two queues' DP) for 64k env steps, then PPO to the "
+        "30 min wall (about 7k env steps at this machine's speed): a labelled extension",
     ),
     "paper-hama": Recipe(
         "configs/paper.toml",
