@@ -15,11 +15,13 @@ swing) are in its coefficients. Each group is forecast from its own history only
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sim.errors import SimError
+from sim.risk import risk_series
 
 if TYPE_CHECKING:
     from sim.env import BatchEnv
@@ -88,11 +90,7 @@ class ForecastCache:
             rc = env.risk_cfg
             fit = env.series
             if rc.forecast_fit:
-                from dataclasses import replace
-
-                from sim.risk import risk_series
-
-                fit = risk_series(replace(rc, source=rc.forecast_fit, forecast_fit=""))
+                fit = risk_series(dataclasses.replace(rc, source=rc.forecast_fit, forecast_fit=""))
             self._forecast = RiskForecast(fit, rc.stride, env.L, env.T)
             self._series = env.series
         return self._forecast.window(st.risk, st.t)

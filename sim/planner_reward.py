@@ -44,6 +44,28 @@ def queue_table(
     return out, queue_loads(row, wk, rows)
 
 
+def uav_risk(env: BatchEnv, window: np.ndarray, steps: int) -> np.ndarray:
+    """[B * N, steps] the risk of each UAV's region at the next ``steps`` steps from now, read
+    from ``window`` [B, M, L + T]; ``inf`` past step T (no execution there pays)."""
+    st = env.state
+    assert st is not None
+    B, N = env.B, env.N
+    t0 = np.minimum(st.t, env.T - 1)
+    cols = env.L - 1 + t0[:, None] + np.arange(steps)[None, :]  # [B, S]
+    cols = np.minimum(cols, env.L - 1 + env.T - 1)
+    gr = window[np.arange(B)[:, None, None], env.group_of[None, :, None], cols[:, None, :]]
+    left = (env.T - t0)[:, None, None] > np.arange(steps)[None, None, :]
+    return np.where(left, gr, np.inf).reshape(B * N, steps)
+
+
+def add_task(q: np.ndarray, extra: np.ndarray, width: int) -> np.ndarray:
+    """[V, width] each ascending queue ``q`` [V, Q] (0 padded) with one more task of workload
+    ``extra`` [V], still ascending and 0 padded, cut to ``width``."""
+    merged = np.concatenate([np.where(q > 0, q, np.inf), extra[:, None]], axis=1)
+    merged = np.sort(merged, axis=1)[:, :width]
+    return np.where(np.isfinite(merged), merged, 0.0)
+
+
 def dp_execute(env: BatchEnv, obs: Observation, window: np.ndarray,
                extra_rows: np.ndarray | None = None,
                extra_work: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
@@ -60,12 +82,7 @@ def dp_execute(env: BatchEnv, obs: Observation, window: np.ndarray,
     work = np.r_[st.remaining[live], none_w if extra_work is None else extra_work]
     S = max(env.T - int(st.t.min()), 1)
     q, load = queue_table(rows, work, B * N, S)
-    t0 = np.minimum(st.t, env.T - 1)
-    cols = env.L - 1 + t0[:, None] + np.arange(S)[None, :]  # [B, S]
-    cols = np.minimum(cols, env.L - 1 + env.T - 1)
-    gr = window[np.arange(B)[:, None, None], env.group_of[None, :, None], cols[:, None, :]]
-    left = (env.T - t0)[:, None, None] > np.arange(S)[None, None, :]
-    risk = np.where(left, gr, np.inf).reshape(B * N, S)  # steps past T never pay
+    risk = uav_risk(env, window, S)
     c = env.cfg
     res = queue_values(q, load, st.speed.reshape(-1), risk, c.eta, c.kappa, c.h_cap)
     return np.asarray(
@@ -155,10 +172,7 @@ class RewardPlanner:
             sizes = np.arange(1, h_max + 1, dtype=float)
             rows = np.repeat(j, h_max)
             extra = np.tile(sizes, len(j))
-            merged = np.sort(np.where(q[rows] > 0, q[rows], np.inf), axis=1)
-            merged = np.concatenate([merged, extra[:, None]], axis=1)
-            merged = np.sort(merged, axis=1)[:, : S + 1]
-            merged = np.where(np.isfinite(merged), merged, 0.0)
+            merged = add_task(q[rows], extra, S + 1)
             v = self._values(env, merged, load[rows] + extra, speed[rows], risk[rows])[:, 0]
             return np.asarray(v.reshape(len(j), h_max) - base[j][:, None])
 

@@ -26,7 +26,7 @@ import numpy as np
 from sim.env import BatchEnv
 from sim.forecast import ForecastCache
 from sim.obs import Observation
-from sim.planner_reward import dp_execute, queue_table
+from sim.planner_reward import add_task, queue_table, uav_risk
 from sim.queue_dp import queue_values
 
 MARGIN = 0.75
@@ -58,20 +58,19 @@ class ValueSends:
         assert st is not None and dv is not None
         B, N = env.B, env.N
         window = self.forecast.window(env)
-        execute = dp_execute(env, obs, window)
-        idle = np.where(execute, np.arange(N) + 1, 0)
         S = max(env.T - int(st.t.min()), 2)
-        t0 = np.minimum(st.t, env.T - 1)
-        cols = np.minimum(env.L - 1 + t0[:, None] + np.arange(S)[None, :], env.L + env.T - 2)
-        gr = window[np.arange(B)[:, None, None], env.group_of[None, :, None], cols[:, None, :]]
-        left = (env.T - t0)[:, None, None] > np.arange(S)[None, None, :]
-        risk = np.where(left, gr, np.inf).reshape(B * N, S)
+        risk = uav_risk(env, window, S)  # [B * N, S]
         speed = st.speed.reshape(-1).astype(float)
-        # the sender's own queue, exactly: its value now, and without the head one step later
+        # the sender's own queue, exactly: whether its DP executes now, its value now, and its
+        # value without the head one step later
         live = st.owner >= 0
         bb = np.broadcast_to(np.arange(B)[:, None], st.owner.shape)[live]
         q, load = queue_table(bb * N + st.owner[live], st.remaining[live], B * N, S + 1)
-        keep = self._values(env, q, load, speed, risk)[:, 0]
+        c = env.cfg
+        own = queue_values(q, load, speed, risk, c.eta, c.kappa, c.h_cap)
+        execute = own.execute_now.reshape(B, N) & obs.action_mask[:, np.arange(N), np.arange(N) + 1]
+        idle = np.where(execute, np.arange(N) + 1, 0)
+        keep = own.value_from[:, 0]
         rest = np.concatenate([q[:, 1:], np.zeros((B * N, 1))], axis=1)
         head = q[:, 0]
         lose = self._values(env, rest, load - head, speed, risk)[:, 1] - keep  # [B * N]
@@ -85,9 +84,7 @@ class ValueSends:
         sizes = np.arange(1, h_max + 1, dtype=float)
         rows = np.repeat(np.arange(B * N), h_max)
         extra = np.tile(sizes, B * N)
-        merged = np.where(approx[rows] > 0, approx[rows], np.inf)
-        merged = np.sort(np.concatenate([merged, extra[:, None]], axis=1), axis=1)[:, : S + 1]
-        merged = np.where(np.isfinite(merged), merged, 0.0)
+        merged = add_task(approx[rows], extra, S + 1)
         got = self._values(env, merged, H[rows] + extra, speed[rows], risk[rows])[:, 0]
         gain = (got - base[rows]).reshape(B, N, h_max)  # [B, receiver, size]
         # candidates: the group mates, and each other group's offered member
