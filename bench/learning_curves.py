@@ -39,6 +39,10 @@ from sim.evaluate import run_episodes
 from sim.policies import make_policy
 
 OUT = Path("results") / "bench"
+# the lines beside the curves (exec_if_pays is in the tables only)
+REFERENCE_POLICIES = (
+    "nntm", "nntm_pays", "nntm_horizon", "horizon_dp", "dp_sends", "exec_if_pays", "planner"
+)  # fmt: skip
 
 
 def run_one(
@@ -187,7 +191,7 @@ def main() -> None:
 
     def references(seed: int) -> dict[str, dict[str, float]]:
         out = {}
-        for name in ("nntm", "nntm_pays", "nntm_horizon", "horizon_dp", "exec_if_pays", "planner"):
+        for name in REFERENCE_POLICIES:
             ep = run_episodes(cfg.env, cfg.risk, make_policy(name, 0), n, seed)
             out[name] = {"reward": float(ep["reward"].mean()),
                          "completion": float(ep["completion_rate"].mean())}  # fmt: skip

@@ -29,7 +29,8 @@ def test_fig2_tiny_writes_consistent_csv_png_json(
     table = pd.read_csv(tmp_path / "fig2.csv")
     runs = pd.read_csv(tmp_path / "fig2_runs.csv")
     curves = pd.read_csv(tmp_path / "fig2_curves.csv")
-    refs = {"nntm", "nntm_pays", "nntm_horizon", "exec_if_pays", "planner", "bound"}
+    refs = {"nntm", "nntm_pays", "nntm_horizon", "horizon_dp", "dp_sends", "exec_if_pays"}
+    refs |= {"planner", "bound"}
     assert set(table["method"]) == {"hamrl", "mappo"} | refs
     steps = summary["env_steps_per_run"]
     assert steps["hamrl"] == steps["mappo"] >= 2 * 20 * 4  # two iterations of 4 envs x 20 steps
@@ -110,7 +111,8 @@ def test_sweep_with_a_shipped_actor_reports_test_seeds_paired(
     assert summary["test_seed"] == 2000100 and summary["config"].endswith("config.toml")
     table = pd.read_csv(tmp_path / "eta.csv")
     assert list(dict.fromkeys(table["point"])) == ["eta0.5", "eta1", "eta2"]
-    methods = {"nntm", "nntm_pays", "nntm_horizon", "exec_if_pays", "planner", "bound"}
+    methods = {"nntm", "nntm_pays", "nntm_horizon", "horizon_dp", "dp_sends", "exec_if_pays"}
+    methods |= {"planner", "bound"}
     methods |= {"actor:demo-hamrl"}
     for _, rows in table.groupby("point"):
         assert set(rows["method"]) == methods

@@ -31,6 +31,33 @@ from sim.evaluate import run_episodes
 from sim.obs import OwnField
 
 LONG = ["--set", "env.horizon=40", "--episodes", "400", "--no-record"]
+# The equality tests compare the swarm with the simulator action for action, so no phase may end
+# at its deadline with a report or group message still on its way (the UAV would then act on a
+# staler view, as it should in a live swarm). A phase ends as soon as its messages are in, so a
+# long deadline costs nothing while they are on time; it only covers a machine loaded by the rest
+# of the suite (100 ms, the default, was once missed there).
+PATIENT = ["--set", "swarm.phase_deadline_ms=2000"]
+STOPPING = re.compile(r"uav (\d+) stopping: (\{.*\})")
+
+
+def uav_counters(run_dir: Path) -> dict[int, dict[str, int]]:
+    """Each UAV's counters from the line its log ends with (``agents.uav.Uav.run``)."""
+    found: dict[int, dict[str, int]] = {}
+    for path in sorted((run_dir / "logs").glob("uav-*.log")):
+        for line in path.read_text().splitlines():
+            if m := STOPPING.search(line):
+                found[int(m.group(1))] = json.loads(m.group(2).replace("'", '"'))
+    return found
+
+
+def assert_no_late_views(run_dir: Path, n_uavs: int) -> None:
+    """Every UAV stopped cleanly and never acted with a mate's report or a group message
+    missing at the phase deadline."""
+    counters = uav_counters(run_dir)
+    assert sorted(counters) == list(range(n_uavs)), f"stop lines of uavs {sorted(counters)}"
+    for uav, got in counters.items():
+        late = {k: got[k] for k in ("missed_reports", "missed_msgs") if got.get(k)}
+        assert not late, f"uav {uav} acted on a late view: {late}"
 
 
 def read_rows(path: Path) -> list[dict[str, float]]:
@@ -56,11 +83,12 @@ def swarms() -> Any:
 
 @pytest.mark.timeout(120)
 def test_nntm_swarm_runs_episodes_equal_to_inprocess(tmp_path: Path, swarms: list[Swarm]) -> None:
-    s = Swarm(tmp_path / "run", ["--episodes", "3", "--no-record", "--policy", "nntm"])
+    s = Swarm(tmp_path / "run", ["--episodes", "3", "--no-record", "--policy", "nntm", *PATIENT])
     swarms.append(s)
     s.wait(100)
     cfg = load_config(s.config)
     assert (cfg.env.n_uavs, cfg.env.n_groups) == (6, 2)
+    assert_no_late_views(s.run_dir, cfg.env.n_uavs)
     rows = read_rows(s.run_dir / "metrics.csv")
     assert [int(r["episode"]) for r in rows] == [0, 1, 2]
     assert all(r["missed_actions"] == 0 for r in rows)
@@ -78,11 +106,13 @@ def test_nntm_swarm_runs_episodes_equal_to_inprocess(tmp_path: Path, swarms: lis
 def test_actor_swarm_equals_inprocess_numpy_actor(tmp_path: Path, swarms: list[Swarm]) -> None:
     """The freshly initialised HAMRL actor, messages through the (unlimited) budget."""
     s = Swarm(
-        tmp_path / "run", ["--episodes", "2", "--no-record", "--policy", "actor", "--no-learn"]
+        tmp_path / "run",
+        ["--episodes", "2", "--no-record", "--policy", "actor", "--no-learn", *PATIENT],
     )
     swarms.append(s)
     s.wait(140)
     cfg = load_config(s.config)
+    assert_no_late_views(s.run_dir, cfg.env.n_uavs)
     actor = NumpyActor.load(s.run_dir / "initial_actor.npz")
     assert actor.algo == "hamrl"
     rows = read_rows(s.run_dir / "metrics.csv")

@@ -15,7 +15,10 @@ from configs.run import RunConfig, replace
 
 LEARNERS = ("hamrl", "maac", "hama", "mappo")
 ABLATIONS = ("hamrl", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
-POLICIES = ("nntm", "nntm_pays", "nntm_horizon", "exec_if_pays", "planner")  # reference policies
+# reference policies: the local rules, the message rule dp_sends, the full-information planner
+POLICIES = (
+    "nntm", "nntm_pays", "nntm_horizon", "horizon_dp", "dp_sends", "exec_if_pays", "planner"
+)  # fmt: skip
 REFERENCES = (*POLICIES, "bound")
 METRICS = ("reward", "completion_rate", "total_cost")
 PARTIAL_CSV = "runs_so_far.csv"  # every finished run, rewritten after each one

@@ -75,7 +75,9 @@ def plot_curves(
         y = np.array([r[1][:n] for r in runs])
         ax.plot(x, y.mean(axis=0), marker="o", label=algo)
         ax.fill_between(x, y.min(axis=0), y.max(axis=0), alpha=0.2)
-    styles = (":", (0, (1, 3)), (0, (5, 2, 1, 2)), (0, (3, 1)), "--", "-.")
+    styles = (
+        ":", (0, (1, 3)), (0, (5, 2, 1, 2)), (0, (2, 2)), (0, (4, 1, 1, 1)), (0, (3, 1)), "--", "-."
+    )  # fmt: skip
     for name, style in zip(REFERENCES, styles, strict=True):
         ax.axhline(refs[name]["reward"], color="k", linestyle=style, linewidth=1, label=name)
     ax.set(xlabel="environment steps", ylabel="evaluation reward")
