@@ -83,12 +83,14 @@ RECIPES: dict[str, Recipe] = {
     ),
     "paper-hamrl-sends": Recipe(
         "configs/paper.toml",
-        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
+        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=3600",
          "train.eval_every=16000", "train.eval_episodes=16", "train.bc_steps=64000",
-         "train.bc_policy=dp_sends", "train.slot_message=true", "train.bc_value=false"),
+         "train.bc_policy=dp_sends", "train.slot_message=true", "train.bc_value=true",
+         "train.bc_keep=0.5"),
         "HAMRL with the member-aware message (train.slot_message), cloning the message rule "
-        "dp_sends (migrations valued by the two queues' DP) for 64k env steps, then PPO to the "
-        "30 min wall (about 7k env steps at this machine's speed): a labelled extension",
+        "dp_sends (migrations valued by the two queues' DP) for 64k env steps with the value net "
+        "fitted to its returns, then PPO with the teacher's labels of the learner's own states "
+        "kept in the loss at 0.5 (train.bc_keep), 60 min wall: a labelled extension",
     ),
     "paper-hama": Recipe(
         "configs/paper.toml",
@@ -214,7 +216,8 @@ def build(
         # MAAC and MAPPO have one trainer each; train.update picks the hybrids' trainer only
         "update": {"maac": "sac", "mappo": "ppo"}.get(cfg.train.algo, cfg.train.update),
         "warm_start": (
-            {"bc_policy": cfg.train.bc_policy, "bc_steps": cfg.train.bc_steps}
+            {"bc_policy": cfg.train.bc_policy, "bc_steps": cfg.train.bc_steps,
+             "bc_value": cfg.train.bc_value, "bc_keep": cfg.train.bc_keep}  # fmt: skip
             if cfg.train.bc_steps
             else None
         ),
