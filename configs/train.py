@@ -226,6 +226,13 @@ class MaacConfig:
         " double Q, as discrete SAC); off: the reference's one critic.",
         False,
     )
+    cql: float = doc(
+        "Weight of a conservative term in the critic loss (CQL(H), Kumar et al. 2020): the mean"
+        " of logsumexp of Q over the legal actions minus Q of the taken action, which lowers the"
+        " Q of actions the data rarely holds, so the near-greedy policy step does not follow"
+        " their extrapolated values; 0: off (the reference's critic).",
+        0.0,
+    )
 
     def __post_init__(self) -> None:
         require(self.reward_scale > 0, "maac.reward_scale", self.reward_scale, "> 0")
@@ -235,6 +242,7 @@ class MaacConfig:
         require(self.alpha_lr > 0, "maac.alpha_lr", self.alpha_lr, "> 0")
         require(1 <= self.n_step <= 1000, "maac.n_step", self.n_step, "1..1000")
         require(self.policy_lr >= 0, "maac.policy_lr", self.policy_lr, ">= 0 (0: train.lr)")
+        require(self.cql >= 0, "maac.cql", self.cql, ">= 0 (0: off)")
         require(0 <= self.eval_ema <= 1, "maac.eval_ema", self.eval_ema, "0..1 (0: off)")
         require(self.attend_heads >= 1, "maac.attend_heads", self.attend_heads, ">= 1")
         require(

@@ -30,7 +30,9 @@ of each state, where the reference fixes it at ``1 / reward_scale``. A fourth, o
 ``maac.twin_q`` trains two critics and uses the smaller Q in the soft target and the policy loss
 (clipped double Q, Fujimoto et al. 2018, as discrete SAC does), against the critic's
 overestimation that the greedy policy step feeds on. A fifth, off by default: ``maac.eval_ema > 0``
-evaluates and exports a Polyak average of the policy's weights (training unchanged).
+evaluates and exports a Polyak average of the policy's weights (training unchanged). A sixth, off
+by default: ``maac.cql > 0`` adds CQL(H)'s conservative term to the critic loss (Kumar et al.
+2020), against Q values of actions the replay rarely holds.
 
 Deviations, all deliberate: the reference's input BatchNorm is left out (observations are already
 scaled to about [0, 1]); the entropy term of the target is inside the discount and cut at terminal
@@ -322,8 +324,12 @@ class Maac(Algorithm):
         q = q_all.gather(-1, b["action"][..., None])[..., 0]
         q_loss = F.mse_loss(q, target)
         attend_pen = mc.attend_reg * mc.attend_heads * attend_logits.pow(2).mean()
+        loss = q_loss + attend_pen
+        if mc.cql > 0:  # CQL(H): push down Q of the legal actions the batch did not take
+            soft_max = torch.logsumexp(q_all.masked_fill(~b["mask"], -torch.inf), dim=-1)
+            loss = loss + mc.cql * (soft_max - q).mean()
         opt.zero_grad(set_to_none=True)
-        (q_loss + attend_pen).backward()
+        loss.backward()
         nn.utils.clip_grad_norm_(critic.parameters(), mc.critic_clip)
         opt.step()
         return q, q_loss

@@ -216,8 +216,12 @@ def build(
         # MAAC and MAPPO have one trainer each; train.update picks the hybrids' trainer only
         "update": {"maac": "sac", "mappo": "ppo"}.get(cfg.train.algo, cfg.train.update),
         "warm_start": (
-            {"bc_policy": cfg.train.bc_policy, "bc_steps": cfg.train.bc_steps,
-             "bc_value": cfg.train.bc_value, "bc_keep": cfg.train.bc_keep}  # fmt: skip
+            {
+                "bc_policy": cfg.train.bc_policy,
+                "bc_steps": cfg.train.bc_steps,
+                "bc_value": cfg.train.bc_value,
+                "bc_keep": cfg.train.bc_keep,
+            }  # fmt: skip
             if cfg.train.bc_steps
             else None
         ),

@@ -246,3 +246,28 @@ def test_eval_ema_averages_only_what_is_evaluated(cfg: RunConfig) -> None:
 def test_resume_with_eval_ema(cfg: RunConfig) -> None:
     small = replace(cfg, train={"warmup_steps": 80}, maac={"eval_ema": 0.01})
     check_resume(lambda: Maac(small), before=2, after=2)
+
+
+def test_cql_lowers_the_q_of_actions_not_taken(cfg: RunConfig) -> None:
+    """The same critic, the same batch and targets: 20 critic steps with and without the term."""
+    import copy
+    import dataclasses
+
+    base = Maac(replace(cfg, train={"warmup_steps": 80}))
+    for _ in range(2):
+        base.iterate()
+    b = base.buffer.sample(64, np.random.default_rng(7))
+    gaps = {}
+    for weight in (0.0, 5.0):
+        algo = copy.deepcopy(base)
+        algo.mc = dataclasses.replace(algo.mc, cql=weight)
+        for _ in range(20):
+            algo._critic_step(algo.critic, algo.critic_opt, b, b["reward"])
+        with torch.no_grad():
+            q_all, _ = algo._q(algo.critic, b["obs"], b["action"])
+        q = q_all.gather(-1, b["action"][..., None])[..., 0]
+        soft_max = torch.logsumexp(q_all.masked_fill(~b["mask"], -torch.inf), dim=-1)
+        gaps[weight] = float((soft_max - q).mean())
+    assert gaps[5.0] < gaps[0.0] - 0.1, gaps
+    with pytest.raises(ConfigError, match="maac.cql"):
+        replace(cfg, maac={"cql": -1.0})
