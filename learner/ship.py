@@ -221,7 +221,7 @@ def build(
                 "bc_steps": cfg.train.bc_steps,
                 "bc_value": cfg.train.bc_value,
                 "bc_keep": cfg.train.bc_keep,
-            }  # fmt: skip
+            }
             if cfg.train.bc_steps
             else None
         ),
