@@ -383,6 +383,14 @@ def test_next_sleeps_until_the_count_it_waits_for(cfg: BusConfig) -> None:
         pub = tx.session.declare_publisher(key)
 
         def send() -> None:
+            # send only once the waiter has published what it waits for and gone to sleep: an
+            # item that came before the wait began would be returned at once (an inbox that is
+            # not empty), which is not what this test is about
+            deadline = time.monotonic() + 10
+            while rx._want_tag != "report":
+                assert time.monotonic() < deadline, "the waiter never began to wait"
+                time.sleep(0.001)
+            time.sleep(0.02)
             pub.put(b"a")
             pub.put(b"b")
             time.sleep(0.05)  # a waiter woken by the first items would return before "c"
