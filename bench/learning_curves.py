@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from agents.experiments.core import POLICIES as REFERENCE_POLICIES  # the lines beside the curves
 from configs.run import load_config, replace
 from learner.tensorboard import TB_DIR, ScalarBoard
 from learner.train import evaluate, make_algorithm
@@ -39,10 +40,6 @@ from sim.evaluate import run_episodes
 from sim.policies import make_policy
 
 OUT = Path("results") / "bench"
-# the lines beside the curves (exec_if_pays is in the tables only)
-REFERENCE_POLICIES = (
-    "nntm", "nntm_pays", "nntm_horizon", "horizon_dp", "dp_sends", "exec_if_pays", "planner"
-)  # fmt: skip
 
 
 def run_one(

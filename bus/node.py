@@ -202,12 +202,12 @@ class Node:
         if not inbox:
             deadline = now + max(timeout_s, 0.0)
             left = max(count, 1) if tag is not None else 1
+            # close the gate first: an arrival while nobody waited left it open, and that item
+            # is gone or in the inbox (looked at below), so its opening would only wake this
+            # wait before what it waits for. An arrival from here on opens it again or counts
+            # toward the want; after a wake the acquire below already holds it.
+            self._gate.acquire(blocking=False)
             while not inbox:
-                # close the gate first: an arrival while nobody waited left it open, and that
-                # item is gone or in the inbox (looked at below), so its opening would only wake
-                # this wait before what it waits for. An arrival from here on opens it again
-                # or counts toward the want.
-                self._gate.acquire(blocking=False)
                 # publish the want, then look again: an item appended before the callback read
                 # the want is seen here; one appended after it counts toward the want (the k-th
                 # arrival from now draws base + k from the counter). A stale, smaller target

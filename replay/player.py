@@ -248,6 +248,8 @@ def _message_total(path: Path) -> int | None:
 def keyboard_controls(player: Player) -> Iterator[None]:
     """Space toggles pause on a terminal; SIGUSR1 toggles it anywhere (scripts, tests)."""
     previous = signal.signal(signal.SIGUSR1, lambda *_: player.toggle())
+    if player.paused:  # said only once SIGUSR1 resumes: a script may wait for this line
+        print(f"paused: kill -USR1 {os.getpid()} (or space) resumes", file=sys.stderr, flush=True)
     stop = threading.Event()
     thread = None
     restore = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import queue
 import signal
 import subprocess
 import threading
@@ -138,6 +139,25 @@ def test_topics_start_offset_until_and_rate(router: Router, tmp_path: Path) -> N
     assert [p for _, p, _ in got] == want
 
 
+def _line_starting(proc: subprocess.Popen[bytes], prefix: bytes, timeout_s: float) -> bytes:
+    """The first stderr line of ``proc`` that starts with ``prefix`` (b"" at EOF or timeout);
+    the rest of its stderr is drained by a thread so the pipe never fills."""
+    found: queue.Queue[bytes] = queue.Queue()
+
+    def read() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if line.startswith(prefix):
+                found.put(line)
+        found.put(b"")
+
+    threading.Thread(target=read, daemon=True).start()
+    try:
+        return found.get(timeout=timeout_s)
+    except queue.Empty:
+        return b""
+
+
 @pytest.mark.timeout(60)
 def test_paused_play_waits_for_sigusr1_and_loop_repeats(router: Router, tmp_path: Path) -> None:
     path = tmp_path / "syn.mcap"
@@ -146,8 +166,11 @@ def test_paused_play_waits_for_sigusr1_and_loop_repeats(router: Router, tmp_path
     try:
         player = start(python("-m", "agents.cli", "replay", "play", str(path), "--run", DST,
                               "--connect", router.endpoint, "--paused", "--rate", "20",
-                              "--topics", "uav/1/act"))  # fmt: skip
+                              "--topics", "uav/1/act"), stderr=subprocess.PIPE)  # fmt: skip
         try:
+            # SIGUSR1 before the handler is in would kill it (exit -10): wait for its line
+            said = _line_starting(player, b"paused:", 30)
+            assert said, "the paused player never said it was paused"
             time.sleep(1.5)
             assert collector.wait_for(1, 0) == [], "a paused player published"
             kill(player, signal.SIGUSR1)
