@@ -44,6 +44,27 @@ def bound_figures(reward: pd.Series, bound: pd.DataFrame) -> dict[str, float]:
             "bound_lp_solved": float(bound["lp_solved"].mean())}  # fmt: skip
 
 
+def paired(ours: pd.DataFrame, theirs: pd.DataFrame, metric: str = "reward") -> dict[str, float]:
+    """``ours`` against ``theirs`` on the same episodes (both one row per seed): their mean, the
+    mean paired difference with its 95% half-interval (Student t), the ratio of the means and
+    the episodes won (ties count half)."""
+    import numpy as np
+
+    from sim.evaluate import t975
+
+    a = ours.set_index("seed")[metric]
+    b = theirs.set_index("seed")[metric].reindex(a.index)
+    if b.isna().any():
+        raise ValueError("paired figures need the same episodes (seeds) on both sides")
+    d = (a - b).to_numpy(dtype=float)
+    n = len(d)
+    half = t975(n) * float(d.std(ddof=1)) / np.sqrt(n) if n > 1 else float("nan")
+    mean_b = float(b.mean())
+    return {metric: mean_b, "diff": float(d.mean()), "diff_ci95": half,
+            "ratio": float(a.mean()) / mean_b if mean_b else float("nan"),
+            "wins": float((d > 0).sum() + 0.5 * (d == 0).sum()), "episodes": float(n)}  # fmt: skip
+
+
 Summaries = dict[str, dict[str, dict[str, float]]]
 
 

@@ -233,9 +233,24 @@ class MaacConfig:
         " their extrapolated values; 0: off (the reference's critic).",
         0.0,
     )
+    explore: float = doc(
+        "Share of the training actions drawn from the type-balanced prior instead of the policy"
+        " (a legal type, standby / execute / intra-group, uniformly, then a legal target of it"
+        " uniformly; uniform over those legal actions with maac.type_prior off; never another"
+        " group, which MAAC cannot see), so the critic sees the alternatives the near-greedy soft"
+        " policy rarely takes; evaluation stays greedy; 0: off (the reference's behaviour).",
+        0.0,
+    )
+    kl: float = doc(
+        "Weight of KL(pi || target policy) in the exact expected policy loss (mirror-descent"
+        " SAC): each policy step is held near the slowly averaged policy (train.tau); 0: off.",
+        0.0,
+    )
 
     def __post_init__(self) -> None:
         require(self.reward_scale > 0, "maac.reward_scale", self.reward_scale, "> 0")
+        require(0 <= self.explore <= 1, "maac.explore", self.explore, "0..1 (0: off)")
+        require(self.kl >= 0, "maac.kl", self.kl, ">= 0 (0: off)")
         require(
             0 <= self.target_entropy < 1, "maac.target_entropy", self.target_entropy, "0 <= x < 1"
         )

@@ -32,7 +32,10 @@ of each state, where the reference fixes it at ``1 / reward_scale``. A fourth, o
 overestimation that the greedy policy step feeds on. A fifth, off by default: ``maac.eval_ema > 0``
 evaluates and exports a Polyak average of the policy's weights (training unchanged). A sixth, off
 by default: ``maac.cql > 0`` adds CQL(H)'s conservative term to the critic loss (Kumar et al.
-2020), against Q values of actions the replay rarely holds.
+2020), against Q values of actions the replay rarely holds. A seventh, off by default:
+``maac.explore > 0`` draws that share of the training actions from the type-balanced prior. An
+eighth, off by default: ``maac.kl > 0`` adds ``kl * KL(pi || target policy)`` to the exact
+expected policy loss (mirror-descent SAC, Tomar et al. 2020).
 
 Deviations, all deliberate: the reference's input BatchNorm is left out (observations are already
 scaled to about [0, 1]); the entropy term of the target is inside the discount and cut at terminal
@@ -272,6 +275,16 @@ class Maac(Algorithm):
             return legal_argmax(raw + self.type_prior(mask), mask).numpy()
         return self._policy_actions(flat, mask, deterministic=False)[0].numpy()
 
+    def _explore(self, obs: Observation, actions: np.ndarray) -> np.ndarray:
+        """``maac.explore``: that share of ``actions`` replaced by draws from the type prior over
+        standby, execute and the mates (MAAC sends no messages: it cannot see another group)."""
+        if self.mc.explore <= 0:
+            return actions
+        mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask)) & (self._action_type < 3)
+        prior = gumbel_sample(masked_logits(self.type_prior(mask), mask), self.generator)
+        swap = torch.rand(prior.shape, generator=self.generator) < self.mc.explore
+        return np.where(swap.numpy(), prior.numpy(), actions)
+
     # ----------------------------------------------------------------------------- training
     def _collect(self, teacher: Any = None) -> tuple[int, int, float]:
         """Run n_envs fresh training episodes with the stochastic policy (or the warm start's
@@ -287,7 +300,7 @@ class Maac(Algorithm):
             if teacher is not None:
                 actions = np.asarray(teacher(env, obs), dtype=np.int64)
             else:
-                actions = self.act(env, obs, deterministic=False)
+                actions = self._explore(obs, self.act(env, obs, deterministic=False))
             next_obs, reward, done, info = env.step(actions)
             rewards = torch.from_numpy(agent_rewards(info, self.tc))
             credit = credit_mix(rewards, self._group_mean, self.tc).numpy().astype(np.float32)
@@ -373,6 +386,13 @@ class Maac(Algorithm):
             safe_logp = torch.where(b["mask"], log_probs, torch.zeros_like(log_probs))
             per_action = probs * (alpha * safe_logp - q_all_pi.masked_fill(~b["mask"], 0.0))
             pol_loss = per_action.sum(-1).mean()
+            if mc.kl > 0:  # KL(pi || target policy): each step held near the slow policy
+                with torch.no_grad():
+                    slow = torch.log_softmax(
+                        self._logits(self.target_policy, b["obs"], b["mask"]), -1
+                    )
+                gap = torch.where(b["mask"], log_probs - slow, torch.zeros_like(log_probs))
+                pol_loss = pol_loss + mc.kl * (probs * gap).sum(-1).mean()
         else:
             log_p = log_probs.gather(-1, sampled[..., None])[..., 0]
             baseline = (q_all_pi * probs).sum(-1)

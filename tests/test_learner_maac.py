@@ -271,3 +271,55 @@ def test_cql_lowers_the_q_of_actions_not_taken(cfg: RunConfig) -> None:
     assert gaps[5.0] < gaps[0.0] - 0.1, gaps
     with pytest.raises(ConfigError, match="maac.cql"):
         replace(cfg, maac={"cql": -1.0})
+
+
+def test_explore_draws_that_share_from_the_type_prior(cfg: RunConfig) -> None:
+    """maac.explore replaces that share of the training actions by legal draws that give
+    standby, execute and the mates equal mass (never another group); 0 leaves them as they are."""
+    algo = Maac(replace(cfg, maac={"explore": 0.0}))
+    obs = algo.env.reset(list(range(algo.env.B)))
+    mask = obs.action_mask
+    actions = np.zeros(mask.shape[:-1], dtype=np.int64)  # standby everywhere
+    assert np.array_equal(algo._explore(obs, actions), actions)
+    for share in (1.0, 0.3):
+        algo.mc = replace(cfg, maac={"explore": share}).maac
+        draws = np.stack([algo._explore(obs, actions) for _ in range(400)])  # [400, B, N]
+        legal = np.broadcast_to(mask, (*draws.shape, mask.shape[-1]))
+        assert np.take_along_axis(legal, draws[..., None], -1).all(), "an illegal action was drawn"
+        kind = algo._action_type.numpy()[np.arange(algo.N), draws]  # [400, B, N] types
+        all_legal = np.stack([((algo._action_type.numpy() == k) & mask).any(-1)
+                              for k in range(4)]).all(0)  # fmt: skip
+        shares = np.array([(kind[:, all_legal] == k).mean() for k in range(4)])
+        expected = np.array([1 - share + share / 3, share / 3, share / 3, 0.0])  # no other group
+        np.testing.assert_allclose(shares, expected, atol=0.02)
+    with pytest.raises(ConfigError, match="maac.explore"):
+        replace(cfg, maac={"explore": 1.5})
+
+
+def test_kl_holds_the_policy_near_its_target(cfg: RunConfig) -> None:
+    """The same learner, the same batches: 30 updates with and without maac.kl; the KL term
+    keeps the policy nearer its slowly averaged target policy."""
+    import copy
+    import dataclasses
+
+    base = Maac(replace(cfg, train={"warmup_steps": 80, "tau": 0.001}))
+    for _ in range(2):
+        base.iterate()
+    batch = base.buffer.sample(64, np.random.default_rng(5))
+    kls = {}
+    for weight in (0.0, 10.0):
+        algo = copy.deepcopy(base)
+        algo.mc = dataclasses.replace(algo.mc, kl=weight)
+        for step in range(30):
+            algo.rng = np.random.default_rng(step)  # the same minibatches for both
+            algo._update()
+        with torch.no_grad():
+            now = torch.log_softmax(algo.policy_logits(batch["obs"], batch["mask"]), -1)
+            slow = torch.log_softmax(
+                algo._logits(algo.target_policy, batch["obs"], batch["mask"]), -1
+            )
+            gap = torch.where(batch["mask"], now - slow, torch.zeros_like(now))
+            kls[weight] = float((now.exp() * gap).sum(-1).mean())
+    assert kls[10.0] < 0.5 * kls[0.0], kls
+    with pytest.raises(ConfigError, match="maac.kl"):
+        replace(cfg, maac={"kl": -1.0})

@@ -34,6 +34,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--out", type=Path, default=Path("results") / "eval", help="folder for the per-episode CSV"
     )
+    parser.add_argument(
+        "--against",
+        default="",
+        metavar="POLICY[,POLICY]",
+        help="reference policies (hamrl sim eval names, e.g. nntm,nntm_pays,planner) run on the"
+        " same episodes: each one's mean and the checkpoint's paired difference with its 95%% "
+        "interval, ratio and episodes won",
+    )
     parser.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -84,6 +92,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from sim.evaluate import flat_summary, format_table, run_episodes, summarise
 
+    against = [p.strip() for p in args.against.split(",") if p.strip()]
+    if against:
+        from sim.policies import make_policy
+
+        for ref in against:
+            make_policy(ref)  # unknown names fail before any work
     ckpt = args.checkpoint
     shipped = ckpt.is_dir() or ckpt.suffix == ".npz"
     cfg, policy, name, env_steps = (_shipped_policy if shipped else _torch_policy)(args)
@@ -107,6 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{args.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}) in "
         f"{seconds:.1f} s; per-episode CSV: {csv}"
     )
+    versus = _against(cfg, args, df, against, name)
     if args.json:
         figures = {
             "policy": name,
@@ -117,5 +132,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
         figures |= flat_summary(summary)
         figures["csv"] = str(csv)
+        if versus:
+            figures["against"] = versus
         print(json.dumps(figures))
     return 0
+
+
+def _against(cfg: Any, args: argparse.Namespace, df: Any, against: list[str], name: str
+             ) -> dict[str, dict[str, float]]:  # fmt: skip
+    """``--against``: each reference on the checkpoint's episodes, paired figures printed."""
+    from agents.comparison import evaluate, paired
+
+    out = {}
+    for ref in against:
+        theirs = evaluate(cfg, ref, args.episodes, args.seed, args.batch, not args.no_progress)
+        fig = out[ref] = paired(df, theirs)
+        print(f"{name} - {ref}: {fig['diff']:+.1f} reward (95% interval "
+              f"{fig['diff'] - fig['diff_ci95']:+.1f} .. {fig['diff'] + fig['diff_ci95']:+.1f}), "
+              f"{ref} {fig['reward']:.1f}, ratio {fig['ratio']:.3f}, won "
+              f"{fig['wins']:g} of {args.episodes} episodes (paired)")  # fmt: skip
+    return out

@@ -1,0 +1,52 @@
+"""``hamrl eval --against``: references on the checkpoint's own episodes, paired figures."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from agents.cli import main as hamrl
+from agents.comparison import paired
+from configs.run import load_config
+from sim.evaluate import run_episodes
+from sim.policies import make_policy
+
+
+def test_paired_figures_by_hand() -> None:
+    ours = pd.DataFrame({"seed": [3, 1, 2], "reward": [10.0, 4.0, 5.0]})
+    theirs = pd.DataFrame({"seed": [1, 2, 3], "reward": [2.0, 5.0, 7.0]})  # diffs 2, 0, 3
+    fig = paired(ours, theirs)
+    assert fig["reward"] == pytest.approx(14 / 3)
+    assert fig["diff"] == pytest.approx(5 / 3)
+    assert fig["ratio"] == pytest.approx(19 / 14)
+    assert fig["wins"] == 2.5 and fig["episodes"] == 3
+    sd = pd.Series([2.0, 0.0, 3.0]).std()
+    assert fig["diff_ci95"] == pytest.approx(4.303 * sd / 3**0.5, rel=1e-3)
+    with pytest.raises(ValueError, match="same episodes"):
+        paired(ours, theirs.assign(seed=[1, 2, 4]))
+
+
+def test_eval_against_runs_the_references_on_the_same_episodes(capsys) -> None:
+    rc = hamrl(["eval", "--checkpoint", "models/paper-maac", "--episodes", "3", "--seed",
+                "2000000", "--against", "nntm,nntm_pays", "--json", "--no-progress"])  # fmt: skip
+    assert rc == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    figures = json.loads(out[-1])
+    cfg = load_config("configs/paper.toml")
+    for ref in ("nntm", "nntm_pays"):
+        theirs = run_episodes(cfg.env, cfg.risk, make_policy(ref), 3, 2000000)
+        fig = figures["against"][ref]
+        assert fig["reward"] == pytest.approx(theirs["reward"].mean())
+        assert fig["diff"] == pytest.approx(figures["reward"] - theirs["reward"].mean())
+        assert 0 <= fig["wins"] <= 3
+        assert any(line.startswith(f"maac - {ref}: ") for line in out)
+
+
+def test_eval_against_an_unknown_policy_is_a_one_line_error(capsys) -> None:
+    rc = hamrl(["eval", "--checkpoint", "models/paper-maac", "--episodes", "2",
+                "--against", "nntm,nosuch", "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1
+    assert "nosuch" in err[0] and "nntm_pays" in err[0]
