@@ -110,12 +110,12 @@ RECIPES: dict[str, Recipe] = {
         "configs/paper.toml",
         ("train.algo=maac", "train.hidden=64", "train.env_steps=8000000", "train.max_wall_s=1500",
          "train.eval_every=16000", "train.eval_episodes=16", "train.updates_per_step=4",
-         "maac.n_step=40"),
+         "maac.n_step=40", "maac.explore=0.1"),
         "MAAC (attention critic, discrete soft actor; agent-relative units, the exact expected"
         " policy gradient and whole-episode (40-step) critic targets, 4 updates per batched step,"
-        " from scratch,"
-        " the same credit and budget as paper-hamrl) at the paper setting, 25 min wall; sends no"
-        " messages",
+        " 10% of the training actions drawn from the type prior over standby, execute and the"
+        " mates (maac.explore), from scratch, the same credit as paper-hamrl) at the paper"
+        " setting, 25 min wall; sends no messages",
     ),
 }  # fmt: skip
 
