@@ -33,7 +33,8 @@ overestimation that the greedy policy step feeds on. A fifth, off by default: ``
 evaluates and exports a Polyak average of the policy's weights (training unchanged). A sixth, off
 by default: ``maac.cql > 0`` adds CQL(H)'s conservative term to the critic loss (Kumar et al.
 2020), against Q values of actions the replay rarely holds. A seventh, off by default:
-``maac.explore > 0`` draws that share of the training actions from the type-balanced prior. An
+``maac.explore > 0`` draws that share of the training actions from the type-balanced prior over
+standby, execute and the mates (never another group, which MAAC cannot see). An
 eighth, off by default: ``maac.kl > 0`` adds ``kl * KL(pi || target policy)`` to the exact
 expected policy loss (mirror-descent SAC, Tomar et al. 2020).
 
