@@ -248,19 +248,31 @@ def test_resume_with_eval_ema(cfg: RunConfig) -> None:
     check_resume(lambda: Maac(small), before=2, after=2)
 
 
-def test_cql_lowers_the_q_of_actions_not_taken(cfg: RunConfig) -> None:
-    """The same critic, the same batch and targets: 20 critic steps with and without the term."""
+def _filled(cfg: RunConfig, **train: float) -> Maac:
+    """A learner after two iterations (its replay filled), for paired with/without tests."""
+    base = Maac(replace(cfg, train={"warmup_steps": 80, **train}))
+    for _ in range(2):
+        base.iterate()
+    return base
+
+
+def _variant(base: Maac, **maac: float) -> Maac:
+    """A copy of ``base`` with those ``maac`` fields changed (the same weights and replay)."""
     import copy
     import dataclasses
 
-    base = Maac(replace(cfg, train={"warmup_steps": 80}))
-    for _ in range(2):
-        base.iterate()
+    algo = copy.deepcopy(base)
+    algo.mc = dataclasses.replace(algo.mc, **maac)
+    return algo
+
+
+def test_cql_lowers_the_q_of_actions_not_taken(cfg: RunConfig) -> None:
+    """The same critic, the same batch and targets: 20 critic steps with and without the term."""
+    base = _filled(cfg)
     b = base.buffer.sample(64, np.random.default_rng(7))
     gaps = {}
     for weight in (0.0, 5.0):
-        algo = copy.deepcopy(base)
-        algo.mc = dataclasses.replace(algo.mc, cql=weight)
+        algo = _variant(base, cql=weight)
         for _ in range(20):
             algo._critic_step(algo.critic, algo.critic_opt, b, b["reward"])
         with torch.no_grad():
@@ -299,17 +311,11 @@ def test_explore_draws_that_share_from_the_type_prior(cfg: RunConfig) -> None:
 def test_kl_holds_the_policy_near_its_target(cfg: RunConfig) -> None:
     """The same learner, the same batches: 30 updates with and without maac.kl; the KL term
     keeps the policy nearer its slowly averaged target policy."""
-    import copy
-    import dataclasses
-
-    base = Maac(replace(cfg, train={"warmup_steps": 80, "tau": 0.001}))
-    for _ in range(2):
-        base.iterate()
+    base = _filled(cfg, tau=0.001)
     batch = base.buffer.sample(64, np.random.default_rng(5))
     kls = {}
     for weight in (0.0, 10.0):
-        algo = copy.deepcopy(base)
-        algo.mc = dataclasses.replace(algo.mc, kl=weight)
+        algo = _variant(base, kl=weight)
         for step in range(30):
             algo.rng = np.random.default_rng(step)  # the same minibatches for both
             algo._update()
