@@ -25,6 +25,7 @@ POLICY_NAMES = (
     "standby",
     "horizon_dp",
     "dp_sends",
+    "dp_sends_all",
     "planner",
     "planner_causal",
     "planner_greedy",

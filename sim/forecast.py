@@ -32,9 +32,14 @@ class RiskForecast:
 
     ``coef[k]`` ([horizon + 1, history + 1]: intercept, then the oldest to the newest value)
     predicts the value k steps after the newest one; ``coef[0]`` returns the newest value.
+    ``sigma[k]`` is the standard deviation of the fit's error at horizon k (0 at k = 0), and a
+    forecast made with ``shift`` adds ``shift * sigma[k]``: a cautious forecast for ``shift > 0``
+    (a rule that waits for the calmest forecast step otherwise waits on the fit's lucky errors).
     """
 
-    def __init__(self, series: np.ndarray, stride: int, history: int, horizon: int) -> None:
+    def __init__(
+        self, series: np.ndarray, stride: int, history: int, horizon: int, shift: float = 0.0
+    ) -> None:
         s = np.asarray(series, dtype=float)
         L, H = history, horizon
         span = (L - 1 + H) * stride
@@ -51,12 +56,13 @@ class RiskForecast:
         newest = np.zeros((1, L + 1))
         newest[0, -1] = 1.0
         self.coef = np.concatenate([newest, fitted.T], axis=0)  # [H + 1, L + 1]
-        self.history, self.horizon = L, H
+        self.sigma = np.concatenate([[0.0], (Y - X @ fitted).std(axis=0)])  # [H + 1]
+        self.history, self.horizon, self.shift = L, H, float(shift)
 
     def predict(self, history: np.ndarray) -> np.ndarray:
         """[..., L] past values (oldest first) -> [..., horizon + 1] forecasts for k = 0..H."""
         h = np.asarray(history, dtype=float)
-        out = self.coef[:, 0] + h @ self.coef[:, 1:].T
+        out = self.coef[:, 0] + h @ self.coef[:, 1:].T + self.shift * self.sigma
         return np.clip(out, 0.0, 1.0)
 
     def window(self, risk: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -76,9 +82,11 @@ class RiskForecast:
 
 class ForecastCache:
     """The forecast window of an env's current step, the fit made once per risk series: the
-    env's own, or the one ``risk.forecast_fit`` names (same stride and history)."""
+    env's own, or the one ``risk.forecast_fit`` names (same stride and history); ``shift`` as
+    in ``RiskForecast``."""
 
-    def __init__(self) -> None:
+    def __init__(self, shift: float = 0.0) -> None:
+        self.shift = shift
         self._series: np.ndarray | None = None  # held, so ``is`` cannot match a new array
         self._forecast: RiskForecast | None = None
 
@@ -91,6 +99,6 @@ class ForecastCache:
             fit = env.series
             if rc.forecast_fit:
                 fit = risk_series(dataclasses.replace(rc, source=rc.forecast_fit, forecast_fit=""))
-            self._forecast = RiskForecast(fit, rc.stride, env.L, env.T)
+            self._forecast = RiskForecast(fit, rc.stride, env.L, env.T, self.shift)
             self._series = env.series
         return self._forecast.window(st.risk, st.t)

@@ -198,6 +198,12 @@ def _dp_sends(seed: int) -> Policy:
     return ValueSends(group_offers, horizon_room)
 
 
+def _dp_sends_all(seed: int) -> Policy:
+    from sim.value_sends import SHIFT, ValueSends
+
+    return ValueSends(group_offers, horizon_room, every_member=True, shift=SHIFT)
+
+
 def _planner_greedy(seed: int) -> Policy:
     from sim.planner import Planner
 
@@ -216,6 +222,7 @@ POLICIES: dict[str, Callable[[int], Policy]] = {
     "standby": lambda seed: standby,
     "horizon_dp": _horizon_dp,
     "dp_sends": _dp_sends,
+    "dp_sends_all": _dp_sends_all,
     "planner": _planner,
     "planner_causal": _planner_causal,
     "planner_greedy": _planner_greedy,

@@ -15,6 +15,12 @@ to what an agent knows (docs/model.md, "Reference policies"):
   ``margin``; otherwise it executes where its own DP executes now (as ``horizon_dp``).
 
 The senders do not see each other's choices, so several may send to one receiver in a step.
+
+``dp_sends_all`` (added 21 Dec) is the same rule with two changes chosen on the validation seeds:
+every member of another group is a candidate receiver, valued on its report (each leader
+announces its members' speed, load and queue length, not only its offer), and the forecast is
+cautious, raised by ``SHIFT`` of its error's standard deviation at each horizon
+(``sim.forecast.RiskForecast``).
 """
 
 from __future__ import annotations
@@ -34,19 +40,29 @@ MARGIN = 0.75
 seeds 1,000,000.. of configs/paper.toml: 2487.6 / 2546.3 / 2576.0 / 2577.5 / 2562.4 / 2532.4)."""
 
 
+SHIFT = 0.25
+"""``dp_sends_all``'s forecast shift, in standard deviations of the forecast's error (chosen among
+0 / 0.1 / 0.15 / 0.25 / 0.35 on 64 validation episodes of configs/paper.toml with every member
+offered: 2726.4 / - / 2751.9 / 2755.2 / 2748.7; ``dp_sends`` itself: 2702.5 at 0)."""
+
+
 class ValueSends:
     """The ``dp_sends`` rule (a ``Policy``); ``offers(env, room)`` is
     ``sim.policies.group_offers`` and ``room(env)`` ``sim.policies.horizon_room`` (passed in:
-    ``sim.policies`` makes this rule)."""
+    ``sim.policies`` makes this rule). ``every_member``: every member of another group is a
+    candidate receiver, not only its group's offer; ``shift``: the forecast's caution."""
 
     def __init__(
         self,
         offers: Callable[[BatchEnv, np.ndarray], np.ndarray],
         room: Callable[[BatchEnv], np.ndarray],
         margin: float = MARGIN,
+        every_member: bool = False,
+        shift: float = 0.0,
     ) -> None:
         self.offers, self.room, self.margin = offers, room, margin
-        self.forecast = ForecastCache()
+        self.every_member = every_member
+        self.forecast = ForecastCache(shift)
 
     def _values(self, env: BatchEnv, q: np.ndarray, load: np.ndarray, speed: np.ndarray,
                 risk: np.ndarray) -> np.ndarray:  # fmt: skip
@@ -87,12 +103,12 @@ class ValueSends:
         merged = add_task(approx[rows], extra, S + 1)
         got = self._values(env, merged, H[rows] + extra, speed[rows], risk[rows])[:, 0]
         gain = (got - base[rows]).reshape(B, N, h_max)  # [B, receiver, size]
-        # candidates: the group mates, and each other group's offered member
-        offer = self.offers(env, self.room(env))  # [B, M]
+        # candidates: the group mates, and each other group's offered member (or every member)
         same = env.group_of[:, None] == env.group_of[None, :]
         np.fill_diagonal(same, False)
-        offered = np.zeros((B, N), dtype=bool)
-        np.put_along_axis(offered, offer, True, axis=1)
+        offered = np.full((B, N), self.every_member)
+        if not self.every_member:
+            np.put_along_axis(offered, self.offers(env, self.room(env)), True, axis=1)
         other = env.group_of[:, None] != env.group_of[None, :]
         reach = same[None] | (other[None] & offered[:, None, :])  # [B, sender, receiver]
         ok = reach & obs.action_mask[:, :, 1:] & st.alive[:, None, :]

@@ -34,6 +34,19 @@ def test_forecast_recovers_an_ar1_series() -> None:
     assert fc.coef[0].tolist() == [0, 0, 0, 0, 1]  # k = 0 is the newest value itself
 
 
+def test_the_error_spread_is_the_ar1_one_and_the_shift_adds_it() -> None:
+    # the k-step error of an AR(1) with innovations of std e has std e * sqrt(sum_{i<k} phi^2i)
+    series = ar1(60_000, 0.9)
+    plain = RiskForecast(series, stride=1, history=4, horizon=3)
+    for k in (1, 2, 3):
+        want = 0.02 * np.sqrt(sum(0.81**i for i in range(k)))
+        assert plain.sigma[k] == pytest.approx(want, rel=0.03)
+    assert plain.sigma[0] == 0.0  # the newest value is known
+    cautious = RiskForecast(series, stride=1, history=4, horizon=3, shift=0.5)
+    past = series[:4][None, :]
+    assert np.allclose(cautious.predict(past) - plain.predict(past), 0.5 * plain.sigma)
+
+
 def test_forecast_of_a_constant_series_is_exact() -> None:
     fc = RiskForecast(np.full(500, 0.3), stride=2, history=3, horizon=10)
     assert np.allclose(fc.predict(np.full((2, 3), 0.3)), 0.3)

@@ -4,6 +4,7 @@ rule: local information plus the leaders' offers)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from configs.env import EnvConfig, RiskConfig
 from sim.env import BatchEnv
@@ -41,14 +42,48 @@ def test_sends_go_to_mates_or_offered_members_only() -> None:
     assert sent > 0
 
 
-def test_it_cannot_see_the_future() -> None:
+def test_every_member_reaches_beyond_the_offers() -> None:
+    """``every_member``: sends to any legal member of another group, some not its offer."""
+    env = fresh()
+    assert env.state is not None
+    rule = ValueSends(group_offers, horizon_room, every_member=True)
+    beyond = 0
+    obs = env.observe()
+    while not env.state.done.all():
+        act = rule(env, obs)
+        offer = group_offers(env, horizon_room(env))
+        b, i = np.nonzero((act > 0) & (act != np.arange(env.N) + 1))
+        j = act[b, i] - 1
+        assert obs.action_mask[b, i, j + 1].all()
+        beyond += int(
+            ((env.group_of[j] != env.group_of[i]) & (j != offer[b, env.group_of[j]])).sum()
+        )
+        obs, *_ = env.step(act)
+    assert beyond > 0
+
+
+@pytest.mark.parametrize("name", ["dp_sends", "dp_sends_all"])
+def test_it_cannot_see_the_future(name: str) -> None:
     a, b = fresh(), fresh()
     assert a.state is not None and b.state is not None
     b.state.risk[:, :, a.L :] = 0.0  # another future, the same past
-    rule = ValueSends(group_offers, horizon_room)
-    assert np.array_equal(
-        rule(a, a.observe()), ValueSends(group_offers, horizon_room)(b, b.observe())
-    )
+    assert np.array_equal(make_policy(name)(a, a.observe()), make_policy(name)(b, b.observe()))
+
+
+def test_a_cautious_forecast_waits_less() -> None:
+    """Raising the forecast makes later steps look worse, so on the plain rule's own states the
+    cautious one executes more often (not everywhere: the DP's whole schedule moves)."""
+    env = fresh()
+    assert env.state is not None
+    obs = env.observe()
+    plain = ValueSends(group_offers, horizon_room, margin=np.inf)
+    cautious = ValueSends(group_offers, horizon_room, margin=np.inf, shift=1.0)
+    more = fewer = 0
+    while not env.state.done.all():
+        a, c = plain(env, obs) > 0, cautious(env, obs) > 0
+        more, fewer = more + int((c & ~a).sum()), fewer + int((a & ~c).sum())
+        obs, *_ = env.step(np.where(a, np.arange(env.N) + 1, 0))
+    assert more > fewer
 
 
 def test_with_no_send_worth_it_it_is_the_dp_timing_alone() -> None:
