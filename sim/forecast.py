@@ -33,8 +33,8 @@ class RiskForecast:
     ``coef[k]`` ([horizon + 1, history + 1]: intercept, then the oldest to the newest value)
     predicts the value k steps after the newest one; ``coef[0]`` returns the newest value.
     ``sigma[k]`` is the standard deviation of the fit's error at horizon k (0 at k = 0), and a
-    forecast made with ``shift`` adds ``shift * sigma[k]``: a cautious forecast for ``shift > 0``
-    (a rule that waits for the calmest forecast step otherwise waits on the fit's lucky errors).
+    forecast made with ``shift`` adds ``shift * sigma[k]``: a cautious forecast for ``shift > 0``,
+    under which a DP waits less for a calm step that may not come (``dp_sends_all``).
     """
 
     def __init__(

@@ -42,8 +42,8 @@ seeds 1,000,000.. of configs/paper.toml: 2487.6 / 2546.3 / 2576.0 / 2577.5 / 256
 
 SHIFT = 0.25
 """``dp_sends_all``'s forecast shift, in standard deviations of the forecast's error (chosen among
-0 / 0.1 / 0.15 / 0.25 / 0.35 on 64 validation episodes of configs/paper.toml with every member
-offered: 2726.4 / - / 2751.9 / 2755.2 / 2748.7; ``dp_sends`` itself: 2702.5 at 0)."""
+0 / 0.15 / 0.25 / 0.35 on 64 validation episodes of configs/paper.toml with every member offered:
+2726.4 / 2751.9 / 2755.2 / 2748.7; ``dp_sends`` itself: 2702.5 there)."""
 
 
 class ValueSends:
