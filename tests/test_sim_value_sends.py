@@ -3,6 +3,8 @@ rule: local information plus the leaders' offers)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 
@@ -22,44 +24,35 @@ def fresh(seed: int = 5) -> BatchEnv:
     return env
 
 
-def test_sends_go_to_mates_or_offered_members_only() -> None:
+def sends(rule: ValueSends) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Run ``rule`` on a fresh batch, checking every send is legal; per step, for each send:
+    its receiver j, the offer of j's group as the step began, and whether j is in another
+    group than the sender."""
     env = fresh()
     assert env.state is not None
-    sent = 0
-    rule = ValueSends(group_offers, horizon_room)
     obs = env.observe()
     while not env.state.done.all():
         act = rule(env, obs)
         offer = group_offers(env, horizon_room(env))  # [B, M]
         b, i = np.nonzero((act > 0) & (act != np.arange(env.N) + 1))
-        for bi, ii in zip(b, i, strict=True):
-            j = act[bi, ii] - 1
-            mate = env.group_of[j] == env.group_of[ii]
-            assert mate or j == offer[bi, env.group_of[j]], f"send {ii}->{j} is to no one offered"
-            assert obs.action_mask[bi, ii, j + 1]
-        sent += len(b)
+        j = act[b, i] - 1
+        assert obs.action_mask[b, i, j + 1].all()
+        yield j, offer[b, env.group_of[j]], env.group_of[j] != env.group_of[i]
         obs, *_ = env.step(act)
+
+
+def test_sends_go_to_mates_or_offered_members_only() -> None:
+    sent = 0
+    for j, offer, other in sends(ValueSends(group_offers, horizon_room)):
+        assert not (other & (j != offer)).any(), "a send to no one offered"
+        sent += len(j)
     assert sent > 0
 
 
 def test_every_member_reaches_beyond_the_offers() -> None:
     """``every_member``: sends to any legal member of another group, some not its offer."""
-    env = fresh()
-    assert env.state is not None
     rule = ValueSends(group_offers, horizon_room, every_member=True)
-    beyond = 0
-    obs = env.observe()
-    while not env.state.done.all():
-        act = rule(env, obs)
-        offer = group_offers(env, horizon_room(env))
-        b, i = np.nonzero((act > 0) & (act != np.arange(env.N) + 1))
-        j = act[b, i] - 1
-        assert obs.action_mask[b, i, j + 1].all()
-        beyond += int(
-            ((env.group_of[j] != env.group_of[i]) & (j != offer[b, env.group_of[j]])).sum()
-        )
-        obs, *_ = env.step(act)
-    assert beyond > 0
+    assert sum(int((other & (j != offer)).sum()) for j, offer, other in sends(rule)) > 0
 
 
 @pytest.mark.parametrize("name", ["dp_sends", "dp_sends_all"])
