@@ -86,6 +86,13 @@ class TrainConfig:
         " another group is scored from slot keys decoded from that group's message.",
         False,
     )
+    report_message: bool = doc(
+        "HAMRL/HAMA (an extension, off in the paper's setting): the leader's message ends with"
+        " its members' reports (speed, load, queue length per slot, 3 x the largest group of the"
+        " budget.d_msg values), and a target in another group is scored from its report the way"
+        " a group mate is scored from its row.",
+        False,
+    )
     ppo_epochs: int = doc("PPO hybrids: passes over each rollout.", 4)
     ppo_minibatch: int = doc("PPO hybrids: joint steps (all N agents each) per minibatch.", 64)
     ppo_clip: float = doc("PPO hybrids: ratio clip epsilon.", 0.2)

@@ -66,6 +66,7 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         quantise=v["budgeted"],
         per_group_values=v["per_group"],
         slot_message=cfg.train.slot_message,
+        report_message=cfg.train.report_message,
     )
 
 

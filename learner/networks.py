@@ -35,12 +35,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from configs.errors import ConfigError
 from learner.quant_ste import quantise_ste
 from sim.obs import GROUP_FIELDS, MATE_FIELDS, GroupField, MateField, ObsLayout, member_table
 
@@ -49,6 +51,8 @@ MASKED_SCORE = -1e9
 AGE_CAP = 8.0
 ACTION_FEATURES = 8
 N_TYPES = 4  # action types: standby, execute, intra-group migrate, inter-group migrate
+REPORT_FIELDS = (MateField.SPEED, MateField.LOAD, MateField.QUEUE_LENGTH)
+"""The columns of a mate row a leader passes on per member with ``report_message``."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -68,6 +72,13 @@ class NetSpec:
     quantise: bool = True
     per_group_values: bool = True
     slot_message: bool = False
+    report_message: bool = False
+
+    @property
+    def learned_dim(self) -> int:
+        """Values of the message the network computes: all of them, or with
+        ``report_message`` the ones before the ``REPORT_FIELDS * max_group`` reports."""
+        return self.msg_dim - (len(REPORT_FIELDS) * self.max_group if self.report_message else 0)
 
     @property
     def layout(self) -> ObsLayout:
@@ -91,6 +102,11 @@ def masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Softmax over the last axis where ``mask``; all-masked rows give zeros."""
     w = torch.softmax(torch.where(mask, scores, torch.full_like(scores, MASKED_SCORE)), dim=-1)
     return w * mask.to(w.dtype)
+
+
+def seen_msgs(msgs: torch.Tensor, have: torch.Tensor) -> torch.Tensor:
+    """The messages ``[..., M, d]`` where one was delivered (``have [..., M]``), else zeros."""
+    return torch.where(have[..., None], msgs, torch.zeros_like(msgs))
 
 
 def apply_values(pooled: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
@@ -128,7 +144,14 @@ class HybridActor(nn.Module):
         self.values = nn.Parameter(
             torch.eye(H).repeat(n_values, 1, 1) + 0.1 * torch.randn(n_values, H, H) / math.sqrt(H)
         )
-        self.proj = nn.Linear(H, spec.msg_dim)
+        if spec.learned_dim < 0:
+            raise ConfigError(
+                f"train.report_message needs budget.d_msg >= {len(REPORT_FIELDS)} x the largest"
+                f" group = {spec.msg_dim - spec.learned_dim}; got budget.d_msg = {spec.msg_dim}"
+            )
+        with warnings.catch_warnings():  # reports only: a projection of width 0
+            warnings.filterwarnings("ignore", "Initializing zero-element tensors")
+            self.proj = nn.Linear(H, spec.learned_dim)
         self.tok_enc = nn.Linear(spec.msg_dim + 3, H)
         self.inter_q = nn.Linear(H, H, bias=False)
         self.inter_k = nn.Linear(H, H, bias=False)
@@ -141,10 +164,12 @@ class HybridActor(nn.Module):
         self.slot_emb = nn.Parameter(torch.randn(G, H) * 0.1)
         self.type_bias = nn.Parameter(torch.zeros(N_TYPES))
         if spec.slot_message:  # the member-aware message (train.slot_message, an extension)
-            self.slot_in = nn.Linear(G * MATE_FIELDS, spec.msg_dim, bias=False)
+            self.slot_in = nn.Linear(G * MATE_FIELDS, spec.learned_dim, bias=False)
             self.slot_dec = nn.Linear(spec.msg_dim, G * H, bias=False)
             nn.init.normal_(self.slot_in.weight, std=0.1)
             nn.init.normal_(self.slot_dec.weight, std=0.1)
+        if spec.report_message:  # the members' reports in the message (an extension)
+            self.rep_key = nn.Linear(H, H, bias=False)
         self.register_buffer("slot_of_uav", torch.as_tensor(spec.slot_of_uav()), persistent=False)
         self.register_buffer("group_of", torch.as_tensor(spec.group_of()), persistent=False)
         self._equal_groups = all(s == G for s in spec.sizes)
@@ -213,7 +238,7 @@ class HybridActor(nn.Module):
         e, m = self.embed_obs(leader_obs)
         groups = torch.arange(self.spec.n_groups, device=e.device)
         raw = self.proj(self.pool(e, m, leader_obs["mate_mask"], self._values_for(groups)))
-        raw = raw + self.slot_code(leader_obs)
+        raw = self.with_reports(raw + self.slot_code(leader_obs), leader_obs)
         sent = quantise_ste(raw, bits) if self.spec.quantise else raw
         return raw, sent
 
@@ -232,7 +257,15 @@ class HybridActor(nn.Module):
             pooled = out.reshape(*lead, -1, H)
         else:
             pooled = apply_values(pooled, self._values_for(self.group_of))
-        return e, m, self.proj(pooled) + self.slot_code(p)
+        return e, m, self.with_reports(self.proj(pooled) + self.slot_code(p), p)
+
+    def with_reports(self, learned: torch.Tensor, p: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The summary ``[..., d]``: the learned values, then with ``report_message`` the
+        reports (speed, load, queue length) of the mate rows, slot by slot."""
+        if not self.spec.report_message:
+            return learned
+        reports = p["mates"][..., list(REPORT_FIELDS)].flatten(-2)
+        return torch.cat([learned, reports.to(learned.dtype)], dim=-1)
 
     def slot_code(self, p: dict[str, torch.Tensor]) -> torch.Tensor | float:
         """The member-aware part of the summary, ``W_r [mate rows]`` (``slot_message``; 0
@@ -310,12 +343,28 @@ class HybridActor(nn.Module):
             G, H = self.spec.max_group, q.shape[-1]
             dec = self.slot_dec.weight.reshape(G, H, d)
             qd = torch.einsum("...nh,ghd->...ngd", q, dec)
-            seen = torch.where(have[..., None], msgs, torch.zeros_like(msgs))
-            other_slot = other_slot + torch.einsum("...ngd,...md->...nmg", qd, seen)
+            other_slot = other_slot + torch.einsum(
+                "...ngd,...md->...nmg", qd, seen_msgs(msgs, have)
+            )
+        if self.spec.report_message:  # + q . W_r relu(W_m [report_mj, 1, 0, 0]): as a mate
+            other_slot = other_slot + torch.einsum(
+                "...nh,...mgh->...nmg",
+                q @ self.rep_key.weight,
+                self.report_rows(seen_msgs(msgs, have)),
+            )
         slots = torch.where(is_own[..., None], own_slot[..., None, :], other_slot) * self.scale
         targets = slots.flatten(-2)[..., self.slot_of_uav]
         logits = torch.cat([self.standby(h), targets], dim=-1) + self.type_prior(p, action_mask)
         return torch.where(action_mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
+
+    def report_rows(self, msgs: torch.Tensor) -> torch.Tensor:
+        """``relu(W_m row) [..., M, G, H]`` of each group's members from the reports that close
+        its message ``[..., M, d]``, as mate rows (alive, no intra-group cost, not self)."""
+        G, k = self.spec.max_group, len(REPORT_FIELDS)
+        rep = msgs[..., self.spec.learned_dim :].reshape(*msgs.shape[:-1], G, k)
+        w, b = self.mate_enc.weight, self.mate_enc.bias
+        lin = rep @ w[:, list(REPORT_FIELDS)].T + (w[:, MateField.ALIVE] + b)
+        return torch.relu(lin)
 
     def action_types(self, p: dict[str, torch.Tensor]) -> torch.Tensor:
         """``[..., N, N+1]`` type of each action: 0 standby, 1 execute, 2 intra, 3 inter."""

@@ -22,6 +22,7 @@ AGE_CAP = 8.0
 # module imports only numpy; tests/test_learner_np_actor.py checks that they agree
 MATE_FIELDS, GROUP_FIELDS, OWN_FIELDS = 6, 2, 6
 MATE_IS_SELF, GROUP_COST, GROUP_IS_OWN = 5, 0, 1
+REPORT_FIELDS, MATE_ALIVE = (0, 1, 2), 3  # ``learner.networks.REPORT_FIELDS``: speed, load, length
 
 
 def quantise_roundtrip(x: np.ndarray, bits: int | np.ndarray) -> np.ndarray:
@@ -53,6 +54,17 @@ def _masked_softmax(s: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return _softmax(np.where(mask, s, MASKED_SCORE)) * mask.astype(np.float32)
 
 
+def type_first_decode(logits: np.ndarray, kind: np.ndarray, temperature: float) -> np.ndarray:
+    """``[...]`` the best action of the type (``kind [..., A]``, 0..3) that holds the most
+    probability in ``softmax(logits [..., A] / temperature)``."""
+    z = np.asarray(logits, np.float64) / temperature
+    prob = np.exp(z - z.max(axis=-1, keepdims=True))
+    kind = np.broadcast_to(kind, prob.shape)
+    mass = np.stack([np.where(kind == k, prob, 0.0).sum(-1) for k in range(4)], -1)
+    best = np.argmax(mass, axis=-1)[..., None]
+    return np.argmax(np.where(kind == best, logits, -np.inf), axis=-1)
+
+
 class NumpyActor:
     """An exported actor; ``leader_message`` and ``act`` are the two halves the swarm runs."""
 
@@ -69,6 +81,8 @@ class NumpyActor:
     leader_attention: bool
     quantise: bool
     per_group_values: bool
+    reports: bool  # the members' reports close the message (``train.report_message``)
+    type_first: float  # ``act``'s type-first decoding temperature; 0: the argmax
 
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
         meta = {k[5:]: v for k, v in arrays.items() if k.startswith("meta.")}
@@ -87,6 +101,8 @@ class NumpyActor:
         self.leader_attention = bool(int(meta["leader_attention"]))
         self.quantise = bool(int(meta["quantise"]))
         self.per_group_values = bool(int(meta["per_group_values"]))
+        self.reports = "rep_key.weight" in self.p
+        self.type_first = float(meta.get("type_first", 0.0))  # act's decoding (0: the argmax)
         self.algo = bytes(np.asarray(meta["algo"], np.uint8)).decode()
         sizes = np.asarray(meta["sizes"], np.int64)
         self.sizes: tuple[int, ...] = tuple(int(v) for v in sizes)
@@ -179,7 +195,18 @@ class NumpyActor:
         if "slot_in.weight" in self.p:  # the member-aware message (train.slot_message)
             lead = p["mates"].shape[:-2]
             out = out + self._lin("slot_in", p["mates"].reshape(*lead, -1), bias=False)
+        if self.reports:  # the members' reports close the message (train.report_message)
+            rep = p["mates"][..., list(REPORT_FIELDS)]
+            out = np.concatenate([out, rep.reshape(*rep.shape[:-2], -1)], -1)
         return out
+
+    def report_rows(self, msgs: np.ndarray) -> np.ndarray:
+        """``relu(W_m row) [..., M, G, H]`` of each group's members from the reports closing
+        its message ``[..., M, d]``, as mate rows (alive, no intra-group cost, not self)."""
+        G, k = self.max_group, len(REPORT_FIELDS)
+        rep = msgs[..., self.msg_dim - G * k :].reshape(*msgs.shape[:-1], G, k)
+        w, b = self.p["mate_enc.weight"], self.p["mate_enc.bias"]
+        return _relu(rep @ w[:, list(REPORT_FIELDS)].T + (w[:, MATE_ALIVE] + b))
 
     # ------------------------------------------------------------------ the two halves
     def leader_message(
@@ -246,6 +273,9 @@ class NumpyActor:
             dec = self.p["slot_dec.weight"].reshape(G, H, self.msg_dim)
             qd = np.einsum("...h,ghd->...gd", q, dec)
             other = other + np.einsum("...gd,...md->...mg", qd, msgs) * self.scale
+        if self.reports:  # + q . W_r relu(W_m [report_mj, 1, 0, 0]), scored as a mate
+            qr = q @ self.p["rep_key.weight"]
+            other = other + np.einsum("...h,...mgh->...mg", qr, self.report_rows(msgs)) * self.scale
         slots = np.where(is_own[..., None] > 0.5, own_slot[..., None, :], other)
         lead = slots.shape[:-2]
         targets = slots.reshape(*lead, -1)[..., self.slot_of_uav]
@@ -254,16 +284,20 @@ class NumpyActor:
             out = out + self.type_prior(p, action_mask)
         return np.where(np.asarray(action_mask, bool), out, ILLEGAL_LOGIT)
 
-    def type_prior(self, p: dict[str, np.ndarray], action_mask: np.ndarray) -> np.ndarray:
-        """``-log(#legal actions of the type) + b_type`` per action (0 standby, 1 execute,
-        2 intra-group, 3 inter-group migrate), as ``HybridActor.type_prior``."""
+    def action_kinds(self, p: dict[str, np.ndarray]) -> np.ndarray:
+        """``[..., N+1]`` type of each action: 0 standby, 1 execute, 2 intra-, 3 inter-group."""
         is_own = p["groups"][..., GROUP_IS_OWN] > 0.5
         is_self = p["mates"][..., MATE_IS_SELF] > 0.5
         grid_own = np.broadcast_to(is_own[..., :, None], (*is_own.shape, self.max_group))
         execute = grid_own & is_self[..., None, :]
         kind = (3 - grid_own.astype(np.int64) - execute).reshape(*is_own.shape[:-1], -1)
         kind = kind[..., self.slot_of_uav]
-        kind = np.concatenate([np.zeros_like(kind[..., :1]), kind], -1)
+        return np.concatenate([np.zeros_like(kind[..., :1]), kind], -1)
+
+    def type_prior(self, p: dict[str, np.ndarray], action_mask: np.ndarray) -> np.ndarray:
+        """``-log(#legal actions of the type) + b_type`` per action (0 standby, 1 execute,
+        2 intra-group, 3 inter-group migrate), as ``HybridActor.type_prior``."""
+        kind = self.action_kinds(p)
         mask = np.broadcast_to(np.asarray(action_mask, bool), kind.shape)
         onehot = (kind[..., None] == np.arange(4)) & mask[..., None]
         counts = np.maximum(onehot.sum(-2), 1).astype(np.float32)
@@ -278,5 +312,14 @@ class NumpyActor:
         avail: np.ndarray,
         ages: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Greedy legal actions ``[...]`` (0 standby, j + 1 execute/migrate to UAV j)."""
-        return np.argmax(self.logits(obs, action_mask, messages, avail, ages), axis=-1)
+        """Greedy legal actions ``[...]`` (0 standby, j + 1 execute/migrate to UAV j).
+
+        With ``type_first = T > 0`` (``meta.type_first`` of the file) the greedy decoding of a
+        type-then-target policy: the action type (standby / execute / intra / inter) with the
+        most probability in ``softmax(logits / T)``, then that type's best action; a send's
+        probability spread over several targets then counts whole. ``T = 0``: the argmax.
+        """
+        logits = self.logits(obs, action_mask, messages, avail, ages)
+        if self.type_first <= 0:
+            return np.argmax(logits, axis=-1)
+        return type_first_decode(logits, self.action_kinds(self.split(obs)), self.type_first)

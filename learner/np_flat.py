@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from learner.np_actor import type_first_decode  # numpy-only too
+
 FORMAT = 2  # not the hybrid actor's 1, so a hybrid reader refuses these files in one line
 ALGOS = ("mappo", "maac")
 ILLEGAL_LOGIT = np.float32(-1e10)  # ``learner.policy_ops.MASKED_LOGIT``
@@ -50,6 +52,7 @@ class FlatActor:
     hidden: int
     type_prior: bool  # MAAC's ``maac.type_prior``
     relative: bool  # MAPPO's agent-relative input columns and output units
+    type_first: float  # ``act``'s type-first decoding temperature; 0: the argmax
 
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
         meta = {k[5:]: v for k, v in arrays.items() if k.startswith("meta.")}
@@ -67,6 +70,7 @@ class FlatActor:
         self.hidden = int(meta["hidden"])
         self.type_prior = bool(int(meta["type_prior"]))
         self.relative = bool(int(meta["relative"]))
+        self.type_first = float(meta.get("type_first", 0.0))
         N, A, D = self.n_uavs, self.n_actions, self.obs_dim
         if sum(self.sizes) != N or len(self.sizes) != self.n_groups or A != N + 1:
             raise ValueError(
@@ -145,5 +149,10 @@ class FlatActor:
     def act(
         self, obs: np.ndarray, action_mask: np.ndarray, agent: int | np.ndarray | None = None
     ) -> np.ndarray:
-        """Greedy legal actions ``[...]`` (0 standby, j + 1 execute/migrate to UAV j)."""
-        return np.argmax(self.logits(obs, action_mask, agent), axis=-1)
+        """Greedy legal actions ``[...]`` (0 standby, j + 1 execute/migrate to UAV j); with
+        ``type_first > 0`` the type-first decoding of ``learner.np_actor.NumpyActor.act``."""
+        logits = self.logits(obs, action_mask, agent)
+        if self.type_first <= 0:
+            return np.argmax(logits, axis=-1)
+        kind = self.action_type[self._agents(np.asarray(obs), agent)]
+        return type_first_decode(logits, kind, self.type_first)

@@ -36,6 +36,7 @@ REFERENCES = (
     "nntm_groups",
     "horizon_dp",
     "dp_sends",
+    "dp_sends_all",
     "exec_if_pays",
     "planner",
 )
@@ -49,6 +50,8 @@ class Recipe:
     config: str
     overrides: tuple[str, ...]
     note: str
+    type_first: float = 0.0
+    """The shipped actor's decoding (``NumpyActor.act``; 0: the argmax), chosen on validation."""
 
 
 RECIPES: dict[str, Recipe] = {
@@ -63,6 +66,7 @@ RECIPES: dict[str, Recipe] = {
         ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
          "train.eval_every=16000", "train.eval_episodes=16"),
         "HAMRL from scratch at the paper setting (50 UAVs, 10 groups, 400 tasks), 30 min wall",
+        type_first=1.75,
     ),
     "paper-hamrl-warm": Recipe(
         "configs/paper.toml",
@@ -71,6 +75,7 @@ RECIPES: dict[str, Recipe] = {
          "train.bc_policy=nntm_horizon", "train.bc_value=false"),
         "HAMRL at the paper setting, warm-started by cloning nntm_horizon (a local rule) for 16k "
         "env steps, then PPO, 30 min wall: a labelled extension, not the paper's from-scratch row",
+        type_first=1.0,
     ),
     "paper-hamrl-groups": Recipe(
         "configs/paper.toml",
@@ -98,6 +103,7 @@ RECIPES: dict[str, Recipe] = {
          "train.eval_every=16000", "train.eval_episodes=16"),
         "HAMA (PPO, from scratch, the same trainer, credit and budget as paper-hamrl) at the "
         "paper setting, 30 min wall",
+        type_first=2.0,
     ),
     "paper-mappo": Recipe(
         "configs/paper.toml",
@@ -201,6 +207,8 @@ def build(
     out = models / name
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run / BEST_ACTOR, out / ACTOR_FILE)
+    if recipe.type_first > 0:
+        set_type_first(out / ACTOR_FILE, recipe.type_first)
     shutil.copyfile(run / "config.toml", out / CONFIG_FILE)
     size = (out / ACTOR_FILE).stat().st_size
     if size > MAX_BYTES:
@@ -235,6 +243,7 @@ def build(
             "validation_completion_rate": best["completion_rate"],
         },
         "actor_bytes": size,
+        "decoding": decoding_text(recipe),
     }
     (out / TRAIN_FILE).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     record["evaluation"] = {
@@ -245,6 +254,35 @@ def build(
     }
     (out / TRAIN_FILE).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     return record
+
+
+def decoding_text(recipe: Recipe) -> str:
+    return f"type first at temperature {recipe.type_first}" if recipe.type_first else "argmax"
+
+
+def redecode(folder: Path, recipe: Recipe) -> dict[str, dict[str, float]]:
+    """Write ``recipe``'s decoding into the shipped ``folder`` and re-evaluate it on the test
+    seeds; its train.json keeps the training record and gets the new table."""
+    from learner.np_policy import ACTOR_FILE, TRAIN_FILE
+
+    set_type_first(folder / ACTOR_FILE, recipe.type_first)
+    record = json.loads((folder / TRAIN_FILE).read_text(encoding="utf-8"))
+    record["decoding"] = decoding_text(recipe)
+    table = evaluate_folder(folder, TEST_EPISODES, TEST_SEED)
+    record["evaluation"]["table"] = table
+    (folder / TRAIN_FILE).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+    return table
+
+
+def set_type_first(path: Path, temperature: float) -> None:
+    """Write ``meta.type_first`` (``NumpyActor.act``'s decoding) into the actor file ``path``."""
+    import numpy as np
+
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["meta.type_first"] = np.asarray(float(temperature))
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
 
 
 def _run_figures(run: Path) -> tuple[dict[str, float], float]:
@@ -279,6 +317,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         " training it again",
     )
     parser.add_argument("--commit", help="with --from-run: the commit of the code that trained")
+    parser.add_argument(
+        "--decoding",
+        action="store_true",
+        help="only write each recipe's decoding (type_first) into its existing model folder and"
+        " re-evaluate it on the test seeds (no training)",
+    )
     args = parser.parse_args(argv)
     if args.from_run is not None and len(args.only or []) != 1:
         parser.error("--from-run needs exactly one --only recipe")
@@ -286,6 +330,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.evaluate:
             table = evaluate_folder(MODELS / name, TEST_EPISODES, TEST_SEED)
             print(json.dumps({"name": name, "table": table}))
+            continue
+        if args.decoding:
+            print(json.dumps({"name": name, "table": redecode(MODELS / name, RECIPES[name])}))
             continue
         record = build(name, args.work, args.overrides, from_run=args.from_run, commit=args.commit)
         print(json.dumps({"name": name, "table": record["evaluation"]["table"]}))

@@ -50,3 +50,27 @@ def test_eval_against_an_unknown_policy_is_a_one_line_error(capsys) -> None:
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1
     assert "nosuch" in err[0] and "nntm_pays" in err[0]
+
+
+def test_eval_type_first_overrides_the_shipped_decoding(capsys) -> None:
+    """``--type-first 0`` is the argmax of the numpy actor, whatever its file says; another
+    temperature decodes differently; a negative one is a one-line error."""
+    from learner.np_policy import NumpyPolicy, load_shipped
+
+    def reward(t: str) -> float:
+        rc = hamrl(["eval", "--checkpoint", "models/paper-hamrl", "--episodes", "2", "--seed",
+                    "1000000", "--type-first", t, "--json", "--no-progress"])  # fmt: skip
+        assert rc == 0
+        return float(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["reward"])
+
+    shipped = load_shipped("models/paper-hamrl")
+    shipped.actor.type_first = 0.0
+    cfg = load_config("models/paper-hamrl/config.toml")
+    plain = run_episodes(cfg.env, cfg.risk, NumpyPolicy(shipped.actor, cfg.budget), 2, 1000000)
+    assert reward("0") == pytest.approx(plain["reward"].mean())
+    assert reward("2.5") != pytest.approx(plain["reward"].mean())
+    with pytest.raises(SystemExit) as stop:
+        hamrl(["eval", "--checkpoint", "models/paper-hamrl", "--type-first", "-1"])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--type-first -1.0 is not allowed" in err[-1]

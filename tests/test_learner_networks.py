@@ -7,9 +7,12 @@ import pytest
 import torch
 
 from bus.quant import roundtrip
+from configs.errors import ConfigError
 from configs.run import load_config, replace
 from learner.hamrl import VARIANTS, HybridAC, gather_leaders, gumbel_st, split_obs
+from learner.networks import REPORT_FIELDS
 from learner.quant_ste import quantise_ste, quantise_values
+from sim.obs import ObsLayout
 
 CFG = replace(load_config("configs/ci.toml"), train={"n_envs": 3, "warmup_steps": 0})
 
@@ -139,3 +142,63 @@ def test_no_message_ablation_ignores_other_groups_messages() -> None:
     )
     torch.testing.assert_close(a, b)  # unavailable messages are masked out entirely
     assert algo.budget.no_messages
+
+
+def _report_algo(learned: int = 2) -> HybridAC:
+    reports = len(REPORT_FIELDS) * ObsLayout.from_config(CFG.env).max_group
+    cfg = replace(CFG, train={"report_message": True}, budget={"d_msg": reports + learned})
+    return HybridAC(cfg, "hamrl")
+
+
+def test_report_message_ends_with_the_members_reports() -> None:
+    """The leader's raw message closes with its mate rows' speed, load and queue length, slot
+    by slot; sent at 32 bits a receiver reads them exactly."""
+    algo = _report_algo()
+    env, obs = _batch(algo)
+    parts = split_obs(algo.layout, torch.from_numpy(obs.flat))
+    leaders = gather_leaders(parts, torch.as_tensor(obs.leader))
+    with torch.no_grad():
+        raw, sent = algo.actor.message(leaders, 32)
+    want = leaders["mates"][..., list(REPORT_FIELDS)].flatten(-2)
+    d0 = algo.spec.learned_dim
+    assert d0 == 2 and raw.shape[-1] == d0 + want.shape[-1]
+    torch.testing.assert_close(raw[..., d0:], want, rtol=0, atol=0)
+    torch.testing.assert_close(sent, raw, rtol=0, atol=0)
+    assert want.abs().sum() > 0  # the rows are real, not zeros
+
+
+def test_another_groups_member_is_scored_from_its_own_report() -> None:
+    """Changing one member's report in its group's message moves the logit of migrating to that
+    member, for agents of other groups, and no other logit (the message's way into the
+    inter-group context is cut here, so that the report score is its only way in)."""
+    algo = _report_algo()
+    with torch.no_grad():
+        algo.actor.tok_enc.weight[:, : algo.spec.msg_dim] = 0.0
+    env, obs = _batch(algo)
+    B, M, G = env.B, env.M, algo.spec.max_group
+    parts = split_obs(algo.layout, torch.from_numpy(obs.flat))
+    mask = torch.ones_like(torch.from_numpy(obs.action_mask))
+    avail, ages = torch.ones(B, M, dtype=torch.bool), torch.zeros(B, M)
+    with torch.no_grad():
+        _, sent = algo.actor.message(gather_leaders(parts, torch.as_tensor(obs.leader)), 32)
+        base, _ = algo.actor(parts, sent, avail, ages, mask)
+        slot = 1  # group 0, slot 1: its queue length doubled plus one
+        moved = sent.clone()
+        col = algo.spec.learned_dim + slot * len(REPORT_FIELDS) + REPORT_FIELDS.index(2)
+        moved[:, 0, col] = moved[:, 0, col] * 2 + 0.5
+        after, _ = algo.actor(parts, moved, avail, ages, mask)
+    target = int(np.flatnonzero(algo.spec.slot_of_uav() == 0 * G + slot)[0]) + 1  # action index
+    outside = torch.from_numpy(env.group_of != 0)
+    diff = (after - base)[:, outside]
+    assert diff[..., target].abs().min() > 0, "the member's own report did not reach its logit"
+    others = [a for a in range(env.N + 1) if a != target]
+    assert diff[..., others].abs().max() == 0
+
+
+def test_report_message_needs_room_for_the_reports() -> None:
+    need = len(REPORT_FIELDS) * ObsLayout.from_config(CFG.env).max_group
+    cfg = replace(CFG, train={"report_message": True}, budget={"d_msg": need - 1})
+    with pytest.raises(
+        ConfigError, match=rf"needs budget.d_msg >= 3 x .* = {need}; got .* {need - 1}$"
+    ):
+        HybridAC(cfg, "hamrl")

@@ -13,7 +13,8 @@ from bus.quant import roundtrip
 from configs.run import load_config, replace
 from learner.export import export_actor
 from learner.hamrl import VARIANTS, HybridAC, gather_leaders, split_obs
-from learner.np_actor import NumpyActor, quantise_roundtrip
+from learner.np_actor import NumpyActor, quantise_roundtrip, type_first_decode
+from sim.obs import ObsLayout
 
 CFG = replace(load_config("configs/ci.toml"), train={"n_envs": 4, "warmup_steps": 0})
 TOL = 1e-5
@@ -55,12 +56,23 @@ def test_numpy_quantiser_equals_bus_quant() -> None:
 
 
 @pytest.mark.parametrize(
-    ("variant", "slot_message"),
-    [(v, False) for v in VARIANTS] + [("hamrl", True), ("hama", True)],
+    ("variant", "message"),
+    [(v, "learned") for v in VARIANTS]
+    + [("hamrl", "slot"), ("hama", "slot"), ("hamrl", "report"), ("hama", "report")]
+    + [("hamrl", "slot+report"), ("hamrl", "reports only")],
 )
-def test_numpy_actor_matches_torch(variant: str, slot_message: bool, tmp_path: Path) -> None:
-    algo = HybridAC(replace(CFG, train={"slot_message": slot_message}), variant)
-    assert hasattr(algo.actor, "slot_dec") == slot_message
+def test_numpy_actor_matches_torch(variant: str, message: str, tmp_path: Path) -> None:
+    """``message``: the learned one, the member-aware one (slot), the members' reports closing
+    it (report; with 2 learned values, or none at all: reports only)."""
+    cfg = replace(
+        CFG, train={"slot_message": "slot" in message, "report_message": "report" in message}
+    )
+    if "report" in message:
+        reports = 3 * ObsLayout.from_config(CFG.env).max_group
+        cfg = replace(cfg, budget={"d_msg": reports + (0 if message == "reports only" else 2)})
+    algo = HybridAC(cfg, variant)
+    assert hasattr(algo.actor, "slot_dec") == ("slot" in message)
+    assert hasattr(algo.actor, "rep_key") == ("report" in message)
     algo.iterate()  # a few updates so that the weights are not the initial ones
     with torch.no_grad():  # a learnt type bias, not the zero init
         algo.actor.type_bias.copy_(torch.tensor([0.3, -0.2, 0.1, -0.4]))
@@ -113,3 +125,41 @@ def test_export_file_has_no_pickles(tmp_path: Path) -> None:
     with np.load(path, allow_pickle=False) as data:
         assert all(data[k].dtype != object for k in data.files)
         assert int(data["meta.bits"]) == CFG.budget.bits
+
+
+def test_type_first_decoding_counts_a_types_whole_mass() -> None:
+    """Execute has the single largest logit, but three inter-group targets together hold more
+    probability: the argmax executes, type-first sends to the best of the three; at a low
+    temperature the largest logit wins again."""
+    kind = np.array([0, 1, 2, 3, 3, 3])
+    logits = np.array([-1e10, 2.0, 0.0, 1.6, 1.5, 1.4], np.float32)
+    assert int(np.argmax(logits)) == 1
+    assert int(type_first_decode(logits, kind, 1.0)) == 3
+    assert int(type_first_decode(logits, kind, 0.1)) == 1
+    batch = np.stack([logits, np.array([0.0, -1e10, 3.0, -1e10, 0.5, 0.4], np.float32)])
+    np.testing.assert_array_equal(type_first_decode(batch, kind, 1.0), [3, 2])
+
+
+def test_type_first_actor_acts_legally_and_off_is_the_argmax(tmp_path: Path) -> None:
+    algo = HybridAC(CFG, "hamrl")
+    path = export_actor(algo, tmp_path / "actor.npz")
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    plain = NumpyActor(arrays)
+    typed = NumpyActor({**arrays, "meta.type_first": np.asarray(0.7)})
+    assert plain.type_first == 0.0 and typed.type_first == 0.7
+    env = algo.env
+    obs = env.reset(3)
+    for _ in range(3):
+        obs, *_ = env.step(algo.act(env, obs, deterministic=False))
+    M, d = env.M, algo.spec.msg_dim
+    msgs = np.zeros((env.B, 1, M, d), np.float32)
+    avail = np.zeros((env.B, 1, M), bool)
+    logits = plain.logits(obs.flat, obs.action_mask, msgs, avail)
+    np.testing.assert_array_equal(
+        plain.act(obs.flat, obs.action_mask, msgs, avail), logits.argmax(-1)
+    )
+    got = typed.act(obs.flat, obs.action_mask, msgs, avail)
+    assert np.take_along_axis(obs.action_mask, got[..., None], -1).all()
+    want = type_first_decode(logits, typed.action_kinds(typed.split(obs.flat)), 0.7)
+    np.testing.assert_array_equal(got, want)

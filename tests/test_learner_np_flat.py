@@ -22,7 +22,7 @@ from learner.export import export_actor
 from learner.hybrid_ppo import HybridPPO
 from learner.maac import Maac
 from learner.mappo import Mappo
-from learner.np_actor import NumpyActor
+from learner.np_actor import NumpyActor, type_first_decode
 from learner.np_flat import FlatActor, action_types
 from learner.np_policy import NumpyPolicy, load_actor
 from learner.policy_ops import masked_logits
@@ -61,10 +61,11 @@ def test_np_flat_imports_only_numpy() -> None:
     names = set()
     for node in ast.walk(ast.parse((ROOT / "learner" / "np_flat.py").read_text())):
         if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
+            names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:
-            names.add(node.module.split(".")[0])
-    assert names <= {"__future__", "pathlib", "numpy"}, names
+            names.add(node.module)
+    # learner.np_actor imports only numpy (tests/test_learner_np_actor.py)
+    assert names <= {"__future__", "pathlib", "numpy", "learner.np_actor"}, names
 
 
 @pytest.mark.parametrize("name", ALGOS)
@@ -90,6 +91,13 @@ def test_numpy_flat_actor_matches_torch(name: str, tmp_path: Path) -> None:
         one = actor.logits(flat[b, i], legal[b, i], agent=i)
         assert np.abs(np.where(legal[b, i], one - want[b, i], 0.0)).max() < TOL
         assert int(actor.act(flat[b, i], legal[b, i], agent=i)) == greedy[b, i]
+    # type-first decoding: the same agent's actions batched and one at a time, always legal
+    actor.type_first = 1.5
+    typed = actor.act(flat, legal)
+    np.testing.assert_array_equal(typed, type_first_decode(got, actor.action_type, 1.5))
+    assert np.take_along_axis(legal, typed[..., None], -1).all()
+    for b, i in [(0, 0), (5, 2)]:
+        assert int(actor.act(flat[b, i], legal[b, i], agent=i)) == typed[b, i]
 
 
 def test_maac_action_types_are_the_learners() -> None:

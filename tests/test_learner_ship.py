@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from agents.cli import main as hamrl
+from learner.np_actor import NumpyActor
 from learner.ship import Recipe, build
 
 
@@ -14,6 +15,7 @@ def test_build_writes_a_model_folder_that_hamrl_eval_runs(tmp_path: Path, capsys
         "configs/ci.toml",
         ("train.env_steps=400", "train.eval_every=200", "train.eval_episodes=2", "train.n_envs=2"),
         "a tiny test recipe",
+        type_first=0.7,
     )
     record = build("ci-hamrl", tmp_path / "work", models=tmp_path / "models", recipe=recipe,
                    test_episodes=2)  # fmt: skip
@@ -28,6 +30,9 @@ def test_build_writes_a_model_folder_that_hamrl_eval_runs(tmp_path: Path, capsys
     assert {"hamrl", "nntm", "nntm_pays", "exec_if_pays", "planner", "bound"} <= set(table)
     assert table["bound"]["reward"] >= max(v["reward"] for k, v in table.items() if k != "bound")
     assert record["evaluation"] == saved["evaluation"]
+    # the recipe's decoding is in the shipped file, so hamrl eval (below) decodes the same way
+    assert saved["decoding"] == "type first at temperature 0.7"
+    assert NumpyActor.load(folder / "actor.npz").type_first == 0.7
     capsys.readouterr()
     rc = hamrl(["eval", "--checkpoint", str(folder), "--episodes", "2", "--seed", "2000000",
                 "--json", "--no-progress", "--out", str(tmp_path / "eval")])  # fmt: skip

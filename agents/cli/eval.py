@@ -42,6 +42,15 @@ def build_parser() -> argparse.ArgumentParser:
         " same episodes: each one's mean and the checkpoint's paired difference with its 95%% "
         "interval, ratio and episodes won",
     )
+    parser.add_argument(
+        "--type-first",
+        type=float,
+        default=None,
+        metavar="T",
+        help="a shipped actor's decoding, overriding its file's: the action type (standby /"
+        " execute / intra / inter) with the most probability at temperature T, then that type's"
+        " best action; 0 = the argmax",
+    )
     parser.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -54,6 +63,8 @@ def _shipped_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
     from learner.np_policy import CONFIG_FILE, NumpyPolicy, load_shipped
 
     shipped = load_shipped(args.checkpoint)
+    if args.type_first is not None:
+        shipped.actor.type_first = args.type_first
     data = apply_overrides(read_toml(shipped.path / CONFIG_FILE), args.overrides)
     cfg = from_mapping(RunConfig, data)
     policy = NumpyPolicy(shipped.actor, cfg.budget)
@@ -89,7 +100,8 @@ def _torch_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     from sim.evaluate import flat_summary, format_table, run_episodes, summarise
 
     against = [p.strip() for p in args.against.split(",") if p.strip()]
@@ -100,6 +112,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             make_policy(ref)  # unknown names fail before any work
     ckpt = args.checkpoint
     shipped = ckpt.is_dir() or ckpt.suffix == ".npz"
+    if args.type_first is not None and (args.type_first < 0 or not shipped):
+        parser.error(
+            f"--type-first {args.type_first} is not allowed: expected a temperature >= 0"
+            " (0 = the argmax), for a shipped actor (models/NAME or its actor.npz)"
+        )
     cfg, policy, name, env_steps = (_shipped_policy if shipped else _torch_policy)(args)
     start = time.monotonic_ns()
     df = run_episodes(
