@@ -60,6 +60,7 @@ RECIPES: dict[str, Recipe] = {
         ("train.algo=hamrl", "train.env_steps=160000", "train.n_envs=32",
          "train.eval_every=16000", "train.eval_episodes=16"),
         "HAMRL from scratch on the demo setting (12 UAVs, 3 groups, 96 tasks); make run's actor",
+        type_first=1.0,
     ),
     "paper-hamrl": Recipe(
         "configs/paper.toml",
@@ -122,6 +123,7 @@ RECIPES: dict[str, Recipe] = {
         " 10% of the training actions drawn from the type prior over standby, execute and the"
         " mates (maac.explore), from scratch, the same credit as paper-hamrl) at the paper"
         " setting, 25 min wall; sends no messages",
+        type_first=2.0,
     ),
 }  # fmt: skip
 
@@ -139,8 +141,11 @@ def _commit() -> str:
         return "unknown"
 
 
-def evaluate_folder(folder: Path, episodes: int, seed: int) -> dict[str, dict[str, float]]:
-    """Mean reward and completion of the shipped actor and every reference on the same seeds."""
+def evaluate_folder(
+    folder: Path, episodes: int, seed: int, skip: Sequence[str] = ()
+) -> dict[str, dict[str, float]]:
+    """Mean reward and completion of the shipped actor and every reference on the same seeds
+    (the references named in ``skip`` and the bound left out)."""
     from configs.run import load_config
     from learner.np_policy import CONFIG_FILE, NumpyPolicy, load_shipped
     from sim.bound import bound_episodes
@@ -151,7 +156,7 @@ def evaluate_folder(folder: Path, episodes: int, seed: int) -> dict[str, dict[st
     cfg = load_config(folder / CONFIG_FILE)
     table: dict[str, dict[str, float]] = {}
     policies: dict[str, Any] = {shipped.actor.algo: NumpyPolicy(shipped.actor, cfg.budget)}
-    policies |= {name: make_policy(name, seed) for name in REFERENCES}
+    policies |= {name: make_policy(name, seed) for name in REFERENCES if name not in skip}
     for name, policy in policies.items():
         df = run_episodes(cfg.env, cfg.risk, policy, episodes, seed)
         table[name] = {
@@ -159,8 +164,9 @@ def evaluate_folder(folder: Path, episodes: int, seed: int) -> dict[str, dict[st
             "completion_rate": float(df["completion_rate"].mean()),
             "total_cost": float(df["total_cost"].mean()),
         }
-    bound = bound_episodes(cfg.env, cfg.risk, episodes, seed)
-    table["bound"] = {"reward": float(bound["reward"].mean())}
+    if "bound" not in skip:
+        bound = bound_episodes(cfg.env, cfg.risk, episodes, seed)
+        table["bound"] = {"reward": float(bound["reward"].mean())}
     return table
 
 
@@ -262,13 +268,15 @@ def decoding_text(recipe: Recipe) -> str:
 
 def redecode(folder: Path, recipe: Recipe) -> dict[str, dict[str, float]]:
     """Write ``recipe``'s decoding into the shipped ``folder`` and re-evaluate it on the test
-    seeds; its train.json keeps the training record and gets the new table."""
+    seeds; its train.json keeps the training record and the references already in its table
+    (deterministic, on the same episodes), and gets the actor's new row and any missing one."""
     from learner.np_policy import ACTOR_FILE, TRAIN_FILE
 
     set_type_first(folder / ACTOR_FILE, recipe.type_first)
     record = json.loads((folder / TRAIN_FILE).read_text(encoding="utf-8"))
     record["decoding"] = decoding_text(recipe)
-    table = evaluate_folder(folder, TEST_EPISODES, TEST_SEED)
+    old = record["evaluation"]["table"]
+    table = {**old, **evaluate_folder(folder, TEST_EPISODES, TEST_SEED, skip=list(old))}
     record["evaluation"]["table"] = table
     (folder / TRAIN_FILE).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     return table
