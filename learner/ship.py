@@ -97,6 +97,7 @@ RECIPES: dict[str, Recipe] = {
         "dp_sends (migrations valued by the two queues' DP) for 64k env steps with the value net "
         "fitted to its returns, then PPO with the teacher's labels of the learner's own states "
         "kept in the loss at 0.5 (train.bc_keep), 60 min wall: a labelled extension",
+        type_first=0.7,
     ),
     "paper-hama": Recipe(
         "configs/paper.toml",
