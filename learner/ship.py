@@ -99,6 +99,18 @@ RECIPES: dict[str, Recipe] = {
         "kept in the loss at 0.5 (train.bc_keep), 60 min wall: a labelled extension",
         type_first=0.7,
     ),
+    "paper-hamrl-reports": Recipe(
+        "configs/paper.toml",
+        ("train.algo=hamrl", "train.hidden=96", "train.env_steps=2000000", "train.max_wall_s=6000",
+         "train.eval_every=16000", "train.eval_episodes=16", "train.bc_steps=64000",
+         "train.bc_policy=dp_sends_all", "train.report_message=true", "budget.d_msg=23",
+         "train.bc_value=true", "train.bc_keep=0.5"),
+        "HAMRL with the members' reports closing each leader's message (train.report_message,"
+        " budget.d_msg=23: 8 learned values and 15 reports), hidden 96, cloning the message rule"
+        " dp_sends_all for 64k env steps with the value fitted, then PPO with the teacher's labels"
+        " kept at 0.5, 100 min wall: a labelled extension",
+        type_first=0.7,
+    ),
     "paper-hama": Recipe(
         "configs/paper.toml",
         ("train.algo=hama", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
