@@ -18,8 +18,11 @@ Actor, per agent i (e_i is Eq. 13, the rest of the naming follows the paper):
   16, 18);
 - ``h = relu(W_h [e_i, M_i])``; logits: standby ``w_s . h``; a target in the own group
   ``q . W_ko m_j / sqrt(H)`` (the self slot is execute); a target in group m, slot j
-  ``(q . W_kg u_m + q . s_j) / sqrt(H)``, ``q = W_qa h``; plus the type-balanced prior ``-log(#legal
-  actions of the type) + b_type`` (types standby / execute / intra / inter, ``type_prior``);
+  ``(q . W_kg u_m + q . s_j) / sqrt(H)`` (``report_message``, an extension: the message closes
+  with the members' speed, load and queue length, and ``q . W_r relu(W_m [report_mj, 1, 0, 0])``
+  is added, the member scored from its report as a mate is), ``q = W_qa h``; plus the
+  type-balanced prior ``-log(#legal actions of the type) + b_type`` (types standby / execute /
+  intra / inter, ``type_prior``);
   illegal actions get -1e10.
 
 Computed factorised (same values as the formulas, far fewer flops): a score ``(W_q a) . (W_k b)``
