@@ -107,11 +107,6 @@ def masked_softmax(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return w * mask.to(w.dtype)
 
 
-def seen_msgs(msgs: torch.Tensor, have: torch.Tensor) -> torch.Tensor:
-    """The messages ``[..., M, d]`` where one was delivered (``have [..., M]``), else zeros."""
-    return torch.where(have[..., None], msgs, torch.zeros_like(msgs))
-
-
 def apply_values(pooled: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
     """``V^k p`` for ``pooled [..., K, H]`` and ``values [K, H, H]`` (no [.., H, H] broadcast)."""
     lead = pooled.shape[:-2]
@@ -321,7 +316,8 @@ class HybridActor(nn.Module):
         # [..., N, M, H] tokens are then one fused multiply-add (the per-agent cost) and a relu
         d, w_tok, b_tok = self.spec.msg_dim, self.tok_enc.weight, self.tok_enc.bias
         w_msg, w_cost, w_age, w_own = w_tok[:, :d], w_tok[:, d], w_tok[:, d + 1], w_tok[:, d + 2]
-        recv = torch.where(have[..., None], msgs, torch.zeros_like(msgs)) @ w_msg.T
+        seen = torch.where(have[..., None], msgs, torch.zeros_like(msgs))  # delivered, else 0
+        recv = seen @ w_msg.T
         other = recv + (torch.clamp(ages, max=AGE_CAP) / AGE_CAP)[..., None] * w_age + b_tok
         cost = p["groups"][..., GroupField.COST, None]  # [..., N, M, 1]
         u = torch.relu(torch.addcmul(other[..., None, :, :], cost, w_cost))  # [..., N, M, H]
@@ -346,14 +342,12 @@ class HybridActor(nn.Module):
             G, H = self.spec.max_group, q.shape[-1]
             dec = self.slot_dec.weight.reshape(G, H, d)
             qd = torch.einsum("...nh,ghd->...ngd", q, dec)
-            other_slot = other_slot + torch.einsum(
-                "...ngd,...md->...nmg", qd, seen_msgs(msgs, have)
-            )
+            other_slot = other_slot + torch.einsum("...ngd,...md->...nmg", qd, seen)
         if self.spec.report_message:  # + q . W_r relu(W_m [report_mj, 1, 0, 0]): as a mate
             other_slot = other_slot + torch.einsum(
                 "...nh,...mgh->...nmg",
                 q @ self.rep_key.weight,
-                self.report_rows(seen_msgs(msgs, have)),
+                self.report_rows(seen),
             )
         slots = torch.where(is_own[..., None], own_slot[..., None, :], other_slot) * self.scale
         targets = slots.flatten(-2)[..., self.slot_of_uav]

@@ -46,6 +46,11 @@ def test_np_actor_layout_is_sim_obs_layout() -> None:
         obs.GroupField.COST,
         obs.GroupField.IS_OWN,
     ), "learner/np_actor.py restates the columns of sim/obs.py: make them agree"
+    from learner import networks
+
+    restated = (np_actor.REPORT_FIELDS, np_actor.MATE_ALIVE)
+    wanted = (tuple(int(f) for f in networks.REPORT_FIELDS), int(obs.MateField.ALIVE))
+    assert restated == wanted, "learner/np_actor.py restates learner/networks.py's report columns"
 
 
 def test_numpy_quantiser_equals_bus_quant() -> None:
