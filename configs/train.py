@@ -118,6 +118,22 @@ class TrainConfig:
         " rollouts (the teacher labels the learner's own states; 0 = pure RL).",
         0.0,
     )
+    dagger_steps: int = doc(
+        "PPO hybrids: environment steps after the warm start in which the learner acts and is"
+        " trained only to take the teacher's actions on its own states (DAgger, Ross et al."
+        " 2011), before RL; 0 = none.",
+        0,
+    )
+    dagger_greedy: bool = doc(
+        "PPO hybrids: in the DAgger phase the learner acts by its argmax (the states the"
+        " deployed policy reaches) instead of sampling its policy.",
+        False,
+    )
+    bc_send_weight: float = doc(
+        "PPO hybrids: weight, in the cloning loss (warm start and DAgger), of the states where"
+        " the teacher sends the task to another UAV (the other labelled states weigh 1).",
+        1.0,
+    )
 
     def __post_init__(self) -> None:
         require(self.algo in ALGOS, "train.algo", self.algo, " | ".join(ALGOS))
@@ -163,6 +179,20 @@ class TrainConfig:
             "0 with train.algo = mappo (the warm start is built for the PPO hybrids and MAAC)",
         )
         require(self.bc_keep >= 0, "train.bc_keep", self.bc_keep, ">= 0")
+        require(self.dagger_steps >= 0, "train.dagger_steps", self.dagger_steps, ">= 0")
+        require(
+            self.dagger_steps == 0 or self.bc_steps > 0,
+            "train.dagger_steps",
+            self.dagger_steps,
+            "0 unless train.bc_steps > 0 (DAgger follows the warm start and clones its teacher)",
+        )
+        require(
+            self.dagger_steps == 0 or (self.algo not in ("maac", "mappo") and self.update == "ppo"),
+            "train.dagger_steps",
+            self.dagger_steps,
+            "0 unless a hybrid (HAMRL, HAMA, an ablation) trains with train.update = ppo",
+        )
+        require(self.bc_send_weight > 0, "train.bc_send_weight", self.bc_send_weight, "> 0")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -130,11 +130,16 @@ class HybridPPO(HybridBase):
 
     @torch.inference_mode()
     def _rollout(
-        self, teacher: Any = None, seeds: np.ndarray | None = None, labeller: Any = None
+        self,
+        teacher: Any = None,
+        seeds: np.ndarray | None = None,
+        labeller: Any = None,
+        greedy: bool = False,
     ) -> dict[str, torch.Tensor]:
         """``n_envs`` episodes (fresh training seeds unless ``seeds``); ``teacher`` (a sim
         policy) acts instead of the actor; ``labeller`` (a sim policy) only labels the actor's
-        states with its actions (``teacher_action``)."""
+        states with its actions (``teacher_action``); ``greedy``: the actor takes its argmax
+        instead of a sample."""
         env = self.env
         if seeds is None:
             seeds = train_seeds(self.tc.seed, self.iteration, env.B)
@@ -151,7 +156,9 @@ class HybridPPO(HybridBase):
             snap_t = {k: torch.as_tensor(v) for k, v in snap.items()}
             mask = torch.as_tensor(obs.action_mask)
             logits, ctx, sent = self._logits(self.actor, parts, leader, snap_t, mask)
-            if teacher is None:
+            if teacher is None and greedy:
+                actions = logits.argmax(-1)
+            elif teacher is None:
                 u = torch.rand(logits.shape, generator=self.generator).clamp_(1e-20, 1 - 1e-7)
                 actions = (logits - torch.log(-torch.log(u))).argmax(-1)
             else:
@@ -216,6 +223,10 @@ class HybridPPO(HybridBase):
         weight = (b["mask"].sum(-1) > 1).float() * b["active"].float()[:, None]
         denom = weight.sum().clamp(min=1.0)
         if bc:
+            if self.tc.bc_send_weight != 1.0:  # the teacher's sends weigh bc_send_weight
+                kind = self.actor.action_types(parts).gather(-1, b["action"][..., None])[..., 0]
+                weight = weight * torch.where(kind >= 2, self.tc.bc_send_weight, 1.0)
+                denom = weight.sum().clamp(min=1.0)
             loss = -(logp * weight).sum() / denom
             acc = ((logits.argmax(-1) == b["action"]).float() * weight).sum() / denom
             stats = {"bc_loss": loss.item(), "bc_accuracy": acc.item()}
@@ -287,17 +298,24 @@ class HybridPPO(HybridBase):
         swarm's online learner trains on its own episodes' seeds."""
         from sim.policies import make_policy
 
-        bc = self.bc_done < self.tc.bc_steps
-        keep = not bc and self.tc.bc_steps > 0 and self.tc.bc_keep > 0
-        teacher = make_policy(self.tc.bc_policy, self.tc.seed) if bc or keep else None
-        if keep:
-            data = self._rollout(None, seeds, labeller=teacher)
+        tc = self.tc
+        bc = self.bc_done < tc.bc_steps
+        # DAgger (train.dagger_steps): the learner acts, the teacher labels, cloning loss only
+        dagger = not bc and self.bc_done < tc.bc_steps + tc.dagger_steps
+        keep = not bc and tc.bc_steps > 0 and tc.bc_keep > 0
+        teacher = make_policy(tc.bc_policy, tc.seed) if bc or keep or dagger else None
+        if keep or dagger:
+            greedy = dagger and tc.dagger_greedy
+            data = self._rollout(None, seeds, labeller=teacher, greedy=greedy)
         else:
             data = self._rollout(teacher, seeds)
         env_steps = int(data["active"].sum())
         team = float(data["reward"].sum()) / self.env.B
         self.iteration += 1
         self.total_env_steps += env_steps
+        if dagger:
+            data["action"] = data["teacher_action"]
+            bc = True
         if bc:
             self.bc_done += env_steps
             if self.tc.bc_value:

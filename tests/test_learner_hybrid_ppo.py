@@ -11,6 +11,7 @@ from learner_conformance import check_resume
 
 from configs.errors import ConfigError
 from configs.run import load_config, replace
+from learner.hamrl import split_obs
 from learner.hybrid_ppo import HybridPPO, RunningNorm, make_hamrl
 from learner.np_actor import NumpyActor
 
@@ -127,3 +128,67 @@ def test_export_runs_in_numpy(tmp_path: Path) -> None:
     algo.iterate()
     path = export_actor(algo, tmp_path / "actor.npz")
     assert NumpyActor.load(path).hidden == CFG.train.hidden
+
+
+def test_dagger_clones_the_teacher_on_the_learners_own_states() -> None:
+    """``train.dagger_steps``: after the warm start the learner acts, the teacher labels, and
+    the loss is the cloning loss alone (no PPO terms) until bc_steps + dagger_steps; then RL."""
+    cfg = replace(CFG, train={"n_envs": 2, "bc_steps": 1, "dagger_steps": 60})
+    algo = HybridPPO(cfg, "hamrl")
+    algo.iterate()  # the warm start: 40 env steps
+    done = algo.bc_done
+    seen: dict[str, object] = {}
+    rollout = algo._rollout
+
+    def spy(
+        teacher: object = None, seeds: object = None, labeller: object = None, greedy: bool = False
+    ) -> object:
+        seen.update(teacher=teacher, labeller=labeller, greedy=greedy)
+        return rollout(teacher, seeds, labeller, greedy)
+
+    algo._rollout = spy  # type: ignore[method-assign]
+    stats = algo.iterate()
+    assert seen["teacher"] is None and seen["labeller"] is not None  # the learner acted
+    assert seen["greedy"] is False  # train.dagger_greedy off: it sampled
+    assert "bc_loss" in stats and "pi_loss" not in stats
+    assert algo.bc_done > done
+    while algo.bc_done < cfg.train.bc_steps + cfg.train.dagger_steps:
+        algo.iterate()
+    assert "pi_loss" in algo.iterate()
+
+
+def test_send_weight_reweights_the_cloning_loss() -> None:
+    """``train.bc_send_weight``: the teacher's sends weigh more in the cloning loss; at 1 the
+    loss is the plain mean log-likelihood."""
+    cfg = replace(CFG, train={"n_envs": 2, "bc_steps": 10_000, "bc_value": False})
+    algo = HybridPPO(cfg, "hamrl")
+    data = algo._rollout(algo_teacher(cfg))
+    flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in data.items()}
+    rows = torch.nonzero(flat["active"])[:, 0]
+    batch = {k: v[rows] for k, v in flat.items()}
+    kind = algo.actor.action_types(split_obs(algo.layout, batch["flat"]))
+    sends = kind.gather(-1, batch["action"][..., None])[..., 0] >= 2
+    assert sends.any() and not sends.all()
+    plain = algo._minibatch_loss(batch, bc=True)[1]["bc_loss"]
+    heavy = HybridPPO(replace(cfg, train={"bc_send_weight": 5.0}), "hamrl")
+    heavy.load_state_dict(algo.state_dict())
+    weighted = heavy._minibatch_loss(batch, bc=True)[1]["bc_loss"]
+    assert weighted != pytest.approx(plain)
+    with pytest.raises(ConfigError, match="train.bc_send_weight"):
+        replace(CFG, train={"bc_send_weight": 0.0})
+    with pytest.raises(ConfigError, match="train.dagger_steps"):
+        replace(CFG, train={"dagger_steps": 10})
+    with pytest.raises(ConfigError, match="train.dagger_steps"):
+        replace(CFG, train={"algo": "maac", "bc_steps": 10, "dagger_steps": 10})
+
+
+def test_greedy_rollout_is_the_argmax() -> None:
+    """``train.dagger_greedy``: the DAgger rollout takes the actor's argmax, so two rollouts of
+    the same episodes agree, where sampled ones do not."""
+    algo = HybridPPO(replace(CFG, train={"n_envs": 2}), "hamrl")
+    seeds = np.array([5, 6])
+    first = algo._rollout(None, seeds, greedy=True)["action"]
+    assert torch.equal(first, algo._rollout(None, seeds, greedy=True)["action"])
+    assert not torch.equal(
+        algo._rollout(None, seeds)["action"], algo._rollout(None, seeds)["action"]
+    )
