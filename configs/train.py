@@ -93,6 +93,13 @@ class TrainConfig:
         " a group mate is scored from its row.",
         False,
     )
+    pair_score: bool = doc(
+        "HAMRL/HAMA (an extension, off in the paper's setting; needs report_message): a small"
+        " MLP of each (sender, receiver) pair, on the sender's state and the receiver's speed,"
+        " load, queue length and migration cost, added to every target logit"
+        " (learner.pair_score).",
+        False,
+    )
     ppo_epochs: int = doc("PPO hybrids: passes over each rollout.", 4)
     ppo_minibatch: int = doc("PPO hybrids: joint steps (all N agents each) per minibatch.", 64)
     ppo_clip: float = doc("PPO hybrids: ratio clip epsilon.", 0.2)
@@ -179,6 +186,12 @@ class TrainConfig:
             "0 with train.algo = mappo (the warm start is built for the PPO hybrids and MAAC)",
         )
         require(self.bc_keep >= 0, "train.bc_keep", self.bc_keep, ">= 0")
+        require(
+            not self.pair_score or self.report_message,
+            "train.pair_score",
+            self.pair_score,
+            "false unless train.report_message = true (the pair score reads the reports)",
+        )
         require(self.dagger_steps >= 0, "train.dagger_steps", self.dagger_steps, ">= 0")
         require(
             self.dagger_steps == 0 or self.bc_steps > 0,

@@ -67,6 +67,7 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         per_group_values=v["per_group"],
         slot_message=cfg.train.slot_message,
         report_message=cfg.train.report_message,
+        pair_score=cfg.train.pair_score,
     )
 
 

@@ -46,6 +46,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from configs.errors import ConfigError
+from learner.pair_score import PAIR_HIDDEN, PAIR_INPUTS, pair_inputs, pair_scores
 from learner.quant_ste import quantise_ste
 from sim.obs import GROUP_FIELDS, MATE_FIELDS, GroupField, MateField, ObsLayout, member_table
 
@@ -76,6 +77,7 @@ class NetSpec:
     per_group_values: bool = True
     slot_message: bool = False
     report_message: bool = False
+    pair_score: bool = False
 
     @property
     def learned_dim(self) -> int:
@@ -168,6 +170,14 @@ class HybridActor(nn.Module):
             nn.init.normal_(self.slot_dec.weight, std=0.1)
         if spec.report_message:  # the members' reports in the message (an extension)
             self.rep_key = nn.Linear(H, H, bias=False)
+        if spec.pair_score and not spec.report_message:
+            raise ConfigError(
+                "train.pair_score needs train.report_message = true (it reads the reports)"
+            )
+        if spec.pair_score:  # the pairwise receiver score (learner.pair_score, an extension)
+            self.pair_h = nn.Linear(H, PAIR_HIDDEN)
+            self.pair_x = nn.Linear(PAIR_INPUTS, PAIR_HIDDEN, bias=False)
+            self.pair_o = nn.Linear(PAIR_HIDDEN, 1, bias=False)
         self.register_buffer("slot_of_uav", torch.as_tensor(spec.slot_of_uav()), persistent=False)
         self.register_buffer("group_of", torch.as_tensor(spec.group_of()), persistent=False)
         self._equal_groups = all(s == G for s in spec.sizes)
@@ -350,15 +360,22 @@ class HybridActor(nn.Module):
                 self.report_rows(seen),
             )
         slots = torch.where(is_own[..., None], own_slot[..., None, :], other_slot) * self.scale
+        if self.spec.pair_score:  # + w_o . relu(W_h h_i + W_x [receiver j, cost_ij, flags])
+            x = pair_inputs(p, self.report_fields(seen), is_own)
+            slots = slots + pair_scores(h, x, self.pair_h, self.pair_x, self.pair_o)
         targets = slots.flatten(-2)[..., self.slot_of_uav]
         logits = torch.cat([self.standby(h), targets], dim=-1) + self.type_prior(p, action_mask)
         return torch.where(action_mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
 
+    def report_fields(self, msgs: torch.Tensor) -> torch.Tensor:
+        """``[..., M, G, 3]`` the members' reports closing each group's message ``[..., M, d]``."""
+        G, k = self.spec.max_group, len(REPORT_FIELDS)
+        return msgs[..., self.spec.learned_dim :].reshape(*msgs.shape[:-1], G, k)
+
     def report_rows(self, msgs: torch.Tensor) -> torch.Tensor:
         """``relu(W_m row) [..., M, G, H]`` of each group's members from the reports that close
         its message ``[..., M, d]``, as mate rows (alive, no intra-group cost, not self)."""
-        G, k = self.spec.max_group, len(REPORT_FIELDS)
-        rep = msgs[..., self.spec.learned_dim :].reshape(*msgs.shape[:-1], G, k)
+        rep = self.report_fields(msgs)
         w, b = self.mate_enc.weight, self.mate_enc.bias
         lin = rep @ w[:, list(REPORT_FIELDS)].T + (w[:, MateField.ALIVE] + b)
         return torch.relu(lin)

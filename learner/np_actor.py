@@ -23,6 +23,7 @@ AGE_CAP = 8.0
 MATE_FIELDS, GROUP_FIELDS, OWN_FIELDS = 6, 2, 6
 MATE_IS_SELF, GROUP_COST, GROUP_IS_OWN = 5, 0, 1
 REPORT_FIELDS, MATE_ALIVE = (0, 1, 2), 3  # ``learner.networks.REPORT_FIELDS``: speed, load, length
+MATE_INTRA_COST = 4
 
 
 def quantise_roundtrip(x: np.ndarray, bits: int | np.ndarray) -> np.ndarray:
@@ -277,12 +278,33 @@ class NumpyActor:
             qr = q @ self.p["rep_key.weight"]
             other = other + np.einsum("...h,...mgh->...mg", qr, self.report_rows(msgs)) * self.scale
         slots = np.where(is_own[..., None] > 0.5, own_slot[..., None, :], other)
+        if "pair_o.weight" in self.p:  # + the pair score (train.pair_score, learner.pair_score)
+            slots = slots + self.pair_scores(p, h, msgs, is_own > 0.5)
         lead = slots.shape[:-2]
         targets = slots.reshape(*lead, -1)[..., self.slot_of_uav]
         out = np.concatenate([self._lin("standby", h), targets], -1).astype(np.float32)
         if "type_bias" in self.p:  # actors exported before the type prior have none
             out = out + self.type_prior(p, action_mask)
         return np.where(np.asarray(action_mask, bool), out, ILLEGAL_LOGIT)
+
+    def pair_scores(
+        self, p: dict[str, np.ndarray], h: np.ndarray, msgs: np.ndarray, is_own: np.ndarray
+    ) -> np.ndarray:
+        """``[..., N, M, G]`` ``w_o . relu(W_h h_i + W_x x_ij)``, as ``learner.pair_score``: the
+        receiver's speed, load, queue length (mate rows in the own group, the reports closing
+        the messages ``[..., N, M, d]`` elsewhere), the migration cost, own group, self."""
+        G, k = self.max_group, len(REPORT_FIELDS)
+        rep = msgs[..., self.msg_dim - G * k :].reshape(*msgs.shape[:-1], G, k)
+        mates = p["mates"]
+        own = is_own[..., None, None]
+        fields = np.where(own, mates[..., None, :, list(REPORT_FIELDS)], rep)
+        intra = mates[..., None, :, MATE_INTRA_COST]
+        cost = np.where(is_own[..., None], intra, p["groups"][..., GROUP_COST, None])
+        flag = np.broadcast_to(is_own[..., None], cost.shape).astype(np.float32)
+        me = mates[..., None, :, MATE_IS_SELF] * flag
+        x = np.concatenate([fields, cost[..., None], flag[..., None], me[..., None]], -1)
+        z = _relu(self._lin("pair_h", h)[..., None, None, :] + x @ self.p["pair_x.weight"].T)
+        return (z @ self.p["pair_o.weight"].T)[..., 0]
 
     def action_kinds(self, p: dict[str, np.ndarray]) -> np.ndarray:
         """``[..., N+1]`` type of each action: 0 standby, 1 execute, 2 intra-, 3 inter-group."""

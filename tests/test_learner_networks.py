@@ -202,3 +202,48 @@ def test_report_message_needs_room_for_the_reports() -> None:
         ConfigError, match=rf"needs budget.d_msg >= 3 x .* = {need}; got .* {need - 1}$"
     ):
         HybridAC(cfg, "hamrl")
+
+
+def test_pair_score_scores_a_member_from_its_report() -> None:
+    """``train.pair_score``: with the bilinear report score and the message's way into the
+    context cut, a member's report still moves the logit of migrating to it, through the pair
+    MLP alone, and no other logit; with the pair MLP's output weights at 0 it moves nothing."""
+    reports = len(REPORT_FIELDS) * ObsLayout.from_config(CFG.env).max_group
+    cfg = replace(
+        CFG, train={"report_message": True, "pair_score": True}, budget={"d_msg": reports + 2}
+    )
+    algo = HybridAC(cfg, "hamrl")
+    with torch.no_grad():
+        algo.actor.tok_enc.weight[:, : algo.spec.msg_dim] = 0.0
+        algo.actor.rep_key.weight.zero_()
+    env, obs = _batch(algo)
+    B, M, G = env.B, env.M, algo.spec.max_group
+    parts = split_obs(algo.layout, torch.from_numpy(obs.flat))
+    mask = torch.ones_like(torch.from_numpy(obs.action_mask))
+    avail, ages = torch.ones(B, M, dtype=torch.bool), torch.zeros(B, M)
+    slot = 1
+    target = int(np.flatnonzero(algo.spec.slot_of_uav() == 0 * G + slot)[0]) + 1
+    outside = torch.from_numpy(env.group_of != 0)
+    others = [a for a in range(env.N + 1) if a != target]
+
+    def moved_logits() -> torch.Tensor:
+        with torch.no_grad():
+            _, sent = algo.actor.message(gather_leaders(parts, torch.as_tensor(obs.leader)), 32)
+            base, _ = algo.actor(parts, sent, avail, ages, mask)
+            moved = sent.clone()
+            col = algo.spec.learned_dim + slot * len(REPORT_FIELDS) + REPORT_FIELDS.index(1)
+            moved[:, 0, col] = moved[:, 0, col] * 2 + 0.5  # its load
+            after, _ = algo.actor(parts, moved, avail, ages, mask)
+        return (after - base)[:, outside]
+
+    diff = moved_logits()
+    assert diff[..., target].abs().max() > 0, "the member's report did not reach its logit"
+    assert diff[..., others].abs().max() == 0
+    with torch.no_grad():
+        algo.actor.pair_o.weight.zero_()
+    assert moved_logits().abs().max() == 0
+
+
+def test_pair_score_needs_the_reports() -> None:
+    with pytest.raises(ConfigError, match="train.pair_score"):
+        replace(CFG, train={"pair_score": True})
