@@ -223,12 +223,12 @@ class HybridPPO(HybridBase):
         weight = (b["mask"].sum(-1) > 1).float() * b["active"].float()[:, None]
         denom = weight.sum().clamp(min=1.0)
         if bc:
+            acc = ((logits.argmax(-1) == b["action"]).float() * weight).sum() / denom
             if self.tc.bc_send_weight != 1.0:  # the teacher's sends weigh bc_send_weight
                 kind = self.actor.action_types(parts).gather(-1, b["action"][..., None])[..., 0]
                 weight = weight * torch.where(kind >= 2, self.tc.bc_send_weight, 1.0)
                 denom = weight.sum().clamp(min=1.0)
             loss = -(logp * weight).sum() / denom
-            acc = ((logits.argmax(-1) == b["action"]).float() * weight).sum() / denom
             stats = {"bc_loss": loss.item(), "bc_accuracy": acc.item()}
             if self.tc.bc_value:
                 v_loss = self._value_loss(b, ctx)

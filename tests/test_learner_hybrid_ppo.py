@@ -169,11 +169,12 @@ def test_send_weight_reweights_the_cloning_loss() -> None:
     kind = algo.actor.action_types(split_obs(algo.layout, batch["flat"]))
     sends = kind.gather(-1, batch["action"][..., None])[..., 0] >= 2
     assert sends.any() and not sends.all()
-    plain = algo._minibatch_loss(batch, bc=True)[1]["bc_loss"]
+    plain = algo._minibatch_loss(batch, bc=True)[1]
     heavy = HybridPPO(replace(cfg, train={"bc_send_weight": 5.0}), "hamrl")
     heavy.load_state_dict(algo.state_dict())
-    weighted = heavy._minibatch_loss(batch, bc=True)[1]["bc_loss"]
-    assert weighted != pytest.approx(plain)
+    weighted = heavy._minibatch_loss(batch, bc=True)[1]
+    assert weighted["bc_loss"] != pytest.approx(plain["bc_loss"])
+    assert weighted["bc_accuracy"] == pytest.approx(plain["bc_accuracy"])  # still unweighted
     with pytest.raises(ConfigError, match="train.bc_send_weight"):
         replace(CFG, train={"bc_send_weight": 0.0})
     with pytest.raises(ConfigError, match="train.dagger_steps"):
