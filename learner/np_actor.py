@@ -201,11 +201,15 @@ class NumpyActor:
             out = np.concatenate([out, rep.reshape(*rep.shape[:-2], -1)], -1)
         return out
 
+    def report_fields(self, msgs: np.ndarray) -> np.ndarray:
+        """``[..., M, G, 3]`` the members' reports closing each group's message ``[..., M, d]``."""
+        G, k = self.max_group, len(REPORT_FIELDS)
+        return msgs[..., self.msg_dim - G * k :].reshape(*msgs.shape[:-1], G, k)
+
     def report_rows(self, msgs: np.ndarray) -> np.ndarray:
         """``relu(W_m row) [..., M, G, H]`` of each group's members from the reports closing
         its message ``[..., M, d]``, as mate rows (alive, no intra-group cost, not self)."""
-        G, k = self.max_group, len(REPORT_FIELDS)
-        rep = msgs[..., self.msg_dim - G * k :].reshape(*msgs.shape[:-1], G, k)
+        rep = self.report_fields(msgs)
         w, b = self.p["mate_enc.weight"], self.p["mate_enc.bias"]
         return _relu(rep @ w[:, list(REPORT_FIELDS)].T + (w[:, MATE_ALIVE] + b))
 
@@ -293,8 +297,7 @@ class NumpyActor:
         """``[..., N, M, G]`` ``w_o . relu(W_h h_i + W_x x_ij)``, as ``learner.pair_score``: the
         receiver's speed, load, queue length (mate rows in the own group, the reports closing
         the messages ``[..., N, M, d]`` elsewhere), the migration cost, own group, self."""
-        G, k = self.max_group, len(REPORT_FIELDS)
-        rep = msgs[..., self.msg_dim - G * k :].reshape(*msgs.shape[:-1], G, k)
+        rep = self.report_fields(msgs)
         mates = p["mates"]
         own = is_own[..., None, None]
         fields = np.where(own, mates[..., None, :, list(REPORT_FIELDS)], rep)
