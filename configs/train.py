@@ -8,6 +8,7 @@ import dataclasses
 from configs.schema import doc, require
 
 ALGOS = ("hamrl", "maac", "hama", "mappo", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
+SOFT_TEACHERS = ("dp_sends", "dp_sends_all")  # the rules with soft targets (train.bc_soft)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -141,6 +142,13 @@ class TrainConfig:
         " the teacher sends the task to another UAV (the other labelled states weigh 1).",
         1.0,
     )
+    bc_soft: float = doc(
+        "PPO hybrids: temperature (reward units) of soft cloning targets (warm start, DAgger"
+        " and bc_keep) from the teacher's values of its choices, for bc_policy = dp_sends |"
+        " dp_sends_all (sim.value_sends.ValueSends.targets): near-ties share the mass; 0 = the"
+        " teacher's own actions.",
+        0.0,
+    )
 
     def __post_init__(self) -> None:
         require(self.algo in ALGOS, "train.algo", self.algo, " | ".join(ALGOS))
@@ -206,6 +214,20 @@ class TrainConfig:
             "0 unless a hybrid (HAMRL, HAMA, an ablation) trains with train.update = ppo",
         )
         require(self.bc_send_weight > 0, "train.bc_send_weight", self.bc_send_weight, "> 0")
+        require(self.bc_soft >= 0, "train.bc_soft", self.bc_soft, ">= 0")
+        require(
+            self.bc_soft == 0 or self.bc_policy in SOFT_TEACHERS,
+            "train.bc_soft",
+            self.bc_soft,
+            f"0 unless train.bc_policy is {' | '.join(SOFT_TEACHERS)} (the rules that value"
+            " their choices)",
+        )
+        require(
+            self.bc_soft == 0 or (self.algo not in ("maac", "mappo") and self.update == "ppo"),
+            "train.bc_soft",
+            self.bc_soft,
+            "0 unless a hybrid (HAMRL, HAMA, an ablation) trains with train.update = ppo",
+        )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -141,6 +141,7 @@ class HybridPPO(HybridBase):
         states with its actions (``teacher_action``); ``greedy``: the actor takes its argmax
         instead of a sample."""
         env = self.env
+        soft = self.tc.bc_soft  # train.bc_soft: the teacher's soft targets beside its actions
         if seeds is None:
             seeds = train_seeds(self.tc.seed, self.iteration, env.B)
         obs = env.reset(seeds)
@@ -161,6 +162,9 @@ class HybridPPO(HybridBase):
             elif teacher is None:
                 u = torch.rand(logits.shape, generator=self.generator).clamp_(1e-20, 1 - 1e-7)
                 actions = (logits - torch.log(-torch.log(u))).argmax(-1)
+            elif soft:
+                acts, probs = teacher.targets(env, obs, soft)
+                actions = torch.as_tensor(acts, dtype=torch.long)
             else:
                 actions = torch.as_tensor(np.asarray(teacher(env, obs)), dtype=torch.long)
             logp = torch.log_softmax(logits, -1).gather(-1, actions[..., None])[..., 0]
@@ -181,8 +185,13 @@ class HybridPPO(HybridBase):
                 "active": active,
                 **{f"snap_{k}": np.asarray(v) for k, v in snap.items()},
             }
-            if labeller is not None:
+            if labeller is not None and soft:
+                acts, probs = labeller.targets(env, obs, soft)
+                step["teacher_action"] = acts
+            elif labeller is not None:
                 step["teacher_action"] = np.asarray(labeller(env, obs), np.int64)
+            if soft and (teacher is not None or labeller is not None):
+                step["teacher_probs"] = probs.astype(np.float32)
             for k, v in step.items():
                 rows.setdefault(k, []).append(np.asarray(v))
             obs = next_obs
@@ -228,7 +237,8 @@ class HybridPPO(HybridBase):
                 kind = self.actor.action_types(parts).gather(-1, b["action"][..., None])[..., 0]
                 weight = weight * torch.where(kind >= 2, self.tc.bc_send_weight, 1.0)
                 denom = weight.sum().clamp(min=1.0)
-            loss = -(logp * weight).sum() / denom
+            target = logp if "teacher_probs" not in b else soft_logp(log_probs, b["teacher_probs"])
+            loss = -(target * weight).sum() / denom
             stats = {"bc_loss": loss.item(), "bc_accuracy": acc.item()}
             if self.tc.bc_value:
                 v_loss = self._value_loss(b, ctx)
@@ -256,7 +266,10 @@ class HybridPPO(HybridBase):
             "approx_kl": approx_kl.item(),
         }
         if "teacher_action" in b:  # train.bc_keep: the teacher's labels of these states
-            keep = log_probs.gather(-1, b["teacher_action"][..., None])[..., 0]
+            if "teacher_probs" in b:
+                keep = soft_logp(log_probs, b["teacher_probs"])
+            else:
+                keep = log_probs.gather(-1, b["teacher_action"][..., None])[..., 0]
             keep_loss = -(keep * weight).sum() / denom
             loss = loss + self.tc.bc_keep * keep_loss
             stats["keep_loss"] = keep_loss.item()
@@ -329,6 +342,12 @@ class HybridPPO(HybridBase):
             data["ret"] = ret
             stats = self._optimise(data, self.tc.ppo_epochs, bc=False)
         return {"env_steps": float(env_steps), "train_reward": team, **stats}
+
+
+def soft_logp(log_probs: torch.Tensor, probs: torch.Tensor) -> torch.Tensor:
+    """``sum_a q(a) log pi(a)`` of soft targets ``probs`` (0 on illegal actions, whose log
+    probabilities are about -1e10) over the last axis."""
+    return torch.where(probs > 0, probs * log_probs, 0.0).sum(-1)
 
 
 def make_hamrl(cfg: RunConfig) -> HybridBase:

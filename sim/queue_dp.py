@@ -21,6 +21,7 @@ class QueueValues(NamedTuple):
 
     value_from: np.ndarray  # [V, S + 1] best reward of the whole queue started at step t0 + k
     execute_now: np.ndarray  # [V] whether the best schedule from t0 executes at t0
+    execute_gain: np.ndarray  # [V] best value executing at t0 minus best value waiting (-inf: none)
 
 
 def execution_works(works: np.ndarray, speed: np.ndarray, steps: int) -> np.ndarray:
@@ -68,7 +69,7 @@ def queue_values(
     factor = execution_cost(speed[:, None], 1.0, overload(before, h_cap), kappa)
     value = np.zeros((V, S + 1))  # after the last step: nothing more to earn
     value_from = np.zeros((V, S + 1))
-    execute_now = np.zeros(V, dtype=bool)
+    execute_gain = np.full(V, -np.inf)
     has = w > 0
     for t in range(S - 1, -1, -1):
         # [V, K] reward of execution k at step t: the agent's own part of Eq. 11
@@ -77,7 +78,7 @@ def queue_values(
         nxt = value.copy()
         np.maximum(value[:, :S], take, out=nxt[:, :S])
         if t == 0:
-            execute_now = take[:, 0] > value[:, 0]
+            execute_gain = take[:, 0] - value[:, 0]
         value = nxt
         value_from[:, t] = value[:, 0]
-    return QueueValues(value_from, execute_now)
+    return QueueValues(value_from, execute_gain > 0, execute_gain)

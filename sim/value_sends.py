@@ -70,6 +70,44 @@ class ValueSends:
         return queue_values(q, load, speed, risk, c.eta, c.kappa, c.h_cap).value_from
 
     def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
+        score, gain, can_execute = self._choices(env, obs)
+        idle = np.where(can_execute & (gain > 0), np.arange(env.N) + 1, 0)
+        best = score.argmax(axis=2)
+        best_score = np.take_along_axis(score, best[:, :, None], 2)[:, :, 0]
+        send = best_score > self.margin
+        return np.where(send, best + 1, idle).astype(np.int64)
+
+    def targets(self, env: BatchEnv, obs: Observation, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        """(the rule's actions [B, N], soft targets [B, N, N + 1]) for cloning at temperature
+        ``tau`` (reward units; ``train.bc_soft``). The targets keep the rule's two decisions and
+        soften each by its value: a send with probability ``sigmoid((best - margin) / tau)``, to
+        receiver j with ``softmax_j(score_j / tau)``; otherwise execute with ``sigmoid(gain /
+        tau)`` (``gain``: the DP's value of executing now over waiting), else stand by. As
+        ``tau -> 0`` they are the rule's own actions."""
+        from scipy.special import expit, softmax
+
+        score, gain, can_execute = self._choices(env, obs)
+        B, N = env.B, env.N
+        best = score.max(axis=2)
+        has = np.isfinite(best)
+        p_send = np.where(has, expit((np.where(has, best, 0.0) - self.margin) / tau), 0.0)
+        finite = np.isfinite(score)
+        w = softmax(np.where(finite, score / tau, -1e30), axis=2) * finite
+        exe = can_execute & np.isfinite(gain)
+        p_exec = np.where(exe, expit(np.where(exe, gain, 0.0) / tau), 0.0) * (1 - p_send)
+        probs = np.zeros((B, N, N + 1))
+        probs[:, :, 1:] = p_send[:, :, None] * w
+        i = np.arange(N)
+        probs[:, i, i + 1] += p_exec
+        probs[:, :, 0] += 1 - p_send - p_exec
+        idle = np.where(can_execute & (gain > 0), i + 1, 0)
+        send = best > self.margin
+        act = np.where(send, score.argmax(axis=2) + 1, idle).astype(np.int64)
+        return act, probs
+
+    def _choices(self, env: BatchEnv, obs: Observation) -> tuple[np.ndarray, ...]:
+        """(net value of each send ``[B, sender, receiver]``, -inf where not a candidate; the
+        DP's gain from executing now over waiting ``[B, N]``; whether execution is legal)."""
         st, dv = env.state, env.derived
         assert st is not None and dv is not None
         B, N = env.B, env.N
@@ -84,8 +122,7 @@ class ValueSends:
         q, load = queue_table(bb * N + st.owner[live], st.remaining[live], B * N, S + 1)
         c = env.cfg
         own = queue_values(q, load, speed, risk, c.eta, c.kappa, c.h_cap)
-        execute = own.execute_now.reshape(B, N) & obs.action_mask[:, np.arange(N), np.arange(N) + 1]
-        idle = np.where(execute, np.arange(N) + 1, 0)
+        can_execute = obs.action_mask[:, np.arange(N), np.arange(N) + 1]
         keep = own.value_from[:, 0]
         rest = np.concatenate([q[:, 1:], np.zeros((B * N, 1))], axis=1)
         head = q[:, 0]
@@ -117,7 +154,4 @@ class ValueSends:
         # g_ij[b, j, i]: receiver j's gain from sender i's head -> transpose to [b, i, j]
         score = lose.reshape(B, N)[:, :, None] + np.swapaxes(g_ij, 1, 2) - st.cost
         score = np.where(ok & (head.reshape(B, N) > 0)[:, :, None], score, -np.inf)
-        best = score.argmax(axis=2)
-        best_score = np.take_along_axis(score, best[:, :, None], 2)[:, :, 0]
-        send = best_score > self.margin
-        return np.where(send, best + 1, idle).astype(np.int64)
+        return score, own.execute_gain.reshape(B, N), can_execute

@@ -193,3 +193,28 @@ def test_greedy_rollout_is_the_argmax() -> None:
     assert not torch.equal(
         algo._rollout(None, seeds)["action"], algo._rollout(None, seeds)["action"]
     )
+
+
+def test_soft_targets_clone_the_teachers_values() -> None:
+    """``train.bc_soft``: the rollout stores the teacher's soft targets beside its actions, and
+    the cloning loss is their cross-entropy: the hard loss as the temperature goes to 0, another
+    one above it; the logged accuracy stays against the teacher's actions."""
+    base = {"n_envs": 2, "bc_steps": 10_000, "bc_value": False, "bc_policy": "dp_sends_all"}
+    seeds = np.array([3, 4])
+    losses = {}
+    for tau in (0.0, 1e-6, 0.5):
+        algo = HybridPPO(replace(CFG, train={**base, "bc_soft": tau}), "hamrl")  # one init
+        data = algo._rollout(algo_teacher(algo.cfg), seeds)
+        assert ("teacher_probs" in data) == (tau > 0)
+        flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in data.items()}
+        rows = torch.nonzero(flat["active"])[:, 0]
+        losses[tau] = algo._minibatch_loss({k: v[rows] for k, v in flat.items()}, bc=True)[1]
+    assert losses[1e-6]["bc_loss"] == pytest.approx(losses[0.0]["bc_loss"], rel=1e-3)
+    assert losses[0.5]["bc_loss"] != pytest.approx(losses[0.0]["bc_loss"], rel=1e-3)
+    assert losses[0.5]["bc_accuracy"] == pytest.approx(losses[0.0]["bc_accuracy"])
+    with pytest.raises(ConfigError, match="train.bc_soft"):
+        replace(CFG, train={"bc_soft": 0.25, "bc_policy": "nntm"})
+    with pytest.raises(ConfigError, match="train.bc_soft"):
+        replace(CFG, train={"bc_soft": 0.25, "bc_policy": "dp_sends", "algo": "maac"})
+    with pytest.raises(ConfigError, match="train.bc_soft"):
+        replace(CFG, train={"bc_soft": -1.0, "bc_policy": "dp_sends"})

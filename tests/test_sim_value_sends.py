@@ -95,3 +95,33 @@ def test_valued_sends_beat_the_capacity_rule() -> None:
     assert sends["illegal_actions"].sum() == 0
     assert sends["cost_inter"].sum() > 0
     assert sends["reward"].mean() > timed["reward"].mean()
+
+
+def test_soft_targets_keep_the_rules_choices() -> None:
+    """``ValueSends.targets`` (``train.bc_soft``): distributions over the legal actions whose
+    mode is the rule's action; near 0 they are the rule, and a higher temperature spreads them."""
+    rule = ValueSends(group_offers, horizon_room, every_member=True)
+    env = fresh()
+    assert env.state is not None
+    obs = env.observe()
+    spread = {0.1: [], 1.0: []}  # type: dict[float, list[float]]
+    while not env.state.done.all():
+        act = rule(env, obs)
+        for tau in (1e-6, 0.1, 1.0):
+            got, probs = rule.targets(env, obs, tau)
+            np.testing.assert_array_equal(got, act)
+            np.testing.assert_allclose(probs.sum(-1), 1.0)
+            assert (probs >= 0).all() and (probs[~obs.action_mask] == 0).all()
+            mine = np.take_along_axis(probs, act[..., None], 2)[..., 0]
+            own = np.take_along_axis(probs, (np.arange(env.N) + 1)[None, :, None], 2)[..., 0]
+            send_mass = 1 - probs[..., 0] - own
+            is_send = (act > 0) & (act != np.arange(env.N) + 1)
+            assert (send_mass[is_send] >= 0.5 - 1e-9).all()  # the rule's decision keeps
+            assert (send_mass[~is_send] <= 0.5 + 1e-9).all()  # at least half the mass
+            if tau < 0.01:  # the rule's action, but for exact ties (equal reports) it splits
+                top = np.sort(probs, -1)[..., -2:]
+                assert ((mine > 0.99) | np.isclose(top[..., 0], top[..., 1])).all()
+            else:
+                spread[tau].append(float(mine.mean()))
+        obs, *_ = env.step(act)
+    assert np.mean(spread[1.0]) < np.mean(spread[0.1]) < 1.0
