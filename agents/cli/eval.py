@@ -51,6 +51,15 @@ def build_parser() -> argparse.ArgumentParser:
         " execute / intra / inter) with the most probability at temperature T, then that type's"
         " best action; 0 = the argmax",
     )
+    parser.add_argument(
+        "--gap-to",
+        default="",
+        metavar="POLICY",
+        help="where the checkpoint's gap to a teacher (a hamrl sim eval name, e.g. dp_sends_all)"
+        " lies: one more run per kind of disagreement (under: the teacher migrates, the"
+        " checkpoint keeps its task; over; receiver; timing: execute against standby), the"
+        " teacher's action taken there; prints the reward each swap recovers (paired)",
+    )
     parser.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -110,6 +119,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         for ref in against:
             make_policy(ref)  # unknown names fail before any work
+    if args.gap_to:
+        from sim.policies import make_policy
+
+        make_policy(args.gap_to)
     ckpt = args.checkpoint
     shipped = ckpt.is_dir() or ckpt.suffix == ".npz"
     if args.type_first is not None and (args.type_first < 0 or not shipped):
@@ -139,6 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{seconds:.1f} s; per-episode CSV: {csv}"
     )
     versus = _against(cfg, args, df, against, name)
+    gap = _gap(cfg, args, df, policy, name) if args.gap_to else {}
     if args.json:
         figures = {
             "policy": name,
@@ -151,6 +165,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         figures["csv"] = str(csv)
         if versus:
             figures["against"] = versus
+        if gap:
+            figures["gap_to"] = {"teacher": args.gap_to, **gap}
         print(json.dumps(figures))
     return 0
 
@@ -168,4 +184,28 @@ def _against(cfg: Any, args: argparse.Namespace, df: Any, against: list[str], na
               f"{fig['diff'] - fig['diff_ci95']:+.1f} .. {fig['diff'] + fig['diff_ci95']:+.1f}), "
               f"{ref} {fig['reward']:.1f}, ratio {fig['ratio']:.3f}, won "
               f"{fig['wins']:g} of {args.episodes} episodes (paired)")  # fmt: skip
+    return out
+
+
+def _gap(cfg: Any, args: argparse.Namespace, df: Any, policy: Any, name: str
+         ) -> dict[str, dict[str, float]]:  # fmt: skip
+    """``--gap-to``: the checkpoint with each kind of its disagreements swapped for the
+    teacher's actions (``sim.decision_swap``), paired against its own run."""
+    from agents.comparison import paired
+    from sim.decision_swap import KINDS, SwapPolicy
+    from sim.evaluate import run_episodes
+    from sim.policies import make_policy
+
+    out = {}
+    for kind in KINDS:
+        swap = SwapPolicy(policy, make_policy(args.gap_to, args.seed), [kind])
+        theirs = run_episodes(cfg.env, cfg.risk, swap, args.episodes, args.seed, batch=args.batch)
+        fig = paired(theirs, df)
+        out[kind] = {"reward": float(theirs["reward"].mean()), "recovered": fig["diff"],
+                     "recovered_ci95": fig["diff_ci95"],
+                     "swapped_per_episode": swap.swapped / args.episodes}  # fmt: skip
+        print(f"{name} with its {kind} decisions from {args.gap_to}: "
+              f"{out[kind]['reward']:.1f} reward, {fig['diff']:+.1f} (95% interval "
+              f"{fig['diff'] - fig['diff_ci95']:+.1f} .. {fig['diff'] + fig['diff_ci95']:+.1f}); "
+              f"{out[kind]['swapped_per_episode']:.1f} decisions swapped per episode")  # fmt: skip
     return out
