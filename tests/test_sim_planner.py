@@ -28,6 +28,8 @@ def test_queue_values_by_hand() -> None:
     assert res.value_from[0, 0] == pytest.approx((3 - 0.3) + (2 - 0.6))
     assert res.value_from[0, 2] == pytest.approx(3 - 0.6)  # one step left: one execution
     assert not res.execute_now[0]
+    # executing at 0.9 first: (3 - 2.7) + (2 - 0.3), against the best schedule's 4.1
+    assert res.execute_gain[0] == pytest.approx((3 - 2.7) + (2 - 0.3) - 4.1)
     # overloaded, kappa 2: load 100 (factor 1 + 2 * 20 / 80), then 97 (1 + 2 * 17 / 80)
     load = np.array([100.0])
     res = queue_values(np.array([[5.0]]), load, np.array([3.0]), risk, 1.0, 2.0, 80.0)
