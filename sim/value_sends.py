@@ -70,11 +70,15 @@ class ValueSends:
         return queue_values(q, load, speed, risk, c.eta, c.kappa, c.h_cap).value_from
 
     def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
-        score, gain, can_execute = self._choices(env, obs)
-        idle = np.where(can_execute & (gain > 0), np.arange(env.N) + 1, 0)
+        return self._actions(*self._choices(env, obs))
+
+    def _actions(self, score: np.ndarray, gain: np.ndarray, can_execute: np.ndarray
+                 ) -> np.ndarray:  # fmt: skip
+        """The rule's actions from ``_choices``: the best send where it beats the margin,
+        else execute where the DP executes now, else stand by."""
+        idle = np.where(can_execute & (gain > 0), np.arange(gain.shape[1]) + 1, 0)
         best = score.argmax(axis=2)
-        best_score = np.take_along_axis(score, best[:, :, None], 2)[:, :, 0]
-        send = best_score > self.margin
+        send = np.take_along_axis(score, best[:, :, None], 2)[:, :, 0] > self.margin
         return np.where(send, best + 1, idle).astype(np.int64)
 
     def targets(self, env: BatchEnv, obs: Observation, tau: float) -> tuple[np.ndarray, np.ndarray]:
@@ -100,10 +104,7 @@ class ValueSends:
         i = np.arange(N)
         probs[:, i, i + 1] += p_exec
         probs[:, :, 0] += 1 - p_send - p_exec
-        idle = np.where(can_execute & (gain > 0), i + 1, 0)
-        send = best > self.margin
-        act = np.where(send, score.argmax(axis=2) + 1, idle).astype(np.int64)
-        return act, probs
+        return self._actions(score, gain, can_execute), probs
 
     def _choices(self, env: BatchEnv, obs: Observation) -> tuple[np.ndarray, ...]:
         """(net value of each send ``[B, sender, receiver]``, -inf where not a candidate; the

@@ -199,7 +199,8 @@ def _gap(cfg: Any, args: argparse.Namespace, df: Any, policy: Any, name: str
     out = {}
     for kind in KINDS:
         swap = SwapPolicy(policy, make_policy(args.gap_to, args.seed), [kind])
-        theirs = run_episodes(cfg.env, cfg.risk, swap, args.episodes, args.seed, batch=args.batch)
+        theirs = run_episodes(cfg.env, cfg.risk, swap, args.episodes, args.seed,
+                              batch=args.batch, progress=not args.no_progress)  # fmt: skip
         fig = paired(theirs, df)
         out[kind] = {"reward": float(theirs["reward"].mean()), "recovered": fig["diff"],
                      "recovered_ci95": fig["diff_ci95"],
