@@ -111,6 +111,18 @@ RECIPES: dict[str, Recipe] = {
         " kept at 0.5, 100 min wall: a labelled extension",
         type_first=0.7,
     ),
+    "paper-hamrl-soft": Recipe(
+        "configs/paper.toml",
+        ("train.algo=hamrl", "train.hidden=96", "train.env_steps=2000000", "train.max_wall_s=3300",
+         "train.eval_every=16000", "train.eval_episodes=16", "train.bc_steps=160000",
+         "train.bc_policy=dp_sends_all", "train.report_message=true", "budget.d_msg=23",
+         "train.bc_value=true", "train.bc_keep=0.5", "train.bc_soft=0.1"),
+        "paper-hamrl-reports' network (the members' reports closing each leader's message,"
+        " hidden 96) cloning dp_sends_all with soft targets from the rule's values"
+        " (train.bc_soft=0.1) for up to 160k env steps in a 55 min wall budget (here the budget"
+        " ended the cloning at 145k: no RL step), the value fitted: a labelled extension",
+        type_first=1.0,
+    ),
     "paper-hama": Recipe(
         "configs/paper.toml",
         ("train.algo=hama", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
@@ -248,6 +260,7 @@ def build(
                 "bc_steps": cfg.train.bc_steps,
                 "bc_value": cfg.train.bc_value,
                 "bc_keep": cfg.train.bc_keep,
+                "bc_soft": cfg.train.bc_soft,
             }
             if cfg.train.bc_steps
             else None
