@@ -149,6 +149,12 @@ class TrainConfig:
         " teacher's own actions.",
         0.0,
     )
+    bc_lr_end: float = doc(
+        "PPO hybrids: the learning rate at the end of the warm start, as a fraction of lr: it"
+        " falls linearly from lr over the bc_steps, stays there in the DAgger phase and is lr"
+        " again for the RL after it; 1 = constant.",
+        1.0,
+    )
 
     def __post_init__(self) -> None:
         require(self.algo in ALGOS, "train.algo", self.algo, " | ".join(ALGOS))
@@ -215,6 +221,13 @@ class TrainConfig:
         )
         require(self.bc_send_weight > 0, "train.bc_send_weight", self.bc_send_weight, "> 0")
         require(self.bc_soft >= 0, "train.bc_soft", self.bc_soft, ">= 0")
+        require(0 < self.bc_lr_end <= 1, "train.bc_lr_end", self.bc_lr_end, "0 < fraction <= 1")
+        require(
+            self.bc_lr_end == 1 or (self.algo not in ("maac", "mappo") and self.update == "ppo"),
+            "train.bc_lr_end",
+            self.bc_lr_end,
+            "1 unless a hybrid (HAMRL, HAMA, an ablation) trains with train.update = ppo",
+        )
         require(
             self.bc_soft == 0 or self.bc_policy in SOFT_TEACHERS,
             "train.bc_soft",

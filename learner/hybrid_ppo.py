@@ -302,6 +302,20 @@ class HybridPPO(HybridBase):
         self.total_updates += count
         return {"updates": float(count), **{k: v / max(count, 1) for k, v in sums.items()}}
 
+    def bc_lr(self, bc_done: int | None) -> float:
+        """The learning rate of an update after ``bc_done`` env steps of the warm start (None:
+        RL): ``lr`` falling linearly to ``lr * bc_lr_end`` over ``bc_steps`` (``train.bc_lr_end``),
+        ``lr`` itself in RL."""
+        tc = self.tc
+        if bc_done is None or tc.bc_steps == 0:
+            return tc.lr
+        done = min(bc_done / tc.bc_steps, 1.0)
+        return tc.lr * (1.0 - (1.0 - tc.bc_lr_end) * done)
+
+    def _set_lr(self, bc_done: int | None) -> None:
+        for group in self.opt.param_groups:
+            group["lr"] = self.bc_lr(bc_done)
+
     def iterate(self) -> dict[str, float]:
         """One rollout of ``n_envs`` episodes, then the PPO (or warm-start cloning) passes."""
         return self.iterate_on(None)
@@ -330,11 +344,13 @@ class HybridPPO(HybridBase):
             data["action"] = data["teacher_action"]
             bc = True
         if bc:
+            self._set_lr(self.bc_done + env_steps)
             self.bc_done += env_steps
             if self.tc.bc_value:
                 data["ret"] = self._advantages(data)[1]
             stats = self._optimise(data, self.tc.ppo_epochs, bc=True)
         else:
+            self._set_lr(None)
             adv, ret = self._advantages(data)
             alive = (data["active"].float()[..., None].expand_as(adv)) > 0
             std = adv[alive].std().clamp(min=1e-6)

@@ -218,3 +218,26 @@ def test_soft_targets_clone_the_teachers_values() -> None:
         replace(CFG, train={"bc_soft": 0.25, "bc_policy": "dp_sends", "algo": "maac"})
     with pytest.raises(ConfigError, match="train.bc_soft"):
         replace(CFG, train={"bc_soft": -1.0, "bc_policy": "dp_sends"})
+
+
+def test_cloning_learning_rate_falls_to_its_end_then_rl_takes_lr() -> None:
+    """``train.bc_lr_end``: the optimiser's rate falls linearly from lr to lr * bc_lr_end over
+    the warm start (after each rollout it is the rate at the steps done by its end) and is lr
+    again for the RL after it."""
+    cfg = replace(CFG, train={"n_envs": 2, "bc_steps": 60, "bc_lr_end": 0.1, "lr": 1e-3})
+    algo = HybridPPO(cfg, "hamrl")
+    assert algo.bc_lr(0) == pytest.approx(1e-3)
+    assert algo.bc_lr(30) == pytest.approx(0.55e-3)
+    assert algo.bc_lr(60) == pytest.approx(1e-4) == algo.bc_lr(1_000)
+    assert algo.bc_lr(None) == pytest.approx(1e-3)
+    algo.iterate()  # the warm start: 40 env steps
+    assert algo.bc_done == 40
+    assert algo.opt.param_groups[0]["lr"] == pytest.approx(1e-3 * (1 - 0.9 * 40 / 60))
+    algo.iterate()
+    assert algo.opt.param_groups[0]["lr"] == pytest.approx(1e-4)  # done: 80 >= 60
+    assert "pi_loss" in algo.iterate()
+    assert algo.opt.param_groups[0]["lr"] == pytest.approx(1e-3)
+    with pytest.raises(ConfigError, match="train.bc_lr_end"):
+        replace(CFG, train={"bc_lr_end": 0.0})
+    with pytest.raises(ConfigError, match="train.bc_lr_end"):
+        replace(CFG, train={"bc_lr_end": 0.5, "algo": "maac", "bc_steps": 10})
