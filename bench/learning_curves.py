@@ -13,7 +13,9 @@ horizontal lines are the references on the validation seeds. Writes
 results/bench/learning_curves.csv (curves), learning_curves_final.csv (test seeds) and .png,
 prints the final table on the test seeds (mean and spread over seeds, ratios to NNTM and the
 planner, the env steps at which a run first reached 90% of its last validation reward) and one
-JSON line.
+JSON line. Every finished run's rows are appended at once to results/bench/learning_curves_runs.csv
+(with the run's budget), so a sweep cut off keeps what it finished; ``--resume`` reads that file
+and runs only the (algorithm, seed) pairs it does not hold at the same per-run budget.
 
     .venv/bin/python bench/learning_curves.py --config configs/paper.toml --budget-minutes 120 \
         --jobs 2
@@ -25,7 +27,7 @@ import argparse
 import json
 import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -120,6 +122,30 @@ def plot(df: pd.DataFrame, lines: dict[str, float], png: Path, title: str) -> No
     plt.close(fig)
 
 
+def finished_runs(log: Path, per_run: float, resume: bool) -> tuple[list[dict[str, float]], Path]:
+    """The rows of the runs ``log`` holds at this per-run budget (``resume``), else a fresh log."""
+    if not resume or not log.is_file():
+        log.unlink(missing_ok=True)
+        return [], log
+    try:
+        earlier = pd.read_csv(log)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+        raise SystemExit(
+            f"{log}: unreadable run log ({e}); delete it or run without --resume"
+        ) from None
+    need = {"algo", "seed", "env_steps", "cpu_s", "reward", "completion_rate", "split", "budget_s"}
+    if not need <= set(earlier.columns):
+        raise SystemExit(f"{log}: lacks columns {sorted(need - set(earlier.columns))}")
+    same = earlier[np.isclose(earlier["budget_s"], per_run, rtol=1e-6)]
+    if len(same) < len(earlier):
+        print(f"resume: {len(earlier) - len(same)} rows at another per-run budget ignored")
+    # a run counts as finished only with its test row (the last it writes)
+    tested = same[same["split"] == "test"][["algo", "seed"]].drop_duplicates()
+    same = same.merge(tested, on=["algo", "seed"])
+    same.to_csv(log, index=False)  # the log keeps only what is reused
+    return same.to_dict("records"), log
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="configs/paper.toml")
@@ -145,29 +171,56 @@ def main() -> None:
         " that did not run now are kept (rerun one algorithm, then merge)",
     )
     parser.add_argument("--show", default=None, help="algorithms of the table (default --algos)")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the finished runs of results/bench/learning_curves_runs.csv at the same"
+        " per-run budget and run only the rest (a sweep cut off goes on where it stopped)",
+    )
     args = parser.parse_args()
+    if args.seeds < 1 or args.jobs < 1 or args.budget_minutes < 0:
+        parser.error(
+            f"--seeds {args.seeds}, --jobs {args.jobs}, --budget-minutes {args.budget_minutes}:"
+            " seeds and jobs must be >= 1, the budget >= 0"
+        )
     cfg = load_config(args.config, args.overrides)
     algos = args.algos.split(",")
     per_run = args.budget_minutes * 60 / (len(algos) * args.seeds)
     runs = [(algo, seed) for algo in algos for seed in range(args.seeds)]
-    rows = []
-    if args.jobs > 1:
+    OUT.mkdir(parents=True, exist_ok=True)
+    rows, log = finished_runs(OUT / "learning_curves_runs.csv", per_run, args.resume)
+    done = {(r["algo"], int(r["seed"])) for r in rows}
+    todo = [run for run in runs if run not in done]
+    if done:
+        print(f"resumed: {len(done)} finished runs kept, {len(todo)} to run", flush=True)
+
+    def keep(run_rows: list[dict[str, float]]) -> None:  # written as each run finishes
+        for r in run_rows:
+            r["budget_s"] = per_run
+        pd.DataFrame(run_rows).to_csv(log, mode="a", header=not log.is_file(), index=False)
+        rows.extend(run_rows)
+
+    if args.jobs > 1 and len(todo) > 1:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(args.jobs, mp_context=ctx) as pool:
             futures = [
                 pool.submit(
                     run_one, cfg, a, s, per_run, args.eval_every, args.eval_episodes, args.test_seed
                 )
-                for a, s in runs
+                for a, s in todo
             ]
-            for fut in futures:
-                rows += fut.result()
+            for fut in as_completed(futures):
+                keep(fut.result())
     else:
-        for algo, seed in runs:
-            rows += run_one(
-                cfg, algo, seed, per_run, args.eval_every, args.eval_episodes, args.test_seed
+        for algo, seed in todo:
+            keep(
+                run_one(
+                    cfg, algo, seed, per_run, args.eval_every, args.eval_episodes, args.test_seed
+                )
             )
-    df = pd.DataFrame(rows)
+    df = pd.DataFrame(rows).drop(columns=["budget_s"], errors="ignore")
+    if len(df):
+        df = df[df["algo"].isin(algos)].sort_values(["algo", "seed"], kind="stable")
     if "split" not in df:
         df["split"] = "validation"
     df["split"] = df["split"].fillna("validation")
@@ -199,7 +252,6 @@ def main() -> None:
 
     lines = {k: v["reward"] for k, v in references(first).items() if k != "exec_if_pays"}
     test_refs = references(args.test_seed)
-    OUT.mkdir(parents=True, exist_ok=True)
     csv = OUT / "learning_curves.csv"
     curves.to_csv(csv, index=False)
     final.to_csv(OUT / "learning_curves_final.csv", index=False)
