@@ -100,23 +100,36 @@ def plot(df: pd.DataFrame, lines: dict[str, float], png: Path, title: str) -> No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, ax = plt.subplots(figsize=(9, 5))
     for algo, part in df.groupby("algo"):
-        grid = np.linspace(0, part["env_steps"].max(), 50)
-        curves = [
-            np.interp(grid, g["env_steps"], g["reward"], left=np.nan)
-            for _, g in part.groupby("seed")
-        ]
-        mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
-        ax.plot(grid, mean, label=algo)
+        start = float(part.groupby("seed")["env_steps"].min().max())  # every seed has begun
+        grid = np.linspace(start, part["env_steps"].max(), 50)
+        curves = [np.interp(grid, g["env_steps"], g["reward"]) for _, g in part.groupby("seed")]
+        mean, std = np.mean(curves, 0), np.std(curves, 0)
+        ax.plot(grid, mean, label=algo, linewidth=2)
         ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
-    styles = (":", "--", "-.", (0, (1, 3)), (0, (5, 2, 1, 2)), (0, (8, 3)), "-")
-    for (name, value), style in zip(lines.items(), styles, strict=False):  # every reference
-        ax.axhline(value, color="gray", linestyle=style, label=name)
+    for value in lines.values():  # every reference, named at the right edge
+        ax.axhline(value, color="gray", linestyle="--", linewidth=1)
+    low, high = ax.get_ylim()
+    gap, last = 0.04 * (high - low), -np.inf  # labels at the right edge, kept apart
+    for name, value in sorted(lines.items(), key=lambda kv: kv[1]):
+        at = max(value, last + gap)
+        last = at
+        ax.annotate(
+            name,
+            xy=(1.0, value),
+            xycoords=("axes fraction", "data"),
+            xytext=(1.01, at),
+            textcoords=("axes fraction", "data"),
+            va="center",
+            fontsize=8,
+            color="dimgray",
+            arrowprops={"arrowstyle": "-", "color": "lightgray", "linewidth": 0.5},
+        )
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("evaluation reward per episode")
+    ax.set_ylabel("evaluation reward per episode (validation seeds)")
     ax.set_title(title)
-    ax.legend()
+    ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     plt.close(fig)
