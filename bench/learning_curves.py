@@ -135,11 +135,11 @@ def plot(df: pd.DataFrame, lines: dict[str, float], png: Path, title: str) -> No
     plt.close(fig)
 
 
-def finished_runs(log: Path, per_run: float, resume: bool) -> tuple[list[dict[str, float]], Path]:
+def finished_runs(log: Path, per_run: float, resume: bool) -> list[dict[str, float]]:
     """The rows of the runs ``log`` holds at this per-run budget (``resume``), else a fresh log."""
     if not resume or not log.is_file():
         log.unlink(missing_ok=True)
-        return [], log
+        return []
     try:
         earlier = pd.read_csv(log)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
@@ -156,7 +156,7 @@ def finished_runs(log: Path, per_run: float, resume: bool) -> tuple[list[dict[st
     tested = same[same["split"] == "test"][["algo", "seed"]].drop_duplicates()
     same = same.merge(tested, on=["algo", "seed"])
     same.to_csv(log, index=False)  # the log keeps only what is reused
-    return same.to_dict("records"), log
+    return same.to_dict("records")
 
 
 def main() -> None:
@@ -201,7 +201,8 @@ def main() -> None:
     per_run = args.budget_minutes * 60 / (len(algos) * args.seeds)
     runs = [(algo, seed) for algo in algos for seed in range(args.seeds)]
     OUT.mkdir(parents=True, exist_ok=True)
-    rows, log = finished_runs(OUT / "learning_curves_runs.csv", per_run, args.resume)
+    log = OUT / "learning_curves_runs.csv"
+    rows = finished_runs(log, per_run, args.resume)
     done = {(r["algo"], int(r["seed"])) for r in rows}
     todo = [run for run in runs if run not in done]
     if done:

@@ -34,11 +34,11 @@ def test_resume_keeps_only_runs_that_reached_their_test_row_at_the_same_budget(t
             row("mappo", 0, 150, "test", budget=30.0),
         ]  # fmt: skip
     ).to_csv(log, index=False)
-    kept, _ = curves.finished_runs(log, 60.0, resume=True)
+    kept = curves.finished_runs(log, 60.0, resume=True)
     assert {(r["algo"], r["seed"]) for r in kept} == {("hamrl", 0)}
     assert len(kept) == 2
     assert len(pd.read_csv(log)) == 2  # the log now holds only what is reused
-    fresh, _ = curves.finished_runs(log, 60.0, resume=False)
+    fresh = curves.finished_runs(log, 60.0, resume=False)
     assert fresh == [] and not log.exists()
 
 
