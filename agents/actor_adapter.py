@@ -26,6 +26,11 @@ class ActorAdapter:
                 f"actor {weights!r} was trained for {actor.n_uavs} UAVs in "
                 f"{actor.n_groups} groups; this run has {cfg.env.n_uavs} in {cfg.env.n_groups}"
             )
+        if actor.value_features:
+            raise ConfigError(
+                f"actor {weights!r} reads the actions' values (train.value_features), which a"
+                " UAV process does not compute; evaluate it with hamrl eval --checkpoint"
+            )
         self.version = 0
 
     @property

@@ -166,6 +166,12 @@ def _check_swarm_actor(path: str, actor: Path) -> None:
             f"the swarm: its UAV processes run hybrid actors (format {FORMAT}: hamrl, hama, "
             "hamrl_*); evaluate it with hamrl eval --checkpoint"
         )
+    if loaded.value_features:
+        raise ConfigError(
+            f"--checkpoint {path!r}: this actor reads the actions' values (train.value_features),"
+            " which the swarm's UAV processes do not compute; evaluate it with hamrl eval"
+            " --checkpoint"
+        )
 
 
 def run_swarm(

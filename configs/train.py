@@ -11,6 +11,10 @@ ALGOS = ("hamrl", "maac", "hama", "mappo", "hamrl_nomsg", "hamrl_notemporal", "h
 SOFT_TEACHERS = ("dp_sends", "dp_sends_all")  # the rules with soft targets (train.bc_soft)
 
 
+FLAT_ALGOS = ("maac", "mappo")
+"""The learners with a flat actor (no hybrid-attention network)."""
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TrainConfig:
     """Training of one algorithm on the batch simulator (paper defaults)."""
@@ -99,6 +103,15 @@ class TrainConfig:
         " MLP of each (sender, receiver) pair, on the sender's state and the receiver's speed,"
         " load, queue length and migration cost, added to every target logit"
         " (learner.pair_score).",
+        False,
+    )
+    value_features: bool = doc(
+        "PPO hybrids (an extension, off in the paper's setting): the actor reads the value of"
+        " every action in reward units (sim.value_sends.ValueSends.features: the DP's gain from"
+        " executing now, the net value of each send on the receivers' reports) and adds"
+        " slope_type x value to its logit, the four slopes learnt from 0; the value net reads"
+        " the execute and best-send values too. No teacher: RL from scratch on these inputs."
+        " Runs in hamrl eval and training, not in the swarm's UAV processes.",
         False,
     )
     ppo_epochs: int = doc("PPO hybrids: passes over each rollout.", 4)
@@ -205,6 +218,12 @@ class TrainConfig:
             "train.pair_score",
             self.pair_score,
             "false unless train.report_message = true (the pair score reads the reports)",
+        )
+        require(
+            not self.value_features or (self.update == "ppo" and self.algo not in FLAT_ALGOS),
+            "train.value_features",
+            self.value_features,
+            'false unless train.update = "ppo" and train.algo is a hybrid (hamrl, hama, hamrl_*)',
         )
         require(self.dagger_steps >= 0, "train.dagger_steps", self.dagger_steps, ">= 0")
         require(

@@ -68,6 +68,7 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         slot_message=cfg.train.slot_message,
         report_message=cfg.train.report_message,
         pair_score=cfg.train.pair_score,
+        value_features=cfg.train.value_features,
     )
 
 
@@ -171,12 +172,31 @@ class HybridBase(Algorithm):
         return logits, ctx, sent
 
     # ----------------------------------------------------------------------------- acting
+    def action_values(self, env: BatchEnv, obs: Observation) -> torch.Tensor | None:
+        """``[B, N, N+1]`` the actions' values an actor with ``train.value_features`` reads
+        (``sim.value_sends.ValueSends.features`` of the ``dp_sends_all`` rule); None without."""
+        if not self.spec.value_features:
+            return None
+        rule = getattr(self, "_value_rule", None)
+        if rule is None:
+            from sim.value_sends import feature_rule
+
+            rule = self._value_rule = feature_rule()
+        return torch.from_numpy(rule.features(env, obs))
+
     @torch.inference_mode()
     def _policy_step(
-        self, obs: Observation, snap: dict[str, np.ndarray], deterministic: bool
+        self,
+        obs: Observation,
+        snap: dict[str, np.ndarray],
+        deterministic: bool,
+        vfeat: torch.Tensor | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(actions [B, N], messages sent [B, M, d]) at ``obs`` with the channel's ``snap``."""
+        """(actions [B, N], messages sent [B, M, d]) at ``obs`` with the channel's ``snap``
+        (``vfeat``: ``action_values``, for an actor that reads them)."""
         parts = split_obs(self.layout, torch.from_numpy(obs.flat))
+        if vfeat is not None:
+            parts["vfeat"] = vfeat
         leader = torch.as_tensor(obs.leader, dtype=torch.long)
         snap_t = {k: torch.as_tensor(v) for k, v in snap.items()}
         mask = torch.as_tensor(obs.action_mask)
@@ -191,7 +211,8 @@ class HybridBase(Algorithm):
         assert env.state is not None
         channel = self._channel(env)
         channel.begin_step(env.state.t == 0, obs.leader >= 0)
-        actions, sent = self._policy_step(obs, channel.snapshot(), deterministic)
+        vfeat = self.action_values(env, obs)
+        actions, sent = self._policy_step(obs, channel.snapshot(), deterministic, vfeat)
         channel.receive(sent)
         return actions
 

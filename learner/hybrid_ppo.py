@@ -44,6 +44,7 @@ from learner.policy_ops import (
     iter_minibatches,
     train_seeds,
 )
+from sim.value_sends import FEATURE_CLIP
 
 GRAD_CLIP = 1.0
 SNAP_KEYS = ("held", "avail", "age", "delivered", "bits")
@@ -101,7 +102,8 @@ class HybridPPO(HybridBase):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.tc.seed)
             self.actor = HybridActor(self.spec)
-            self.value = ValueNet(self.layout.flat_dim, self.spec.hidden)
+            extra = VALUE_SUMMARY if self.spec.value_features else 0
+            self.value = ValueNet(self.layout.flat_dim + extra, self.spec.hidden)
         self.ret_norm = RunningNorm()
         self._params = [*self.actor.parameters(), *self.value.parameters()]
         self.opt = torch.optim.Adam(self._params, lr=self.tc.lr, foreach=True)
@@ -153,6 +155,9 @@ class HybridPPO(HybridBase):
             active = ~env.state.done
             snap = channel.snapshot()
             parts = split_obs(self.layout, torch.from_numpy(obs.flat))
+            vfeat = self.action_values(env, obs)
+            if vfeat is not None:
+                parts["vfeat"] = vfeat
             leader = torch.as_tensor(obs.leader, dtype=torch.long)
             snap_t = {k: torch.as_tensor(v) for k, v in snap.items()}
             mask = torch.as_tensor(obs.action_mask)
@@ -169,7 +174,7 @@ class HybridPPO(HybridBase):
                 actions = torch.as_tensor(np.asarray(teacher(env, obs)), dtype=torch.long)
             logp = torch.log_softmax(logits, -1).gather(-1, actions[..., None])[..., 0]
             flat = torch.from_numpy(obs.flat)
-            value = self.value(flat, ctx)
+            value = self.value(value_inputs(flat, vfeat), ctx)
             channel.receive(sent.numpy())
             next_obs, _, done, info = env.step(actions.numpy())
             if not env.state.done.all():
@@ -185,6 +190,8 @@ class HybridPPO(HybridBase):
                 "active": active,
                 **{f"snap_{k}": np.asarray(v) for k, v in snap.items()},
             }
+            if vfeat is not None:
+                step["vfeat"] = vfeat.numpy()
             if labeller is not None and soft:
                 acts, probs = labeller.targets(env, obs, soft)
                 step["teacher_action"] = acts
@@ -224,6 +231,8 @@ class HybridPPO(HybridBase):
         self, b: dict[str, torch.Tensor], bc: bool
     ) -> tuple[torch.Tensor, dict[str, float]]:
         parts = split_obs(self.layout, b["flat"])
+        if "vfeat" in b:
+            parts["vfeat"] = b["vfeat"]
         snap = {k: b[f"snap_{k}"] for k in SNAP_KEYS}
         logits, ctx, _ = self._logits(self.actor, parts, b["leader"], snap, b["mask"])
         log_probs = torch.log_softmax(logits, -1)
@@ -278,7 +287,7 @@ class HybridPPO(HybridBase):
     def _value_loss(self, b: dict[str, torch.Tensor], ctx: torch.Tensor) -> torch.Tensor:
         """Huber loss of the value net against the normalised returns ``b["ret"]`` over the live
         steps (the inter-group context detached: the value does not train the messages)."""
-        value = self.value(b["flat"], ctx.detach())
+        value = self.value(value_inputs(b["flat"], b.get("vfeat")), ctx.detach())
         live = b["active"].float()[:, None].expand_as(value)
         return (F.smooth_l1_loss(value, b["ret"], reduction="none") * live).sum() / live.sum()
 
@@ -358,6 +367,24 @@ class HybridPPO(HybridBase):
             data["ret"] = ret
             stats = self._optimise(data, self.tc.ppo_epochs, bc=False)
         return {"env_steps": float(env_steps), "train_reward": team, **stats}
+
+
+VALUE_SUMMARY = 2
+"""``train.value_features``: the value net also reads each agent's execute value and its best
+send's value (``value_inputs``)."""
+
+
+def value_inputs(flat: torch.Tensor, vfeat: torch.Tensor | None) -> torch.Tensor:
+    """The value net's input ``[..., N, D (+ 2)]``: the flat observation, and with the actions'
+    values ``vfeat [..., N, N+1]`` the agent's execute value and its best send's value (over
+    ``FEATURE_CLIP``)."""
+    if vfeat is None:
+        return flat
+    N = vfeat.shape[-2]
+    own = torch.diagonal(vfeat[..., 1:], dim1=-2, dim2=-1)  # [..., N] execute
+    eye = torch.eye(N, dtype=torch.bool)
+    send = torch.where(eye, -FEATURE_CLIP, vfeat[..., 1:]).amax(-1)
+    return torch.cat([flat, torch.stack([own, send], -1) / FEATURE_CLIP], -1)
 
 
 def soft_logp(log_probs: torch.Tensor, probs: torch.Tensor) -> torch.Tensor:

@@ -22,7 +22,9 @@ Actor, per agent i (e_i is Eq. 13, the rest of the naming follows the paper):
   with the members' speed, load and queue length, and ``q . W_r relu(W_m [report_mj, 1, 0, 0])``
   is added, the member scored from its report as a mate is), ``q = W_qa h``; plus the
   type-balanced prior ``-log(#legal actions of the type) + b_type`` (types standby / execute /
-  intra / inter, ``type_prior``);
+  intra / inter, ``type_prior``); with ``value_features`` (an extension) plus ``VALUE_GAIN
+  slope_type . f_a``, ``f_a`` the action's value in reward units (``p["vfeat"]``,
+  ``sim.value_sends.ValueSends.features``) and the four slopes learnt from 0;
   illegal actions get -1e10.
 
 Computed factorised (same values as the formulas, far fewer flops): a score ``(W_q a) . (W_k b)``
@@ -57,6 +59,9 @@ ACTION_FEATURES = 8
 N_TYPES = 4  # action types: standby, execute, intra-group migrate, inter-group migrate
 REPORT_FIELDS = (MateField.SPEED, MateField.LOAD, MateField.QUEUE_LENGTH)
 """The columns of a mate row a leader passes on per member with ``report_message``."""
+VALUE_GAIN = 4.0
+"""``value_features``: an action's logit gains ``VALUE_GAIN * slope_type * value``; the factor
+lets Adam move the slopes (from 0) a few logits per reward unit within a few thousand updates."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -78,6 +83,7 @@ class NetSpec:
     slot_message: bool = False
     report_message: bool = False
     pair_score: bool = False
+    value_features: bool = False
 
     @property
     def learned_dim(self) -> int:
@@ -178,6 +184,8 @@ class HybridActor(nn.Module):
             self.pair_h = nn.Linear(H, PAIR_HIDDEN)
             self.pair_x = nn.Linear(PAIR_INPUTS, PAIR_HIDDEN, bias=False)
             self.pair_o = nn.Linear(PAIR_HIDDEN, 1, bias=False)
+        if spec.value_features:  # slopes of the actions' values (an extension), learnt from 0
+            self.value_slope = nn.Parameter(torch.zeros(N_TYPES))
         self.register_buffer("slot_of_uav", torch.as_tensor(spec.slot_of_uav()), persistent=False)
         self.register_buffer("group_of", torch.as_tensor(spec.group_of()), persistent=False)
         self._equal_groups = all(s == G for s in spec.sizes)
@@ -365,7 +373,16 @@ class HybridActor(nn.Module):
             slots = slots + pair_scores(h, x, self.pair_h, self.pair_x, self.pair_o)
         targets = slots.flatten(-2)[..., self.slot_of_uav]
         logits = torch.cat([self.standby(h), targets], dim=-1) + self.type_prior(p, action_mask)
+        if self.spec.value_features:
+            logits = logits + self.value_logits(p)
         return torch.where(action_mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
+
+    def value_logits(self, p: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``VALUE_GAIN * slope[type(a)] * f_a [..., N, N+1]`` of the actions' values ``f``
+        (``p["vfeat"]``, ``sim.value_sends.ValueSends.features``; ``train.value_features``)."""
+        if "vfeat" not in p:
+            raise ValueError("this actor reads the actions' values: pass parts['vfeat']")
+        return VALUE_GAIN * self.value_slope[self.action_types(p)] * p["vfeat"]
 
     def report_fields(self, msgs: torch.Tensor) -> torch.Tensor:
         """``[..., M, G, 3]`` the members' reports closing each group's message ``[..., M, d]``."""

@@ -24,6 +24,7 @@ MATE_FIELDS, GROUP_FIELDS, OWN_FIELDS = 6, 2, 6
 MATE_IS_SELF, GROUP_COST, GROUP_IS_OWN = 5, 0, 1
 REPORT_FIELDS, MATE_ALIVE = (0, 1, 2), 3  # ``learner.networks.REPORT_FIELDS``: speed, load, length
 MATE_INTRA_COST = 4
+VALUE_GAIN = np.float32(4.0)  # ``learner.networks.VALUE_GAIN`` (train.value_features)
 
 
 def quantise_roundtrip(x: np.ndarray, bits: int | np.ndarray) -> np.ndarray:
@@ -103,6 +104,7 @@ class NumpyActor:
         self.quantise = bool(int(meta["quantise"]))
         self.per_group_values = bool(int(meta["per_group_values"]))
         self.reports = "rep_key.weight" in self.p
+        self.value_features = "value_slope" in self.p  # reads the actions' values (vfeat)
         self.type_first = float(meta.get("type_first", 0.0))  # act's decoding (0: the argmax)
         self.algo = bytes(np.asarray(meta["algo"], np.uint8)).decode()
         sizes = np.asarray(meta["sizes"], np.int64)
@@ -237,12 +239,15 @@ class NumpyActor:
         messages: np.ndarray,
         avail: np.ndarray,
         ages: np.ndarray | None = None,
+        vfeat: np.ndarray | None = None,
     ) -> np.ndarray:
         """Masked logits ``[..., N+1]`` of agents ``obs [..., D]`` (Eqs. 16-18).
 
         ``messages [..., M, d]`` as received from each group's leader (the own group's row is
         ignored), ``avail [..., M]`` whether one was ever received this episode, ``ages [..., M]``
-        steps since the one held was delivered (0 = fresh; default all fresh).
+        steps since the one held was delivered (0 = fresh; default all fresh); ``vfeat
+        [..., N+1]`` the actions' values (``sim.value_sends.ValueSends.features``), needed by an
+        actor trained with ``train.value_features`` (``value_features``).
         """
         p = self.split(obs)
         e, m = self.embed(p)
@@ -289,6 +294,11 @@ class NumpyActor:
         out = np.concatenate([self._lin("standby", h), targets], -1).astype(np.float32)
         if "type_bias" in self.p:  # actors exported before the type prior have none
             out = out + self.type_prior(p, action_mask)
+        if self.value_features:  # + VALUE_GAIN slope_type f_a (train.value_features)
+            if vfeat is None:
+                raise ValueError("this actor reads the actions' values (train.value_features)")
+            slope = self.p["value_slope"][self.action_kinds(p)]
+            out = out + (VALUE_GAIN * slope * np.asarray(vfeat, np.float32)).astype(np.float32)
         return np.where(np.asarray(action_mask, bool), out, ILLEGAL_LOGIT)
 
     def pair_scores(
@@ -336,6 +346,7 @@ class NumpyActor:
         messages: np.ndarray,
         avail: np.ndarray,
         ages: np.ndarray | None = None,
+        vfeat: np.ndarray | None = None,
     ) -> np.ndarray:
         """Greedy legal actions ``[...]`` (0 standby, j + 1 execute/migrate to UAV j).
 
@@ -344,7 +355,7 @@ class NumpyActor:
         most probability in ``softmax(logits / T)``, then that type's best action; a send's
         probability spread over several targets then counts whole. ``T = 0``: the argmax.
         """
-        logits = self.logits(obs, action_mask, messages, avail, ages)
+        logits = self.logits(obs, action_mask, messages, avail, ages, vfeat)
         if self.type_first <= 0:
             return np.argmax(logits, axis=-1)
         return type_first_decode(logits, self.action_kinds(self.split(obs)), self.type_first)

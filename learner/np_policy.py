@@ -72,6 +72,7 @@ class NumpyPolicy:
         else:
             self.budget = actor_budget(actor, budget)
         self._channel: tuple[int, MessageChannel] | None = None
+        self._value_rule: Any = None  # sim.value_sends.ValueSends, for value-feature actors
 
     def check(self, n_uavs: int, n_groups: int, sizes: tuple[int, ...]) -> None:
         """A one-line error when the actor was trained for another swarm shape."""
@@ -107,7 +108,16 @@ class NumpyPolicy:
         _, sent = actor.leader_message(leader_obs, snap["bits"])
         msgs, avail, ages = received(sent, snap | {"delivered": snap["delivered"] & has_leader})
         ch.receive(sent)
-        actions = actor.act(flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None])
+        vfeat = None
+        if actor.value_features:  # the actions' values (train.value_features)
+            if self._value_rule is None:
+                from sim.value_sends import feature_rule
+
+                self._value_rule = feature_rule()
+            vfeat = self._value_rule.features(env, obs)
+        actions = actor.act(
+            flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None], vfeat
+        )
         return np.asarray(actions, dtype=np.int64)
 
 

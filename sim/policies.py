@@ -199,9 +199,9 @@ def _dp_sends(seed: int) -> Policy:
 
 
 def _dp_sends_all(seed: int) -> Policy:
-    from sim.value_sends import SHIFT, ValueSends
+    from sim.value_sends import feature_rule
 
-    return ValueSends(group_offers, horizon_room, every_member=True, shift=SHIFT)
+    return feature_rule()
 
 
 def _planner_greedy(seed: int) -> Policy:

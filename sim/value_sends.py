@@ -46,6 +46,11 @@ SHIFT = 0.25
 2726.4 / 2751.9 / 2755.2 / 2748.7; ``dp_sends`` itself: 2702.5 there)."""
 
 
+FEATURE_CLIP = 10.0
+"""``ValueSends.features`` clips every value to +-this many reward units (a non-candidate action
+gets ``-FEATURE_CLIP``)."""
+
+
 class ValueSends:
     """The ``dp_sends`` rule (a ``Policy``); ``offers(env, room)`` is
     ``sim.policies.group_offers`` and ``room(env)`` ``sim.policies.horizon_room`` (passed in:
@@ -106,6 +111,20 @@ class ValueSends:
         probs[:, :, 0] += 1 - p_send - p_exec
         return self._actions(score, gain, can_execute), probs
 
+    def features(self, env: BatchEnv, obs: Observation) -> np.ndarray:
+        """``[B, N, N + 1]`` float32 value of every action in reward units, the inputs of an
+        actor with ``train.value_features``: 0 for standby, the DP's gain from executing now over
+        waiting for execute, the net value of the send (``_choices``' score, before the margin)
+        for a migration; ``-FEATURE_CLIP`` where the rule has no value (no head task, not a
+        candidate, illegal), and every value clipped to ``+-FEATURE_CLIP``."""
+        score, gain, can_execute = self._choices(env, obs)
+        N, c = env.N, FEATURE_CLIP
+        out = np.zeros((env.B, N, N + 1))
+        out[:, :, 1:] = np.where(np.isfinite(score), score, -c)
+        i = np.arange(N)
+        out[:, i, i + 1] = np.where(can_execute & np.isfinite(gain), gain, -c)
+        return np.clip(out, -c, c).astype(np.float32)
+
     def _choices(self, env: BatchEnv, obs: Observation) -> tuple[np.ndarray, ...]:
         """(net value of each send ``[B, sender, receiver]``, -inf where not a candidate; the
         DP's gain from executing now over waiting ``[B, N]``; whether execution is legal)."""
@@ -156,3 +175,10 @@ class ValueSends:
         score = lose.reshape(B, N)[:, :, None] + np.swapaxes(g_ij, 1, 2) - st.cost
         score = np.where(ok & (head.reshape(B, N) > 0)[:, :, None], score, -np.inf)
         return score, own.execute_gain.reshape(B, N), can_execute
+
+
+def feature_rule() -> ValueSends:
+    """The rule whose ``features`` a ``train.value_features`` actor reads: ``dp_sends_all``."""
+    from sim.policies import group_offers, horizon_room
+
+    return ValueSends(group_offers, horizon_room, every_member=True, shift=SHIFT)

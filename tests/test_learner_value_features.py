@@ -1,0 +1,127 @@
+"""``train.value_features``: the actor reads the actions' values (``ValueSends.features``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from configs.errors import ConfigError
+from configs.run import load_config, replace
+from learner.export import export_actor
+from learner.hamrl import split_obs
+from learner.hybrid_ppo import HybridPPO, value_inputs
+from learner.networks import VALUE_GAIN
+from learner.np_actor import NumpyActor
+from learner.np_policy import NumpyPolicy
+from sim.env import BatchEnv
+from sim.evaluate import run_episodes
+from sim.policies import make_policy
+from sim.value_sends import FEATURE_CLIP, MARGIN
+
+CFG = replace(
+    load_config("configs/ci.toml"),
+    train={"n_envs": 4, "value_features": True, "ppo_minibatch": 16},
+)
+
+
+def _env_at(step: int, seed: int = 5) -> tuple[BatchEnv, object]:
+    env = BatchEnv(CFG.env, CFG.risk, batch=3, auto_reset=False)
+    obs = env.reset(np.arange(3) + seed)
+    rule = make_policy("nntm", 0)
+    for _ in range(step):
+        obs, *_ = env.step(rule(env, obs))
+    return env, obs
+
+
+def test_features_are_the_rule_values() -> None:
+    """Standby 0; execute the DP's gain; a send its net value; the rule's send is the best
+    send and above the margin; everything within +-FEATURE_CLIP."""
+    rule = make_policy("dp_sends_all", 0)
+    sends = 0
+    for step in (0, 3, 7):
+        env, obs = _env_at(step)
+        f = rule.features(env, obs)
+        B, N = env.B, env.N
+        assert f.shape == (B, N, N + 1) and f.dtype == np.float32
+        assert np.all(f[..., 0] == 0) and np.all(np.abs(f) <= FEATURE_CLIP)
+        score, gain, can = rule._choices(env, obs)
+        i = np.arange(N)
+        want = np.where(can & np.isfinite(gain), np.clip(gain, -FEATURE_CLIP, FEATURE_CLIP), -10)
+        np.testing.assert_allclose(f[:, i, i + 1], want, rtol=1e-5, atol=1e-5)
+        acts = rule(env, obs)
+        for b, a in zip(*np.nonzero((acts > 0) & (acts - 1 != i[None, :])), strict=True):
+            j = acts[b, a] - 1
+            others = np.delete(f[b, a, 1:], a)
+            assert f[b, a, j + 1] == pytest.approx(others.max())
+            assert f[b, a, j + 1] > MARGIN or f[b, a, j + 1] == FEATURE_CLIP
+            sends += 1
+    assert sends > 0, "the rule sent nothing on these states: the test checks nothing"
+
+
+def test_value_features_reach_the_logits_and_numpy_matches_torch(tmp_path: Path) -> None:
+    algo = HybridPPO(CFG, "hamrl")
+    assert torch.all(algo.actor.value_slope == 0), "the slopes start at 0 (from scratch)"
+    algo.iterate()
+    with torch.no_grad():
+        algo.actor.value_slope.copy_(torch.tensor([0.0, 0.4, -0.3, 0.7]))
+    env, obs = _env_at(4)
+    vfeat = algo.action_values(env, obs)
+    assert vfeat is not None
+    parts = split_obs(algo.layout, torch.from_numpy(obs.flat))
+    leader = torch.as_tensor(obs.leader, dtype=torch.long)
+    channel = algo._channel(env)
+    channel.begin_step(np.ones(env.B, bool), obs.leader >= 0)
+    snap = {k: torch.as_tensor(v) for k, v in channel.snapshot().items()}
+    mask = torch.as_tensor(obs.action_mask)
+    with torch.no_grad():
+        logits, _, _ = algo._logits(algo.actor, {**parts, "vfeat": vfeat}, leader, snap, mask)
+        # one action's value moves that action's logit alone, by VALUE_GAIN x slope x change
+        bumped = vfeat.clone()
+        legal = np.argwhere(obs.action_mask[0, 0])[:, 0]
+        a = int(legal[-1])
+        bumped[0, 0, a] += 1.0
+        moved, _, _ = algo._logits(algo.actor, {**parts, "vfeat": bumped}, leader, snap, mask)
+    kind = int(algo.actor.action_types(parts)[0, 0, a])
+    delta = (moved - logits)[0, 0]
+    assert float(delta[a]) == pytest.approx(VALUE_GAIN * [0.0, 0.4, -0.3, 0.7][kind], abs=1e-4)
+    assert float(delta.abs().sum() - delta[a].abs()) < 1e-4
+    with pytest.raises(ValueError, match="values"):
+        algo._logits(algo.actor, parts, leader, snap, mask)
+    # the numpy actor: the same actions as the torch one on whole episodes
+    actor = NumpyActor.load(export_actor(algo, tmp_path / "actor.npz"))
+    assert actor.value_features
+    rows = run_episodes(CFG.env, CFG.risk, NumpyPolicy(actor, CFG.budget), 2, 1_000_000)
+    torch_rows = run_episodes(CFG.env, CFG.risk, algo.act, 2, 1_000_000)
+    np.testing.assert_allclose(rows["reward"], torch_rows["reward"], rtol=1e-6)
+    with pytest.raises(ValueError, match="values"):
+        actor.logits(obs.flat, obs.action_mask, np.zeros((env.B, 1, env.M, actor.msg_dim)),
+                     np.zeros((env.B, 1, env.M)))  # fmt: skip
+
+
+def test_value_net_reads_execute_and_best_send() -> None:
+    v = torch.full((1, 3, 4), -FEATURE_CLIP)
+    v[0, :, 0] = 0
+    v[0, 0, 1], v[0, 0, 3] = 2.0, 5.0  # agent 0: execute 2, best send 5
+    v[0, 1, 1] = 9.0  # agent 1: a send to 0 worth 9; its execute (column 2) has no value
+    out = value_inputs(torch.zeros(1, 3, 2), v)
+    np.testing.assert_allclose(out[0, :, 2:].numpy() * FEATURE_CLIP,
+                               [[2, 5], [-10, 9], [-10, -10]])  # fmt: skip
+
+
+def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
+    for algo in ("maac", "mappo"):
+        with pytest.raises(ConfigError, match="train.value_features"):
+            load_config("configs/ci.toml", ["train.value_features=true", f"train.algo={algo}"])
+    with pytest.raises(ConfigError, match="train.value_features"):
+        load_config("configs/ci.toml", ["train.value_features=true", "train.update=maddpg"])
+    from agents.actor_adapter import ActorAdapter
+    from agents.run_swarm import _check_swarm_actor
+
+    path = export_actor(HybridPPO(CFG, "hamrl"), tmp_path / "actor.npz")
+    with pytest.raises(ConfigError, match="swarm's UAV processes do not compute"):
+        _check_swarm_actor(str(tmp_path), path)
+    with pytest.raises(ConfigError, match="UAV process does not compute"):
+        ActorAdapter(CFG, str(path))
