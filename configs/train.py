@@ -114,6 +114,11 @@ class TrainConfig:
         " Runs in hamrl eval and training, not in the swarm's UAV processes.",
         False,
     )
+    value_gain: float = doc(
+        "PPO hybrids with value_features: an action's logit gains value_gain x slope_type x"
+        " value; a larger gain lets Adam move the slopes (from 0) further per update.",
+        4.0,
+    )
     ppo_epochs: int = doc("PPO hybrids: passes over each rollout.", 4)
     ppo_minibatch: int = doc("PPO hybrids: joint steps (all N agents each) per minibatch.", 64)
     ppo_clip: float = doc("PPO hybrids: ratio clip epsilon.", 0.2)
@@ -225,6 +230,7 @@ class TrainConfig:
             self.value_features,
             'false unless train.update = "ppo" and train.algo is a hybrid (hamrl, hama, hamrl_*)',
         )
+        require(self.value_gain > 0, "train.value_gain", self.value_gain, "> 0")
         require(self.dagger_steps >= 0, "train.dagger_steps", self.dagger_steps, ">= 0")
         require(
             self.dagger_steps == 0 or self.bc_steps > 0,

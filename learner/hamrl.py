@@ -69,6 +69,7 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         report_message=cfg.train.report_message,
         pair_score=cfg.train.pair_score,
         value_features=cfg.train.value_features,
+        value_gain=cfg.train.value_gain,
     )
 
 

@@ -22,7 +22,7 @@ Actor, per agent i (e_i is Eq. 13, the rest of the naming follows the paper):
   with the members' speed, load and queue length, and ``q . W_r relu(W_m [report_mj, 1, 0, 0])``
   is added, the member scored from its report as a mate is), ``q = W_qa h``; plus the
   type-balanced prior ``-log(#legal actions of the type) + b_type`` (types standby / execute /
-  intra / inter, ``type_prior``); with ``value_features`` (an extension) plus ``VALUE_GAIN
+  intra / inter, ``type_prior``); with ``value_features`` (an extension) plus ``value_gain
   slope_type . f_a``, ``f_a`` the action's value in reward units (``p["vfeat"]``,
   ``sim.value_sends.ValueSends.features``) and the four slopes learnt from 0;
   illegal actions get -1e10.
@@ -59,9 +59,6 @@ ACTION_FEATURES = 8
 N_TYPES = 4  # action types: standby, execute, intra-group migrate, inter-group migrate
 REPORT_FIELDS = (MateField.SPEED, MateField.LOAD, MateField.QUEUE_LENGTH)
 """The columns of a mate row a leader passes on per member with ``report_message``."""
-VALUE_GAIN = 4.0
-"""``value_features``: an action's logit gains ``VALUE_GAIN * slope_type * value``; the factor
-lets Adam move the slopes (from 0) a few logits per reward unit within a few thousand updates."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -84,6 +81,7 @@ class NetSpec:
     report_message: bool = False
     pair_score: bool = False
     value_features: bool = False
+    value_gain: float = 4.0  # value_features: logit += value_gain * slope_type * value
 
     @property
     def learned_dim(self) -> int:
@@ -378,11 +376,11 @@ class HybridActor(nn.Module):
         return torch.where(action_mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
 
     def value_logits(self, p: dict[str, torch.Tensor]) -> torch.Tensor:
-        """``VALUE_GAIN * slope[type(a)] * f_a [..., N, N+1]`` of the actions' values ``f``
+        """``value_gain * slope[type(a)] * f_a [..., N, N+1]`` of the actions' values ``f``
         (``p["vfeat"]``, ``sim.value_sends.ValueSends.features``; ``train.value_features``)."""
         if "vfeat" not in p:
             raise ValueError("this actor reads the actions' values: pass parts['vfeat']")
-        return VALUE_GAIN * self.value_slope[self.action_types(p)] * p["vfeat"]
+        return self.spec.value_gain * self.value_slope[self.action_types(p)] * p["vfeat"]
 
     def report_fields(self, msgs: torch.Tensor) -> torch.Tensor:
         """``[..., M, G, 3]`` the members' reports closing each group's message ``[..., M, d]``."""

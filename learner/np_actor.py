@@ -24,7 +24,6 @@ MATE_FIELDS, GROUP_FIELDS, OWN_FIELDS = 6, 2, 6
 MATE_IS_SELF, GROUP_COST, GROUP_IS_OWN = 5, 0, 1
 REPORT_FIELDS, MATE_ALIVE = (0, 1, 2), 3  # ``learner.networks.REPORT_FIELDS``: speed, load, length
 MATE_INTRA_COST = 4
-VALUE_GAIN = np.float32(4.0)  # ``learner.networks.VALUE_GAIN`` (train.value_features)
 
 
 def quantise_roundtrip(x: np.ndarray, bits: int | np.ndarray) -> np.ndarray:
@@ -105,6 +104,7 @@ class NumpyActor:
         self.per_group_values = bool(int(meta["per_group_values"]))
         self.reports = "rep_key.weight" in self.p
         self.value_features = "value_slope" in self.p  # reads the actions' values (vfeat)
+        self.value_gain = np.float32(meta.get("value_gain", 4.0))  # train.value_gain
         self.type_first = float(meta.get("type_first", 0.0))  # act's decoding (0: the argmax)
         self.algo = bytes(np.asarray(meta["algo"], np.uint8)).decode()
         sizes = np.asarray(meta["sizes"], np.int64)
@@ -294,11 +294,12 @@ class NumpyActor:
         out = np.concatenate([self._lin("standby", h), targets], -1).astype(np.float32)
         if "type_bias" in self.p:  # actors exported before the type prior have none
             out = out + self.type_prior(p, action_mask)
-        if self.value_features:  # + VALUE_GAIN slope_type f_a (train.value_features)
+        if self.value_features:  # + value_gain slope_type f_a (train.value_features)
             if vfeat is None:
                 raise ValueError("this actor reads the actions' values (train.value_features)")
             slope = self.p["value_slope"][self.action_kinds(p)]
-            out = out + (VALUE_GAIN * slope * np.asarray(vfeat, np.float32)).astype(np.float32)
+            gain = self.value_gain * slope
+            out = out + (gain * np.asarray(vfeat, np.float32)).astype(np.float32)
         return np.where(np.asarray(action_mask, bool), out, ILLEGAL_LOGIT)
 
     def pair_scores(

@@ -13,7 +13,6 @@ from configs.run import load_config, replace
 from learner.export import export_actor
 from learner.hamrl import split_obs
 from learner.hybrid_ppo import HybridPPO, value_inputs
-from learner.networks import VALUE_GAIN
 from learner.np_actor import NumpyActor
 from learner.np_policy import NumpyPolicy
 from sim.env import BatchEnv
@@ -23,7 +22,7 @@ from sim.value_sends import FEATURE_CLIP, MARGIN
 
 CFG = replace(
     load_config("configs/ci.toml"),
-    train={"n_envs": 4, "value_features": True, "ppo_minibatch": 16},
+    train={"n_envs": 4, "value_features": True, "value_gain": 3.0, "ppo_minibatch": 16},
 )
 
 
@@ -86,13 +85,13 @@ def test_value_features_reach_the_logits_and_numpy_matches_torch(tmp_path: Path)
         moved, _, _ = algo._logits(algo.actor, {**parts, "vfeat": bumped}, leader, snap, mask)
     kind = int(algo.actor.action_types(parts)[0, 0, a])
     delta = (moved - logits)[0, 0]
-    assert float(delta[a]) == pytest.approx(VALUE_GAIN * [0.0, 0.4, -0.3, 0.7][kind], abs=1e-4)
+    assert float(delta[a]) == pytest.approx(3.0 * [0.0, 0.4, -0.3, 0.7][kind], abs=1e-4)
     assert float(delta.abs().sum() - delta[a].abs()) < 1e-4
     with pytest.raises(ValueError, match="values"):
         algo._logits(algo.actor, parts, leader, snap, mask)
     # the numpy actor: the same actions as the torch one on whole episodes
     actor = NumpyActor.load(export_actor(algo, tmp_path / "actor.npz"))
-    assert actor.value_features
+    assert actor.value_features and actor.value_gain == 3.0
     rows = run_episodes(CFG.env, CFG.risk, NumpyPolicy(actor, CFG.budget), 2, 1_000_000)
     torch_rows = run_episodes(CFG.env, CFG.risk, algo.act, 2, 1_000_000)
     np.testing.assert_allclose(rows["reward"], torch_rows["reward"], rtol=1e-6)
