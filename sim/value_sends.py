@@ -112,17 +112,24 @@ class ValueSends:
         return self._actions(score, gain, can_execute), probs
 
     def features(self, env: BatchEnv, obs: Observation) -> np.ndarray:
-        """``[B, N, N + 1]`` float32 value of every action in reward units, the inputs of an
-        actor with ``train.value_features``: 0 for standby, the DP's gain from executing now over
-        waiting for execute, the net value of the send (``_choices``' score, before the margin)
-        for a migration; ``-FEATURE_CLIP`` where the rule has no value (no head task, not a
-        candidate, illegal), and every value clipped to ``+-FEATURE_CLIP``."""
+        """``[B, N, N + 1]`` float32 advantage of every action over the agent's best way to keep
+        its queue, in reward units: the inputs of an actor with ``train.value_features``. With
+        ``gain`` the DP's value of executing now over waiting (``QueueValues.execute_gain``):
+        standby ``min(-gain, 0)``, execute ``min(gain, 0)`` (the better of the two is 0), a
+        migration the net value of the send (``_choices``' score: the receiver's gain, less the
+        sender's loss and the cost). The rule is the argmax of these, the sends less ``margin``.
+        Standby is 0 where execution is not legal or there is nothing to execute; an action
+        without a value (no head task, not a candidate, illegal) gets ``-FEATURE_CLIP``; every
+        value is clipped to ``+-FEATURE_CLIP``."""
         score, gain, can_execute = self._choices(env, obs)
         N, c = env.N, FEATURE_CLIP
+        exe = can_execute & np.isfinite(gain)
+        g = np.where(exe, gain, 0.0)
         out = np.zeros((env.B, N, N + 1))
+        out[:, :, 0] = np.minimum(-g, 0.0)
         out[:, :, 1:] = np.where(np.isfinite(score), score, -c)
         i = np.arange(N)
-        out[:, i, i + 1] = np.where(can_execute & np.isfinite(gain), gain, -c)
+        out[:, i, i + 1] = np.where(exe, np.minimum(g, 0.0), -c)
         return np.clip(out, -c, c).astype(np.float32)
 
     def _choices(self, env: BatchEnv, obs: Observation) -> tuple[np.ndarray, ...]:

@@ -36,8 +36,8 @@ def _env_at(step: int, seed: int = 5) -> tuple[BatchEnv, object]:
 
 
 def test_features_are_the_rule_values() -> None:
-    """Standby 0; execute the DP's gain; a send its net value; the rule's send is the best
-    send and above the margin; everything within +-FEATURE_CLIP."""
+    """Advantages over keeping: standby -gain and execute +gain (the better one 0), a send its
+    net value; the rule is their argmax with the margin off the sends; within +-FEATURE_CLIP."""
     rule = make_policy("dp_sends_all", 0)
     sends = 0
     for step in (0, 3, 7):
@@ -45,12 +45,23 @@ def test_features_are_the_rule_values() -> None:
         f = rule.features(env, obs)
         B, N = env.B, env.N
         assert f.shape == (B, N, N + 1) and f.dtype == np.float32
-        assert np.all(f[..., 0] == 0) and np.all(np.abs(f) <= FEATURE_CLIP)
+        assert np.all(np.abs(f) <= FEATURE_CLIP)
         score, gain, can = rule._choices(env, obs)
         i = np.arange(N)
-        want = np.where(can & np.isfinite(gain), np.clip(gain, -FEATURE_CLIP, FEATURE_CLIP), -10)
-        np.testing.assert_allclose(f[:, i, i + 1], want, rtol=1e-5, atol=1e-5)
+        exe = can & np.isfinite(gain)
+        g = np.clip(np.where(exe, gain, 0.0), -FEATURE_CLIP, FEATURE_CLIP)
+        np.testing.assert_allclose(f[:, i, i + 1], np.where(exe, np.minimum(g, 0), -10), atol=1e-5)
+        np.testing.assert_allclose(f[..., 0], np.minimum(-g, 0), atol=1e-5)
+        keep = np.maximum(f[..., 0], f[:, i, i + 1])
+        assert np.all(keep[exe] == 0) and np.all(f[..., 0][~exe] == 0)
         acts = rule(env, obs)
+        # the rule is the argmax of the features with the margin taken off the sends
+        adv = f.copy()
+        adv[..., 1:] -= MARGIN
+        adv[:, i, i + 1] += MARGIN
+        adv = np.where(obs.action_mask, adv, -np.inf)
+        ties = np.isclose(adv, adv.max(-1, keepdims=True), atol=1e-5)
+        assert np.take_along_axis(ties, acts[..., None], -1).all()
         for b, a in zip(*np.nonzero((acts > 0) & (acts - 1 != i[None, :])), strict=True):
             j = acts[b, a] - 1
             others = np.delete(f[b, a, 1:], a)
