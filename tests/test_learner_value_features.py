@@ -135,3 +135,15 @@ def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
         _check_swarm_actor(str(tmp_path), path)
     with pytest.raises(ConfigError, match="UAV process does not compute"):
         ActorAdapter(CFG, str(path))
+
+
+def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:
+    """``models/paper-hamrl-values`` (numpy, values from the simulator) on 2 paper episodes."""
+    from learner.np_policy import load_shipped
+
+    shipped = load_shipped("models/paper-hamrl-values")
+    assert shipped.actor.value_features and shipped.actor.value_gain == 16.0
+    cfg = load_config("models/paper-hamrl-values/config.toml")
+    mine = run_episodes(cfg.env, cfg.risk, NumpyPolicy(shipped.actor, cfg.budget), 2, 2_000_000)
+    nntm = run_episodes(cfg.env, cfg.risk, make_policy("nntm", 0), 2, 2_000_000)
+    assert np.all(mine["reward"].to_numpy() > nntm["reward"].to_numpy())
