@@ -32,6 +32,8 @@ from learner.policy_ops import set_threads, train_seeds
 from learner.replay_buffer import ReplayBuffer
 from sim.env import BatchEnv
 from sim.obs import Observation, ObsLayout
+from sim.policies import value_rule
+from sim.value_sends import ValueSends
 
 # variant -> (temporal, leader_attention, inter-group messages, quantised and budgeted, V^m)
 VARIANTS: dict[str, dict[str, bool]] = {
@@ -126,6 +128,7 @@ class HybridBase(Algorithm):
         self.iteration = self.total_env_steps = self.total_updates = 0
         self._channels: dict[int, tuple[BatchEnv, MessageChannel]] = {}
         self._train_channel = MessageChannel(self.budget, self.env.B, self.M, self.spec.msg_dim)
+        self._value_rule: ValueSends | None = None  # train.value_features: the values' rule
 
     # ----------------------------------------------------------------------------- messages
     def _channel(self, env: BatchEnv) -> MessageChannel:
@@ -178,12 +181,9 @@ class HybridBase(Algorithm):
         (``sim.value_sends.ValueSends.features`` of the ``dp_sends_all`` rule); None without."""
         if not self.spec.value_features:
             return None
-        rule = getattr(self, "_value_rule", None)
-        if rule is None:
-            from sim.value_sends import feature_rule
-
-            rule = self._value_rule = feature_rule()
-        return torch.from_numpy(rule.features(env, obs))
+        if self._value_rule is None:
+            self._value_rule = value_rule()
+        return torch.from_numpy(self._value_rule.features(env, obs))
 
     @torch.inference_mode()
     def _policy_step(

@@ -29,6 +29,7 @@ from learner.np_flat import FlatActor, algo_of
 if TYPE_CHECKING:
     from sim.env import BatchEnv
     from sim.obs import Observation
+    from sim.value_sends import ValueSends
 
 ACTOR_FILE = "actor.npz"
 CONFIG_FILE = "config.toml"
@@ -72,7 +73,7 @@ class NumpyPolicy:
         else:
             self.budget = actor_budget(actor, budget)
         self._channel: tuple[int, MessageChannel] | None = None
-        self._value_rule: Any = None  # sim.value_sends.ValueSends, for value-feature actors
+        self._value_rule: ValueSends | None = None  # for value-feature actors
 
     def check(self, n_uavs: int, n_groups: int, sizes: tuple[int, ...]) -> None:
         """A one-line error when the actor was trained for another swarm shape."""
@@ -111,9 +112,9 @@ class NumpyPolicy:
         vfeat = None
         if actor.value_features:  # the actions' values (train.value_features)
             if self._value_rule is None:
-                from sim.value_sends import feature_rule
+                from sim.policies import value_rule
 
-                self._value_rule = feature_rule()
+                self._value_rule = value_rule()
             vfeat = self._value_rule.features(env, obs)
         actions = actor.act(
             flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None], vfeat

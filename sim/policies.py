@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,6 +12,9 @@ from sim.equations import agent_reward, execution_cost, execution_work, overload
 from sim.errors import SimError
 from sim.evaluate import Policy
 from sim.obs import Observation, execute_actions
+
+if TYPE_CHECKING:
+    from sim.value_sends import ValueSends
 
 
 def standby(env: BatchEnv, obs: Observation) -> np.ndarray:
@@ -198,10 +202,16 @@ def _dp_sends(seed: int) -> Policy:
     return ValueSends(group_offers, horizon_room)
 
 
-def _dp_sends_all(seed: int) -> Policy:
-    from sim.value_sends import feature_rule
+def value_rule() -> ValueSends:
+    """The ``dp_sends_all`` rule, whose ``ValueSends.features`` an actor trained with
+    ``train.value_features`` reads."""
+    from sim.value_sends import SHIFT, ValueSends
 
-    return feature_rule()
+    return ValueSends(group_offers, horizon_room, every_member=True, shift=SHIFT)
+
+
+def _dp_sends_all(seed: int) -> Policy:
+    return value_rule()
 
 
 def _planner_greedy(seed: int) -> Policy:

@@ -182,10 +182,3 @@ class ValueSends:
         score = lose.reshape(B, N)[:, :, None] + np.swapaxes(g_ij, 1, 2) - st.cost
         score = np.where(ok & (head.reshape(B, N) > 0)[:, :, None], score, -np.inf)
         return score, own.execute_gain.reshape(B, N), can_execute
-
-
-def feature_rule() -> ValueSends:
-    """The rule whose ``features`` a ``train.value_features`` actor reads: ``dp_sends_all``."""
-    from sim.policies import group_offers, horizon_room
-
-    return ValueSends(group_offers, horizon_room, every_member=True, shift=SHIFT)
