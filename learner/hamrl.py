@@ -128,7 +128,8 @@ class HybridBase(Algorithm):
         self.iteration = self.total_env_steps = self.total_updates = 0
         self._channels: dict[int, tuple[BatchEnv, MessageChannel]] = {}
         self._train_channel = MessageChannel(self.budget, self.env.B, self.M, self.spec.msg_dim)
-        self._value_rule: ValueSends | None = None  # train.value_features: the values' rule
+        # train.value_features: the rule whose values the actor reads
+        self._value_rule: ValueSends | None = value_rule() if self.spec.value_features else None
 
     # ----------------------------------------------------------------------------- messages
     def _channel(self, env: BatchEnv) -> MessageChannel:
@@ -179,10 +180,8 @@ class HybridBase(Algorithm):
     def action_values(self, env: BatchEnv, obs: Observation) -> torch.Tensor | None:
         """``[B, N, N+1]`` the actions' values an actor with ``train.value_features`` reads
         (``sim.value_sends.ValueSends.features`` of the ``dp_sends_all`` rule); None without."""
-        if not self.spec.value_features:
-            return None
         if self._value_rule is None:
-            self._value_rule = value_rule()
+            return None
         return torch.from_numpy(self._value_rule.features(env, obs))
 
     @torch.inference_mode()

@@ -370,17 +370,20 @@ class HybridActor(nn.Module):
             x = pair_inputs(p, self.report_fields(seen), is_own)
             slots = slots + pair_scores(h, x, self.pair_h, self.pair_x, self.pair_o)
         targets = slots.flatten(-2)[..., self.slot_of_uav]
-        logits = torch.cat([self.standby(h), targets], dim=-1) + self.type_prior(p, action_mask)
+        kind = self.action_types(p)
+        logits = torch.cat([self.standby(h), targets], dim=-1)
+        logits = logits + self.type_prior(p, action_mask, kind=kind)
         if self.spec.value_features:
-            logits = logits + self.value_logits(p)
+            logits = logits + self.value_logits(p, kind)
         return torch.where(action_mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
 
-    def value_logits(self, p: dict[str, torch.Tensor]) -> torch.Tensor:
-        """``value_gain * slope[type(a)] * f_a [..., N, N+1]`` of the actions' values ``f``
-        (``p["vfeat"]``, ``sim.value_sends.ValueSends.features``; ``train.value_features``)."""
+    def value_logits(self, p: dict[str, torch.Tensor], kind: torch.Tensor) -> torch.Tensor:
+        """``value_gain * slope[kind] * f_a [..., N, N+1]`` of the actions' values ``f``
+        (``p["vfeat"]``, ``sim.value_sends.ValueSends.features``; ``train.value_features``),
+        ``kind`` the actions' types (``action_types``)."""
         if "vfeat" not in p:
             raise ValueError("this actor reads the actions' values: pass parts['vfeat']")
-        return self.spec.value_gain * self.value_slope[self.action_types(p)] * p["vfeat"]
+        return self.spec.value_gain * self.value_slope[kind] * p["vfeat"]
 
     def report_fields(self, msgs: torch.Tensor) -> torch.Tensor:
         """``[..., M, G, 3]`` the members' reports closing each group's message ``[..., M, d]``."""
@@ -405,11 +408,16 @@ class HybridActor(nn.Module):
         return torch.cat([torch.zeros_like(kind[..., :1]), kind], dim=-1)
 
     def type_prior(
-        self, p: dict[str, torch.Tensor], action_mask: torch.Tensor, learnt: bool = True
+        self,
+        p: dict[str, torch.Tensor],
+        action_mask: torch.Tensor,
+        learnt: bool = True,
+        kind: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Type-balanced action prior ``[..., N, N+1]``: ``-log(#legal actions of the type) +
-        b_type`` so that every legal type starts with the same probability mass."""
-        kind = self.action_types(p)
+        b_type`` so that every legal type starts with the same probability mass (``kind``:
+        ``action_types(p)`` where the caller has it)."""
+        kind = self.action_types(p) if kind is None else kind
         onehot = F.one_hot(kind, N_TYPES) * action_mask[..., None]
         counts = onehot.sum(-2).clamp(min=1).to(self.type_bias.dtype)  # [..., N, 4]
         prior = -torch.log(counts).gather(-1, kind)

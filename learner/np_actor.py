@@ -292,12 +292,13 @@ class NumpyActor:
         lead = slots.shape[:-2]
         targets = slots.reshape(*lead, -1)[..., self.slot_of_uav]
         out = np.concatenate([self._lin("standby", h), targets], -1).astype(np.float32)
+        kind = self.action_kinds(p)
         if "type_bias" in self.p:  # actors exported before the type prior have none
-            out = out + self.type_prior(p, action_mask)
+            out = out + self.type_prior(p, action_mask, kind)
         if self.value_features:  # + value_gain slope_type f_a (train.value_features)
             if vfeat is None:
                 raise ValueError("this actor reads the actions' values (train.value_features)")
-            slope = self.p["value_slope"][self.action_kinds(p)]
+            slope = self.p["value_slope"][kind]
             gain = self.value_gain * slope
             out = out + (gain * np.asarray(vfeat, np.float32)).astype(np.float32)
         return np.where(np.asarray(action_mask, bool), out, ILLEGAL_LOGIT)
@@ -330,10 +331,13 @@ class NumpyActor:
         kind = kind[..., self.slot_of_uav]
         return np.concatenate([np.zeros_like(kind[..., :1]), kind], -1)
 
-    def type_prior(self, p: dict[str, np.ndarray], action_mask: np.ndarray) -> np.ndarray:
+    def type_prior(
+        self, p: dict[str, np.ndarray], action_mask: np.ndarray, kind: np.ndarray | None = None
+    ) -> np.ndarray:
         """``-log(#legal actions of the type) + b_type`` per action (0 standby, 1 execute,
-        2 intra-group, 3 inter-group migrate), as ``HybridActor.type_prior``."""
-        kind = self.action_kinds(p)
+        2 intra-group, 3 inter-group migrate), as ``HybridActor.type_prior`` (``kind``:
+        ``action_kinds(p)`` where the caller has it)."""
+        kind = self.action_kinds(p) if kind is None else kind
         mask = np.broadcast_to(np.asarray(action_mask, bool), kind.shape)
         onehot = (kind[..., None] == np.arange(4)) & mask[..., None]
         counts = np.maximum(onehot.sum(-2), 1).astype(np.float32)

@@ -73,7 +73,11 @@ class NumpyPolicy:
         else:
             self.budget = actor_budget(actor, budget)
         self._channel: tuple[int, MessageChannel] | None = None
-        self._value_rule: ValueSends | None = None  # for value-feature actors
+        self._value_rule: ValueSends | None = None  # the rule whose values the actor reads
+        if isinstance(actor, NumpyActor) and actor.value_features:
+            from sim.policies import value_rule
+
+            self._value_rule = value_rule()
 
     def check(self, n_uavs: int, n_groups: int, sizes: tuple[int, ...]) -> None:
         """A one-line error when the actor was trained for another swarm shape."""
@@ -109,13 +113,7 @@ class NumpyPolicy:
         _, sent = actor.leader_message(leader_obs, snap["bits"])
         msgs, avail, ages = received(sent, snap | {"delivered": snap["delivered"] & has_leader})
         ch.receive(sent)
-        vfeat = None
-        if actor.value_features:  # the actions' values (train.value_features)
-            if self._value_rule is None:
-                from sim.policies import value_rule
-
-                self._value_rule = value_rule()
-            vfeat = self._value_rule.features(env, obs)
+        vfeat = None if self._value_rule is None else self._value_rule.features(env, obs)
         actions = actor.act(
             flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None], vfeat
         )
