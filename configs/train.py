@@ -119,6 +119,14 @@ class TrainConfig:
         " value; a larger gain lets Adam move the slopes (from 0) further per update.",
         4.0,
     )
+    value_init: float = doc(
+        "PPO hybrids with value_features: the slopes' start, in logits per reward unit (0: learnt"
+        " from 0, the first policy the plain one). Above 0 the first policy is the values' rule"
+        " (sim.value_sends, dp_sends_all) softened: every slope starts at value_init and the"
+        " send types' biases at -value_init x the rule's margin + log(the paper shape's legal"
+        " count), so RL starts from the rule (residual RL; an extension) and no teacher is cloned.",
+        0.0,
+    )
     ppo_epochs: int = doc("PPO hybrids: passes over each rollout.", 4)
     ppo_minibatch: int = doc("PPO hybrids: joint steps (all N agents each) per minibatch.", 64)
     ppo_clip: float = doc("PPO hybrids: ratio clip epsilon.", 0.2)
@@ -231,6 +239,13 @@ class TrainConfig:
             'false unless train.update = "ppo" and train.algo is a hybrid (hamrl, hama, hamrl_*)',
         )
         require(self.value_gain > 0, "train.value_gain", self.value_gain, "> 0")
+        require(self.value_init >= 0, "train.value_init", self.value_init, ">= 0")
+        require(
+            self.value_init == 0 or self.value_features,
+            "train.value_init",
+            self.value_init,
+            "0 unless train.value_features = true (it starts the values' slopes)",
+        )
         require(self.dagger_steps >= 0, "train.dagger_steps", self.dagger_steps, ">= 0")
         require(
             self.dagger_steps == 0 or self.bc_steps > 0,

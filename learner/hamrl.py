@@ -72,6 +72,7 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         pair_score=cfg.train.pair_score,
         value_features=cfg.train.value_features,
         value_gain=cfg.train.value_gain,
+        value_init=cfg.train.value_init,
     )
 
 

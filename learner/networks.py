@@ -82,6 +82,7 @@ class NetSpec:
     pair_score: bool = False
     value_features: bool = False
     value_gain: float = 4.0  # value_features: logit += value_gain * slope_type * value
+    value_init: float = 0.0  # value_features: the slopes' start, logits per reward unit
 
     @property
     def learned_dim(self) -> int:
@@ -184,6 +185,8 @@ class HybridActor(nn.Module):
             self.pair_o = nn.Linear(PAIR_HIDDEN, 1, bias=False)
         if spec.value_features:  # slopes of the actions' values (an extension), learnt from 0
             self.value_slope = nn.Parameter(torch.zeros(N_TYPES))
+            if spec.value_init > 0:  # residual RL: start from the values' rule, softened
+                self._start_at_rule(spec.value_init)
         self.register_buffer("slot_of_uav", torch.as_tensor(spec.slot_of_uav()), persistent=False)
         self.register_buffer("group_of", torch.as_tensor(spec.group_of()), persistent=False)
         self._equal_groups = all(s == G for s in spec.sizes)
@@ -376,6 +379,20 @@ class HybridActor(nn.Module):
         if self.spec.value_features:
             logits = logits + self.value_logits(p, kind)
         return torch.where(action_mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
+
+    @torch.no_grad()
+    def _start_at_rule(self, k: float) -> None:
+        """Slopes at ``k`` logits per reward unit and the send types' biases at ``-k x`` the
+        rule's margin plus the log of the paper shape's legal count (undoing the type prior's
+        ``-log count`` there), so the first argmax is the ``dp_sends_all`` rule's action
+        wherever the network's own logits are small (``train.value_init``)."""
+        from sim.value_sends import MARGIN
+
+        spec = self.spec
+        self.value_slope.fill_(k / spec.value_gain)
+        intra, inter = spec.max_group - 1, spec.n_uavs - spec.max_group
+        self.type_bias[2] = -k * MARGIN + math.log(max(intra, 1))
+        self.type_bias[3] = -k * MARGIN + math.log(max(inter, 1))
 
     def value_logits(self, p: dict[str, torch.Tensor], kind: torch.Tensor) -> torch.Tensor:
         """``value_gain * slope[kind] * f_a [..., N, N+1]`` of the actions' values ``f``

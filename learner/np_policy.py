@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from sim.value_sends import ValueSends
 
 ACTOR_FILE = "actor.npz"
+BEST_ACTOR_FILE = "best_actor.npz"  # a run folder's validation-selected actor (learner.train)
 CONFIG_FILE = "config.toml"
 TRAIN_FILE = "train.json"
 
@@ -131,11 +132,16 @@ class ShippedActor:
 
 
 def load_shipped(path: str | Path) -> ShippedActor:
-    """Read ``actor.npz``, ``config.toml`` and ``train.json`` (optional) of a model folder."""
+    """Read ``actor.npz``, ``config.toml`` and ``train.json`` (optional) of a model folder; of
+    a training run's folder its validation-selected ``best_actor.npz`` where it has one; of a
+    ``.npz`` path that file (and its folder's config)."""
     folder = Path(path)
     if folder.is_file() and folder.suffix == ".npz":
-        folder = folder.parent
-    npz, cfg = folder / ACTOR_FILE, folder / CONFIG_FILE
+        folder, npz = folder.parent, folder
+    else:
+        best = folder / BEST_ACTOR_FILE
+        npz = best if best.is_file() else folder / ACTOR_FILE
+    cfg = folder / CONFIG_FILE
     for need in (npz, cfg):
         if not need.is_file():
             raise ConfigError(f"{folder} is not a model folder: {need.name} is missing")

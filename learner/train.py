@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 from configs.run import RunConfig
 from configs.schema import dump_toml
 from learner.checkpoint import CheckpointError, config_of, load_checkpoint, save_checkpoint
+from learner.np_policy import BEST_ACTOR_FILE
 
 if TYPE_CHECKING:
     from learner.base import Algorithm
@@ -54,7 +55,7 @@ EVAL_METRICS = (
 )
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.csv"
-BEST_ACTOR = "best_actor.npz"  # the actor of the best evaluation on the validation seeds
+BEST_ACTOR = BEST_ACTOR_FILE  # the actor of the best evaluation on the validation seeds
 BEST_INFO = "best.json"
 
 

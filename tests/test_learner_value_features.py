@@ -147,3 +147,44 @@ def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:
     mine = run_episodes(cfg.env, cfg.risk, NumpyPolicy(shipped.actor, cfg.budget), 2, 2_000_000)
     nntm = run_episodes(cfg.env, cfg.risk, make_policy("nntm", 0), 2, 2_000_000)
     assert np.all(mine["reward"].to_numpy() > nntm["reward"].to_numpy())
+
+
+def test_value_init_starts_at_the_rule() -> None:
+    """``train.value_init``: the first actor's argmax is the ``dp_sends_all`` rule's action
+    (residual RL), sends included; 0 keeps the plain start; needs the values."""
+    rule = make_policy("dp_sends_all", 0)
+    algo = HybridPPO(replace(CFG, train={"value_init": 40.0}), "hamrl")
+    assert torch.allclose(algo.actor.value_slope, torch.full((4,), 40.0 / 3.0))
+    decided = sends = 0
+    for step in (0, 3, 7, 12):
+        env, obs = _env_at(step)
+        mine, want = algo.act(env, obs, True), rule(env, obs)
+        live = obs.action_mask.sum(-1) > 1  # states with a choice
+        np.testing.assert_array_equal(mine[live], want[live])
+        decided += int(live.sum())
+        sends += int(((want > 0) & (want - 1 != np.arange(env.N)))[live].sum())
+    assert decided > 20 and sends > 5, "too few decisions or sends: the test checks nothing"
+    with pytest.raises(ConfigError, match="train.value_init"):
+        load_config("configs/ci.toml", ["train.value_init=2"])
+    with pytest.raises(ConfigError, match="train.value_init"):
+        load_config("configs/ci.toml", ["train.value_features=true", "train.value_init=-1"])
+
+
+def test_eval_of_a_run_folder_reads_its_selected_actor(tmp_path: Path) -> None:
+    """``hamrl eval --checkpoint RUN`` loads the run's ``best_actor.npz`` (validation-selected),
+    a named ``.npz`` that file, a model folder its ``actor.npz``."""
+    from learner.np_policy import load_shipped
+
+    algo = HybridPPO(CFG, "hamrl")
+    (tmp_path / "config.toml").write_text(
+        Path("models/paper-hamrl-values/config.toml").read_text(encoding="utf-8"), encoding="utf-8"
+    )
+    export_actor(algo, tmp_path / "actor.npz")
+    assert load_shipped(tmp_path).actor.value_gain == 3.0
+    with torch.no_grad():
+        algo.actor.value_slope.fill_(0.5)
+    export_actor(algo, tmp_path / "best_actor.npz")
+    best = load_shipped(tmp_path).actor.p["value_slope"]
+    np.testing.assert_allclose(best, 0.5)
+    last = load_shipped(tmp_path / "actor.npz").actor.p["value_slope"]
+    np.testing.assert_allclose(last, 0.0)

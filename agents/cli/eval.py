@@ -17,8 +17,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         required=True,
         metavar="PATH",
-        help="checkpoint.pt of a run folder, or a shipped model folder (models/NAME, or its "
-        "actor.npz: evaluated with numpy alone, under its config.toml)",
+        help="checkpoint.pt of a run folder (its last weights, with torch), a shipped model "
+        "folder (models/NAME) or a run folder (its validation-selected best_actor.npz), or an "
+        "actor .npz: evaluated with numpy alone, under its folder's config.toml",
     )
     parser.add_argument("--episodes", type=int, default=16, help="episodes to evaluate")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
