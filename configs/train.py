@@ -127,6 +127,12 @@ class TrainConfig:
         " count), so RL starts from the rule (residual RL; an extension) and no teacher is cloned.",
         0.0,
     )
+    value_warmup: int = doc(
+        "PPO hybrids: the first value_warmup env steps of RL fit the value net alone, the actor"
+        " held (0: none). For a good starting policy (train.value_init) whose critic starts"
+        " untrained, so the first policy steps follow a fitted critic, not a random one.",
+        0,
+    )
     ppo_epochs: int = doc("PPO hybrids: passes over each rollout.", 4)
     ppo_minibatch: int = doc("PPO hybrids: joint steps (all N agents each) per minibatch.", 64)
     ppo_clip: float = doc("PPO hybrids: ratio clip epsilon.", 0.2)
@@ -240,6 +246,7 @@ class TrainConfig:
         )
         require(self.value_gain > 0, "train.value_gain", self.value_gain, "> 0")
         require(self.value_init >= 0, "train.value_init", self.value_init, ">= 0")
+        require(self.value_warmup >= 0, "train.value_warmup", self.value_warmup, ">= 0")
         require(
             self.value_init == 0 or self.value_features,
             "train.value_init",

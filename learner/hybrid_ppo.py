@@ -234,6 +234,11 @@ class HybridPPO(HybridBase):
         if "vfeat" in b:
             parts["vfeat"] = b["vfeat"]
         snap = {k: b[f"snap_{k}"] for k in SNAP_KEYS}
+        if "value_only" in b:  # train.value_warmup: the critic alone, the actor held
+            with torch.no_grad():
+                ctx = self._logits(self.actor, parts, b["leader"], snap, b["mask"])[1]
+            v_loss = self._value_loss(b, ctx)
+            return v_loss, {"v_loss": v_loss.item()}
         logits, ctx, _ = self._logits(self.actor, parts, b["leader"], snap, b["mask"])
         log_probs = torch.log_softmax(logits, -1)
         logp = log_probs.gather(-1, b["action"][..., None])[..., 0]
@@ -261,7 +266,7 @@ class HybridPPO(HybridBase):
         pi_loss = -(surrogate * weight).sum() / denom
         v_loss = self._value_loss(b, ctx)
         probs = log_probs.exp()
-        prior = self.actor.type_prior(parts, b["mask"], learnt=False)
+        prior = self.actor.exploration_prior(parts, b["mask"])
         log_q = torch.log_softmax(torch.where(b["mask"], prior, ILLEGAL_LOGIT), -1)
         kl = (probs * torch.where(b["mask"], log_probs - log_q, 0.0)).sum(-1)
         kl_mean = (kl * weight).sum() / denom
@@ -365,6 +370,8 @@ class HybridPPO(HybridBase):
             std = adv[alive].std().clamp(min=1e-6)
             data["adv"] = (adv - adv[alive].mean()) / std
             data["ret"] = ret
+            if self.total_env_steps <= tc.value_warmup:  # the critic alone (train.value_warmup)
+                data["value_only"] = torch.ones_like(data["active"])
             stats = self._optimise(data, self.tc.ppo_epochs, bc=False)
         return {"env_steps": float(env_steps), "train_reward": team, **stats}
 

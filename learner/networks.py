@@ -126,6 +126,7 @@ class HybridActor(nn.Module):
 
     slot_of_uav: torch.Tensor  # buffers (``register_buffer``), declared for the type checker
     group_of: torch.Tensor
+    rule_bias: torch.Tensor  # train.value_init: the type biases of the starting policy
 
     def __init__(self, spec: NetSpec) -> None:
         super().__init__()
@@ -393,6 +394,19 @@ class HybridActor(nn.Module):
         intra, inter = spec.max_group - 1, spec.n_uavs - spec.max_group
         self.type_bias[2] = -k * MARGIN + math.log(max(intra, 1))
         self.type_bias[3] = -k * MARGIN + math.log(max(inter, 1))
+        self.register_buffer("rule_bias", self.type_bias.detach().clone(), persistent=False)
+
+    def exploration_prior(
+        self, p: dict[str, torch.Tensor], action_mask: torch.Tensor
+    ) -> torch.Tensor:
+        """The logits the PPO bonus ``-KL(pi || prior)`` pulls towards: the type-balanced prior,
+        or with ``train.value_init`` the starting policy (the values' rule, softened), so that
+        residual RL is held near the rule rather than pulled to every type alike."""
+        kind = self.action_types(p)
+        prior = self.type_prior(p, action_mask, learnt=False, kind=kind)
+        if self.spec.value_features and self.spec.value_init > 0:
+            prior = prior + self.rule_bias[kind] + self.spec.value_init * p["vfeat"]
+        return prior
 
     def value_logits(self, p: dict[str, torch.Tensor], kind: torch.Tensor) -> torch.Tensor:
         """``value_gain * slope[kind] * f_a [..., N, N+1]`` of the actions' values ``f``

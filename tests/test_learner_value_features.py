@@ -188,3 +188,19 @@ def test_eval_of_a_run_folder_reads_its_selected_actor(tmp_path: Path) -> None:
     np.testing.assert_allclose(best, 0.5)
     last = load_shipped(tmp_path / "actor.npz").actor.p["value_slope"]
     np.testing.assert_allclose(last, 0.0)
+
+
+def test_value_warmup_fits_the_critic_alone() -> None:
+    """``train.value_warmup``: RL's first env steps move the value net, not the actor."""
+    algo = HybridPPO(replace(CFG, train={"value_init": 4.0, "value_warmup": 10**6}), "hamrl")
+    actor0 = {k: v.clone() for k, v in algo.actor.state_dict().items()}
+    value0 = {k: v.clone() for k, v in algo.value.state_dict().items()}
+    stats = algo.iterate()
+    assert "v_loss" in stats and "pi_loss" not in stats
+    for k, v in algo.actor.state_dict().items():
+        assert torch.equal(v, actor0[k]), f"the actor moved in the warm-up: {k}"
+    assert any(not torch.equal(v, value0[k]) for k, v in algo.value.state_dict().items())
+    plain = HybridPPO(replace(CFG, train={"value_init": 4.0}), "hamrl")
+    assert "pi_loss" in plain.iterate()
+    with pytest.raises(ConfigError, match="train.value_warmup"):
+        load_config("configs/ci.toml", ["train.value_warmup=-1"])
