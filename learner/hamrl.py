@@ -26,8 +26,9 @@ from torch import nn
 from configs.bus import BudgetConfig
 from configs.run import RunConfig
 from learner.base import Algorithm
+from learner.group_critic import GroupCritic, action_features
 from learner.message_budget import MessageChannel
-from learner.networks import ILLEGAL_LOGIT, GroupCritic, HybridActor, NetSpec, action_features
+from learner.networks import ILLEGAL_LOGIT, HybridActor, NetSpec
 from learner.policy_ops import set_threads, train_seeds
 from learner.replay_buffer import ReplayBuffer
 from sim.env import BatchEnv
