@@ -23,25 +23,11 @@ from configs.run import RunConfig, load_config
 from sim.env import BatchEnv, Observation
 from sim.evaluate import run_episodes
 from sim.policies import value_rule
-from sim.value_sends import MARGIN, ValueSends
+from sim.value_sends import MARGIN
 
 NAMES = ("slope_execute", "slope_intra", "slope_inter", "bias_execute", "bias_intra", "bias_inter")
 RULE = np.array([1.0, 1.0, 1.0, 0.0, -MARGIN, -MARGIN])
 SPREAD = np.array([0.3, 0.3, 0.3, 0.3, 0.3, 0.3])
-
-
-def unclipped_features(rule: ValueSends, env: BatchEnv, obs: Observation) -> np.ndarray:
-    """``ValueSends.features`` without the clip to +-FEATURE_CLIP (a clip ties large sends)."""
-    score, gain, can_execute = rule._choices(env, obs)
-    N = env.N
-    exe = can_execute & np.isfinite(gain)
-    g = np.where(exe, gain, 0.0)
-    out = np.empty((env.B, N, N + 1))
-    out[:, :, 0] = np.minimum(-g, 0.0)
-    out[:, :, 1:] = np.where(np.isfinite(score), score, -np.inf)
-    i = np.arange(N)
-    out[:, i, i + 1] = np.where(exe, np.minimum(g, 0.0), -np.inf)
-    return out
 
 
 class WeightedRule:
@@ -54,7 +40,7 @@ class WeightedRule:
         self.rule = value_rule()
 
     def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
-        f = unclipped_features(self.rule, env, obs)  # [B, N, N+1]
+        f = self.rule.features(env, obs, clip=None)  # [B, N, N+1], unclipped
         N, g = env.N, env.group_of
         kind = np.where(g[None, :] == g[:, None], 2, 3)  # [sender, receiver]
         kind[np.arange(N), np.arange(N)] = 1

@@ -111,7 +111,9 @@ class ValueSends:
         probs[:, :, 0] += 1 - p_send - p_exec
         return self._actions(score, gain, can_execute), probs
 
-    def features(self, env: BatchEnv, obs: Observation) -> np.ndarray:
+    def features(
+        self, env: BatchEnv, obs: Observation, clip: float | None = FEATURE_CLIP
+    ) -> np.ndarray:
         """``[B, N, N + 1]`` float32 advantage of every action over the agent's best way to keep
         its queue, in reward units: the inputs of an actor with ``train.value_features``. With
         ``gain`` the DP's value of executing now over waiting (``QueueValues.execute_gain``):
@@ -120,9 +122,10 @@ class ValueSends:
         sender's loss and the cost). The rule is the argmax of these, the sends less ``margin``.
         Standby is 0 where execution is not legal or there is nothing to execute; an action
         without a value (no head task, not a candidate, illegal) gets ``-FEATURE_CLIP``; every
-        value is clipped to ``+-FEATURE_CLIP``."""
+        value is clipped to ``+-FEATURE_CLIP``. ``clip=None``: the raw float64 values, -inf
+        where there is none (``bench/rule_search.py``: a clip ties the large sends)."""
         score, gain, can_execute = self._choices(env, obs)
-        N, c = env.N, FEATURE_CLIP
+        N, c = env.N, (np.inf if clip is None else clip)
         exe = can_execute & np.isfinite(gain)
         g = np.where(exe, gain, 0.0)
         out = np.zeros((env.B, N, N + 1))
@@ -130,7 +133,7 @@ class ValueSends:
         out[:, :, 1:] = np.where(np.isfinite(score), score, -c)
         i = np.arange(N)
         out[:, i, i + 1] = np.where(exe, np.minimum(g, 0.0), -c)
-        return np.clip(out, -c, c).astype(np.float32)
+        return out if clip is None else np.clip(out, -c, c).astype(np.float32)
 
     def _choices(self, env: BatchEnv, obs: Observation) -> tuple[np.ndarray, ...]:
         """(net value of each send ``[B, sender, receiver]``, -inf where not a candidate; the
