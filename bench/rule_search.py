@@ -40,7 +40,7 @@ class WeightedRule:
         self.rule = value_rule()
 
     def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
-        f = self.rule.features(env, obs, clip=None)  # [B, N, N+1], unclipped
+        f = self.rule.features(env, obs, raw=True)  # [B, N, N+1], unclipped
         N, g = env.N, env.group_of
         kind = np.where(g[None, :] == g[:, None], 2, 3)  # [sender, receiver]
         kind[np.arange(N), np.arange(N)] = 1

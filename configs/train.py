@@ -119,6 +119,20 @@ class TrainConfig:
         " value; a larger gain lets Adam move the slopes (from 0) further per update.",
         4.0,
     )
+    value_clip: float = doc(
+        "PPO hybrids with value_features: the actions' values are clipped to +-value_clip"
+        " reward units before the actor reads them (an action without a value reads"
+        " -value_clip). At 10 (the default, the shipped paper-hamrl-values) 6% of the sending"
+        " agents have a best send above the clip, which ties their large sends.",
+        10.0,
+    )
+    value_log: bool = doc(
+        "PPO hybrids with value_features: the clipped values are read on a log scale,"
+        " sign(v) log(1 + |v|) (sim.value_sends.encode_value). Monotone, so the values' rule"
+        " is still an argmax with a bias (log(1 + margin)) on the sends; with a wide"
+        " value_clip the large sends stay apart without their logits growing linearly.",
+        False,
+    )
     value_init: float = doc(
         "PPO hybrids with value_features: the slopes' start, in logits per reward unit (0: learnt"
         " from 0, the first policy the plain one). Above 0 the first policy is the values' rule"
@@ -246,6 +260,7 @@ class TrainConfig:
         )
         require(self.value_gain > 0, "train.value_gain", self.value_gain, "> 0")
         require(self.value_init >= 0, "train.value_init", self.value_init, ">= 0")
+        require(self.value_clip > 0, "train.value_clip", self.value_clip, "> 0")
         require(self.value_warmup >= 0, "train.value_warmup", self.value_warmup, ">= 0")
         require(
             self.value_init == 0 or self.value_features,

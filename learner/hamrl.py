@@ -74,6 +74,8 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         value_features=cfg.train.value_features,
         value_gain=cfg.train.value_gain,
         value_init=cfg.train.value_init,
+        value_clip=cfg.train.value_clip,
+        value_log=cfg.train.value_log,
     )
 
 
@@ -131,7 +133,11 @@ class HybridBase(Algorithm):
         self._channels: dict[int, tuple[BatchEnv, MessageChannel]] = {}
         self._train_channel = MessageChannel(self.budget, self.env.B, self.M, self.spec.msg_dim)
         # train.value_features: the rule whose values the actor reads
-        self._value_rule: ValueSends | None = value_rule() if self.spec.value_features else None
+        self._value_rule: ValueSends | None = (
+            value_rule(self.spec.value_clip, self.spec.value_log)
+            if self.spec.value_features
+            else None
+        )
 
     # ----------------------------------------------------------------------------- messages
     def _channel(self, env: BatchEnv) -> MessageChannel:

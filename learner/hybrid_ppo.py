@@ -44,7 +44,7 @@ from learner.policy_ops import (
     iter_minibatches,
     train_seeds,
 )
-from sim.value_sends import FEATURE_CLIP
+from sim.value_sends import FEATURE_CLIP, encode_value
 
 GRAD_CLIP = 1.0
 SNAP_KEYS = ("held", "avail", "age", "delivered", "bits")
@@ -105,6 +105,9 @@ class HybridPPO(HybridBase):
             extra = VALUE_SUMMARY if self.spec.value_features else 0
             self.value = ValueNet(self.layout.flat_dim + extra, self.spec.hidden)
         self.ret_norm = RunningNorm()
+        # the largest encoded value: the value net reads its inputs over it (value_inputs)
+        self.value_bound = float(encode_value(self.spec.value_clip, self.spec.value_clip,
+                                              self.spec.value_log))  # fmt: skip
         self._params = [*self.actor.parameters(), *self.value.parameters()]
         self.opt = torch.optim.Adam(self._params, lr=self.tc.lr, foreach=True)
         self.rng = np.random.default_rng([self.tc.seed, 0x5050])
@@ -174,7 +177,7 @@ class HybridPPO(HybridBase):
                 actions = torch.as_tensor(np.asarray(teacher(env, obs)), dtype=torch.long)
             logp = torch.log_softmax(logits, -1).gather(-1, actions[..., None])[..., 0]
             flat = torch.from_numpy(obs.flat)
-            value = self.value(value_inputs(flat, vfeat), ctx)
+            value = self.value(value_inputs(flat, vfeat, self.value_bound), ctx)
             channel.receive(sent.numpy())
             next_obs, _, done, info = env.step(actions.numpy())
             if not env.state.done.all():
@@ -292,7 +295,7 @@ class HybridPPO(HybridBase):
     def _value_loss(self, b: dict[str, torch.Tensor], ctx: torch.Tensor) -> torch.Tensor:
         """Huber loss of the value net against the normalised returns ``b["ret"]`` over the live
         steps (the inter-group context detached: the value does not train the messages)."""
-        value = self.value(value_inputs(b["flat"], b.get("vfeat")), ctx.detach())
+        value = self.value(value_inputs(b["flat"], b.get("vfeat"), self.value_bound), ctx.detach())
         live = b["active"].float()[:, None].expand_as(value)
         return (F.smooth_l1_loss(value, b["ret"], reduction="none") * live).sum() / live.sum()
 
@@ -381,17 +384,19 @@ VALUE_SUMMARY = 2
 send's value (``value_inputs``)."""
 
 
-def value_inputs(flat: torch.Tensor, vfeat: torch.Tensor | None) -> torch.Tensor:
+def value_inputs(
+    flat: torch.Tensor, vfeat: torch.Tensor | None, bound: float = FEATURE_CLIP
+) -> torch.Tensor:
     """The value net's input ``[..., N, D (+ 2)]``: the flat observation, and with the actions'
     values ``vfeat [..., N, N+1]`` the agent's execute value and its best send's value (over
-    ``FEATURE_CLIP``)."""
+    ``bound``, the largest encoded value: ``encode_value(train.value_clip)``)."""
     if vfeat is None:
         return flat
     N = vfeat.shape[-2]
     own = torch.diagonal(vfeat[..., 1:], dim1=-2, dim2=-1)  # [..., N] execute
     eye = torch.eye(N, dtype=torch.bool)
-    send = torch.where(eye, -FEATURE_CLIP, vfeat[..., 1:]).amax(-1)
-    return torch.cat([flat, torch.stack([own, send], -1) / FEATURE_CLIP], -1)
+    send = torch.where(eye, -bound, vfeat[..., 1:]).amax(-1)
+    return torch.cat([flat, torch.stack([own, send], -1) / bound], -1)
 
 
 def soft_logp(log_probs: torch.Tensor, probs: torch.Tensor) -> torch.Tensor:

@@ -84,6 +84,8 @@ class NetSpec:
     value_features: bool = False
     value_gain: float = 4.0  # value_features: logit += value_gain * slope_type * value
     value_init: float = 0.0  # value_features: the slopes' start, logits per reward unit
+    value_clip: float = 10.0  # value_features: the values' clip (sim.value_sends.encode_value)
+    value_log: bool = False  # value_features: the values on a log scale
 
     @property
     def learned_dim(self) -> int:
@@ -388,13 +390,14 @@ class HybridActor(nn.Module):
         rule's margin plus the log of the paper shape's legal count (undoing the type prior's
         ``-log count`` there), so the first argmax is the ``dp_sends_all`` rule's action
         wherever the network's own logits are small (``train.value_init``)."""
-        from sim.value_sends import MARGIN
+        from sim.value_sends import MARGIN, encode_value
 
         spec = self.spec
         self.value_slope.fill_(k / spec.value_gain)
         intra, inter = spec.max_group - 1, spec.n_uavs - spec.max_group
-        self.type_bias[2] = -k * MARGIN + math.log(max(intra, 1))
-        self.type_bias[3] = -k * MARGIN + math.log(max(inter, 1))
+        margin = float(encode_value(MARGIN, spec.value_clip, spec.value_log))
+        self.type_bias[2] = -k * margin + math.log(max(intra, 1))
+        self.type_bias[3] = -k * margin + math.log(max(inter, 1))
         self.register_buffer("rule_bias", self.type_bias.detach().clone(), persistent=False)
 
     def exploration_prior(

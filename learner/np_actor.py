@@ -105,6 +105,8 @@ class NumpyActor:
         self.reports = "rep_key.weight" in self.p
         self.value_features = "value_slope" in self.p  # reads the actions' values (vfeat)
         self.value_gain = np.float32(meta.get("value_gain", 4.0))  # train.value_gain
+        self.value_clip = float(meta.get("value_clip", 10.0))  # train.value_clip
+        self.value_log = bool(int(meta.get("value_log", 0)))  # train.value_log
         self.type_first = float(meta.get("type_first", 0.0))  # act's decoding (0: the argmax)
         self.algo = bytes(np.asarray(meta["algo"], np.uint8)).decode()
         sizes = np.asarray(meta["sizes"], np.int64)

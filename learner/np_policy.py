@@ -78,7 +78,7 @@ class NumpyPolicy:
         if isinstance(actor, NumpyActor) and actor.value_features:
             from sim.policies import value_rule
 
-            self._value_rule = value_rule()
+            self._value_rule = value_rule(actor.value_clip, actor.value_log)
 
     def check(self, n_uavs: int, n_groups: int, sizes: tuple[int, ...]) -> None:
         """A one-line error when the actor was trained for another swarm shape."""

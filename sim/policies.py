@@ -202,12 +202,14 @@ def _dp_sends(seed: int) -> Policy:
     return ValueSends(group_offers, horizon_room)
 
 
-def value_rule() -> ValueSends:
+def value_rule(clip: float | None = None, log: bool = False) -> ValueSends:
     """The ``dp_sends_all`` rule, whose ``ValueSends.features`` an actor trained with
-    ``train.value_features`` reads."""
-    from sim.value_sends import SHIFT, ValueSends
+    ``train.value_features`` reads, encoded with ``clip`` (default ``FEATURE_CLIP``) and
+    ``log`` (``sim.value_sends.encode_value``; ``train.value_clip`` / ``train.value_log``)."""
+    from sim.value_sends import FEATURE_CLIP, SHIFT, ValueSends
 
-    return ValueSends(group_offers, horizon_room, every_member=True, shift=SHIFT)
+    c = FEATURE_CLIP if clip is None else clip
+    return ValueSends(group_offers, horizon_room, every_member=True, shift=SHIFT, clip=c, log=log)
 
 
 def _dp_sends_all(seed: int) -> Policy:

@@ -47,8 +47,16 @@ SHIFT = 0.25
 
 
 FEATURE_CLIP = 10.0
-"""``ValueSends.features`` clips every value to +-this many reward units (a non-candidate action
-gets ``-FEATURE_CLIP``)."""
+"""``ValueSends.features`` clips every value to +-this many reward units by default
+(``train.value_clip``; a non-candidate action gets ``-clip``)."""
+
+
+def encode_value(x: np.ndarray | float, clip: float, log: bool) -> np.ndarray:
+    """A value in reward units as an actor reads it: clipped to ``+-clip``, then with ``log``
+    ``sign(x) log(1 + |x|)`` (``train.value_log``: monotone, so every argmax and every threshold
+    of the values carries over, the threshold encoded too, while large sends stay apart)."""
+    x = np.clip(x, -clip, clip)
+    return np.sign(x) * np.log1p(np.abs(x)) if log else x
 
 
 class ValueSends:
@@ -64,9 +72,12 @@ class ValueSends:
         margin: float = MARGIN,
         every_member: bool = False,
         shift: float = 0.0,
+        clip: float = FEATURE_CLIP,
+        log: bool = False,
     ) -> None:
         self.offers, self.room, self.margin = offers, room, margin
         self.every_member = every_member
+        self.clip, self.log = clip, log  # features' encoding (``encode_value``)
         self.forecast = ForecastCache(shift)
 
     def _values(self, env: BatchEnv, q: np.ndarray, load: np.ndarray, speed: np.ndarray,
@@ -111,9 +122,7 @@ class ValueSends:
         probs[:, :, 0] += 1 - p_send - p_exec
         return self._actions(score, gain, can_execute), probs
 
-    def features(
-        self, env: BatchEnv, obs: Observation, clip: float | None = FEATURE_CLIP
-    ) -> np.ndarray:
+    def features(self, env: BatchEnv, obs: Observation, raw: bool = False) -> np.ndarray:
         """``[B, N, N + 1]`` float32 advantage of every action over the agent's best way to keep
         its queue, in reward units: the inputs of an actor with ``train.value_features``. With
         ``gain`` the DP's value of executing now over waiting (``QueueValues.execute_gain``):
@@ -121,11 +130,12 @@ class ValueSends:
         migration the net value of the send (``_choices``' score: the receiver's gain, less the
         sender's loss and the cost). The rule is the argmax of these, the sends less ``margin``.
         Standby is 0 where execution is not legal or there is nothing to execute; an action
-        without a value (no head task, not a candidate, illegal) gets ``-FEATURE_CLIP``; every
-        value is clipped to ``+-FEATURE_CLIP``. ``clip=None``: the raw float64 values, -inf
-        where there is none (``bench/rule_search.py``: a clip ties the large sends)."""
+        without a value (no head task, not a candidate, illegal) gets ``-clip``; every value is
+        encoded by ``encode_value`` (clipped to ``+-clip``, with ``log`` on a log scale).
+        ``raw``: the float64 values, -inf where there is none (``bench/rule_search.py``: a clip
+        ties the large sends)."""
         score, gain, can_execute = self._choices(env, obs)
-        N, c = env.N, (np.inf if clip is None else clip)
+        N, c = env.N, (np.inf if raw else self.clip)
         exe = can_execute & np.isfinite(gain)
         g = np.where(exe, gain, 0.0)
         out = np.zeros((env.B, N, N + 1))
@@ -133,7 +143,7 @@ class ValueSends:
         out[:, :, 1:] = np.where(np.isfinite(score), score, -c)
         i = np.arange(N)
         out[:, i, i + 1] = np.where(exe, np.minimum(g, 0.0), -c)
-        return out if clip is None else np.clip(out, -c, c).astype(np.float32)
+        return out if raw else encode_value(out, c, self.log).astype(np.float32)
 
     def _choices(self, env: BatchEnv, obs: Observation) -> tuple[np.ndarray, ...]:
         """(net value of each send ``[B, sender, receiver]``, -inf where not a candidate; the

@@ -17,8 +17,8 @@ from learner.np_actor import NumpyActor
 from learner.np_policy import NumpyPolicy
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
-from sim.policies import make_policy
-from sim.value_sends import FEATURE_CLIP, MARGIN
+from sim.policies import make_policy, value_rule
+from sim.value_sends import FEATURE_CLIP, MARGIN, encode_value
 
 CFG = replace(
     load_config("configs/ci.toml"),
@@ -71,8 +71,45 @@ def test_features_are_the_rule_values() -> None:
     assert sends > 0, "the rule sent nothing on these states: the test checks nothing"
 
 
-def test_value_features_reach_the_logits_and_numpy_matches_torch(tmp_path: Path) -> None:
-    algo = HybridPPO(CFG, "hamrl")
+def test_log_values_keep_the_rule_and_part_the_large_sends() -> None:
+    """``train.value_log`` with a wide ``train.value_clip``: the features are ``sign log(1 +
+    |v|)`` of the raw values clipped; the rule is still their argmax with the margin encoded the
+    same way, and sends a clip ties are told apart (a clip at 1 here: the small CI shape has no
+    send worth 10)."""
+    raw_rule, log_rule = value_rule(), value_rule(100.0, log=True)
+    tied = parted = 0
+    for step in (0, 3, 7):
+        env, obs = _env_at(step)
+        raw = raw_rule.features(env, obs, raw=True)
+        f = log_rule.features(env, obs)
+        assert f.dtype == np.float32 and np.all(np.abs(f) <= np.log1p(100.0) + 1e-6)
+        want = np.sign(np.clip(raw, -100, 100)) * np.log1p(np.abs(np.clip(raw, -100, 100)))
+        np.testing.assert_allclose(f, want, atol=1e-5)
+        i = np.arange(env.N)
+        adv = f.astype(np.float64)
+        adv[..., 1:] -= np.log1p(MARGIN)
+        adv[:, i, i + 1] += np.log1p(MARGIN)
+        adv = np.where(obs.action_mask, adv, -np.inf)
+        acts = raw_rule(env, obs)
+        ties = np.isclose(adv, adv.max(-1, keepdims=True), atol=1e-5)
+        assert np.take_along_axis(ties, acts[..., None], -1).all()
+        # where several sends pass a clip it ties them; the log with a wide clip keeps them apart
+        big = (np.where(np.isfinite(raw[..., 1:]), raw[..., 1:], -np.inf) > 1.0).sum(-1)
+        tied += int((big > 1).sum())
+        best = f[..., 1:].max(-1, keepdims=True)
+        parted += int(((big > 1) & ((f[..., 1:] == best).sum(-1) == 1)).sum())
+    assert tied > 0, "no state with two sends above 1: the test checks nothing"
+    assert parted == tied
+    assert encode_value(-3.0, 10.0, False) == -3.0 and encode_value(30.0, 10.0, False) == 10.0
+    assert encode_value(np.e - 1, 10.0, True) == pytest.approx(1.0)
+    with pytest.raises(ConfigError, match="train.value_clip"):
+        load_config("configs/ci.toml", ["train.value_features=true", "train.value_clip=0"])
+
+
+@pytest.mark.parametrize("log", [False, True])
+def test_value_features_reach_the_logits_and_numpy_matches_torch(tmp_path: Path, log: bool) -> None:
+    cfg = replace(CFG, train={"value_log": log, "value_clip": 100.0 if log else 10.0})
+    algo = HybridPPO(cfg, "hamrl")
     assert torch.all(algo.actor.value_slope == 0), "the slopes start at 0 (from scratch)"
     algo.iterate()
     with torch.no_grad():
@@ -103,6 +140,9 @@ def test_value_features_reach_the_logits_and_numpy_matches_torch(tmp_path: Path)
     # the numpy actor: the same actions as the torch one on whole episodes
     actor = NumpyActor.load(export_actor(algo, tmp_path / "actor.npz"))
     assert actor.value_features and actor.value_gain == 3.0
+    assert actor.value_log == log and actor.value_clip == cfg.train.value_clip
+    if log:  # the actor read the values on the log scale
+        assert float(vfeat.abs().max()) <= np.log1p(100.0) + 1e-5
     rows = run_episodes(CFG.env, CFG.risk, NumpyPolicy(actor, CFG.budget), 2, 1_000_000)
     torch_rows = run_episodes(CFG.env, CFG.risk, algo.act, 2, 1_000_000)
     np.testing.assert_allclose(rows["reward"], torch_rows["reward"], rtol=1e-6)
@@ -119,6 +159,8 @@ def test_value_net_reads_execute_and_best_send() -> None:
     out = value_inputs(torch.zeros(1, 3, 2), v)
     np.testing.assert_allclose(out[0, :, 2:].numpy() * FEATURE_CLIP,
                                [[2, 5], [-10, 9], [-10, -10]])  # fmt: skip
+    wide = value_inputs(torch.zeros(1, 3, 2), v, bound=20.0)  # a wider clip: over its bound
+    np.testing.assert_allclose(wide[0, 0, 2:].numpy() * 20.0, [2, 5])
 
 
 def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
@@ -149,11 +191,14 @@ def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:
     assert np.all(mine["reward"].to_numpy() > nntm["reward"].to_numpy())
 
 
-def test_value_init_starts_at_the_rule() -> None:
+@pytest.mark.parametrize("log", [False, True])
+def test_value_init_starts_at_the_rule(log: bool) -> None:
     """``train.value_init``: the first actor's argmax is the ``dp_sends_all`` rule's action
-    (residual RL), sends included; 0 keeps the plain start; needs the values."""
+    (residual RL), sends included, on the log scale too; 0 keeps the plain start; needs the
+    values."""
     rule = make_policy("dp_sends_all", 0)
-    algo = HybridPPO(replace(CFG, train={"value_init": 40.0}), "hamrl")
+    train = {"value_init": 40.0, "value_log": log, "value_clip": 100.0 if log else 10.0}
+    algo = HybridPPO(replace(CFG, train=train), "hamrl")
     assert torch.allclose(algo.actor.value_slope, torch.full((4,), 40.0 / 3.0))
     decided = sends = 0
     for step in (0, 3, 7, 12):
