@@ -2,20 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
+from bench_loader import ROOT, load_bench
 
-ROOT = Path(__file__).resolve().parent.parent
-SPEC = importlib.util.spec_from_file_location("learning_curves", ROOT / "bench/learning_curves.py")
-assert SPEC and SPEC.loader
-curves = importlib.util.module_from_spec(SPEC)
-SPEC.loader.exec_module(curves)
+curves = load_bench("learning_curves")
 
 
 def row(algo: str, seed: int, steps: int, split: str | None, budget: float = 60.0) -> dict:

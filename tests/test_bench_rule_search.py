@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
+from bench_loader import load_bench
 
 from configs.run import load_config
 from sim.env import BatchEnv
 from sim.policies import make_policy
 
-ROOT = Path(__file__).resolve().parents[1]
-SPEC = importlib.util.spec_from_file_location("rule_search", ROOT / "bench/rule_search.py")
-assert SPEC is not None and SPEC.loader is not None
-rule_search = importlib.util.module_from_spec(SPEC)
-SPEC.loader.exec_module(rule_search)
+rule_search = load_bench("rule_search")
 
 
 def test_the_rules_weights_give_the_rules_actions() -> None:
