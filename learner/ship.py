@@ -54,7 +54,7 @@ class Recipe:
     """The shipped actor's decoding (``NumpyActor.act``; 0: the argmax), chosen on validation."""
 
 
-TYPE_FIRST_VALUES = 2.0  # paper-hamrl-values' decoding, chosen on validation (docs/learner.md)
+TYPE_FIRST_VALUES = 3.0  # paper-hamrl-values' decoding, chosen on validation (docs/learner.md)
 
 RECIPES: dict[str, Recipe] = {
     "demo-hamrl": Recipe(
@@ -129,11 +129,11 @@ RECIPES: dict[str, Recipe] = {
         "configs/paper.toml",
         ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=3300",
          "train.eval_every=16000", "train.eval_episodes=16", "train.value_features=true",
-         "train.value_gain=16"),
+         "train.value_gain=16", "train.value_clip=100", "train.ppo_entropy_coef=0"),
         "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value from"
         " the dp_sends_all rule's DP (train.value_features: advantages over keeping the queue,"
-        " slopes learnt from 0), 55 min wall: a labelled extension (engineered inputs); runs in"
-        " hamrl eval, not in the swarm",
+        " clipped at 100, slopes learnt from 0; no exploration bonus), 55 min wall: a labelled"
+        " extension (engineered inputs); runs in hamrl eval, not in the swarm",
         type_first=TYPE_FIRST_VALUES,
     ),
     "paper-hama": Recipe(

@@ -185,6 +185,7 @@ def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:
 
     shipped = load_shipped("models/paper-hamrl-values")
     assert shipped.actor.value_features and shipped.actor.value_gain == 16.0
+    assert shipped.actor.value_clip == 100.0 and not shipped.actor.value_log
     cfg = load_config("models/paper-hamrl-values/config.toml")
     mine = run_episodes(cfg.env, cfg.risk, NumpyPolicy(shipped.actor, cfg.budget), 2, 2_000_000)
     nntm = run_episodes(cfg.env, cfg.risk, make_policy("nntm", 0), 2, 2_000_000)
