@@ -9,6 +9,7 @@ import numpy as np
 from configs.errors import ConfigError
 from configs.run import RunConfig
 from learner.np_actor import NumpyActor
+from sim.local_values import LocalValues
 
 log = logging.getLogger(__name__)
 
@@ -26,12 +27,30 @@ class ActorAdapter:
                 f"actor {weights!r} was trained for {actor.n_uavs} UAVs in "
                 f"{actor.n_groups} groups; this run has {cfg.env.n_uavs} in {cfg.env.n_groups}"
             )
-        if actor.value_features:
+        if actor.value_features and not actor.value_local:
             raise ConfigError(
-                f"actor {weights!r} reads the actions' values (train.value_features), which a"
-                " UAV process does not compute; evaluate it with hamrl eval --checkpoint"
+                f"actor {weights!r} reads the dp_sends_all rule's values (train.value_features,"
+                ' train.value_source = "rule"), which a UAV process does not compute; evaluate'
+                ' it with hamrl eval --checkpoint (value_source = "local" runs here)'
             )
+        self.cfg = cfg
+        self.values: LocalValues | None = None  # the actions' values from the row, if it reads them
+        self._values_for(actor)
         self.version = 0
+
+    def _values_for(self, actor: NumpyActor) -> None:
+        """The local values (``sim.local_values``) an actor with ``train.value_source =
+        "local"`` reads, encoded as it was trained."""
+        if not actor.value_features:
+            self.values = None
+        else:
+            v = self.values
+            want = (actor.value_clip, actor.value_log, actor.value_neutral)
+            if v is None or (v.clip, v.log, v.neutral) != want:
+                self.values = LocalValues(
+                    self.cfg.env, self.cfg.risk, clip=actor.value_clip, log=actor.value_log,
+                    neutral=actor.value_neutral,
+                )  # fmt: skip
 
     @property
     def uses_messages(self) -> bool:
@@ -52,9 +71,16 @@ class ActorAdapter:
         self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
     ) -> int:
         avail = ages >= 0
-        return int(self.actor.act(row, mask, msgs, avail, np.maximum(ages, 0)))
+        vfeat = None
+        if self.values is not None:
+            vfeat = self.values.rows(row[None], np.array([uav]), mask[None])[0]
+        return int(self.actor.act(row, mask, msgs, avail, np.maximum(ages, 0), vfeat))
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:
-        self.actor = NumpyActor(arrays)
+        actor = NumpyActor(arrays)
+        if actor.value_features and not actor.value_local:
+            raise ValueError("they read the dp_sends_all rule's values, not computed here")
+        self._values_for(actor)
+        self.actor = actor
         self.version = version
         log.info("loaded actor weights version %d", version)

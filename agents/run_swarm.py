@@ -166,11 +166,11 @@ def _check_swarm_actor(path: str, actor: Path) -> None:
             f"the swarm: its UAV processes run hybrid actors (format {FORMAT}: hamrl, hama, "
             "hamrl_*); evaluate it with hamrl eval --checkpoint"
         )
-    if loaded.value_features:
+    if loaded.value_features and not loaded.value_local:
         raise ConfigError(
-            f"--checkpoint {path!r}: this actor reads the actions' values (train.value_features),"
-            " which the swarm's UAV processes do not compute; evaluate it with hamrl eval"
-            " --checkpoint"
+            f"--checkpoint {path!r}: this actor reads the dp_sends_all rule's values"
+            ' (train.value_features, train.value_source = "rule"), which the swarm\'s UAV'
+            " processes do not compute; evaluate it with hamrl eval --checkpoint"
         )
 
 

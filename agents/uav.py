@@ -187,7 +187,12 @@ class Uav:
             self.counters["weights_rejected"] += 1
             log.warning("uav %d: rejected weights version %d: %s", self.uav, msg.version, why)
             return
-        self.policy.load(msg.arrays, msg.version)
+        try:
+            self.policy.load(msg.arrays, msg.version)
+        except (KeyError, ValueError) as exc:  # weights this policy cannot run: keep the old
+            self.counters["weights_rejected"] += 1
+            log.warning("uav %d: rejected weights version %d: %s", self.uav, msg.version, exc)
+            return
         self.weights_version = msg.version
 
     def _wait(self, deadline: float, tag: str, need: Callable[[], int]) -> bool:

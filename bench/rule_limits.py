@@ -59,7 +59,7 @@ class PairedSends:
         score, gain, can = self.rule._choices(env, obs)
         acts = self.rule._actions(score, gain, can)
         B, N = gain.shape
-        idle = np.where(can & (gain > 0), np.arange(N) + 1, 0)
+        idle = self.rule._actions(np.full_like(score, -np.inf), gain, can)  # no send: the fallback
         for b in range(B):
             pairs = np.argwhere(score[b] > self.rule.margin)  # [sender, receiver], finite only
             if len(pairs) == 0:

@@ -70,6 +70,41 @@ def parts(uavs: int) -> dict[str, Any]:
     one = getattr(rule, "one", None)
     if one is not None:
         out["nntm one row"] = lambda: one(flat[uav], uav)
+    out |= paper_parts()
+    return out
+
+
+def paper_parts() -> dict[str, Any]:
+    """A paper-setting UAV's policy work (configs/paper.toml, 10 steps into an episode): the
+    shipped ``models/paper-hamrl`` actor on one row, and beside it the local values an actor
+    with ``train.value_source = "local"`` adds (``sim.local_values``; left out where the
+    checkout lacks it)."""
+    from configs.run import load_config
+    from learner.np_actor import NumpyActor
+    from sim.env import BatchEnv
+    from sim.policies import make_policy
+
+    cfg = load_config(ROOT / "configs" / "paper.toml")
+    env = BatchEnv(cfg.env, cfg.risk, batch=1)
+    obs = env.reset([1_000_000])
+    rule = make_policy("nntm", 0)
+    for _ in range(10):
+        obs, *_ = env.step(rule(env, obs))
+    uav = 7
+    row, mask = obs.flat[0, uav].astype(np.float32), obs.action_mask[0, uav]
+    actor = NumpyActor.load(ROOT / "models" / "paper-hamrl" / "actor.npz")
+    msgs = np.zeros((cfg.env.n_groups, actor.msg_dim), np.float32)
+    avail = np.ones(cfg.env.n_groups, bool)
+    out: dict[str, Any] = {
+        "paper actor act, one row": lambda: actor.act(row, mask, msgs, avail),
+    }
+    try:
+        from sim.local_values import LocalValues
+    except ImportError:
+        return out
+    local = LocalValues(cfg.env, cfg.risk, clip=100.0, series=env.series)
+    ids = np.array([uav])
+    out["paper local values, one row"] = lambda: local.rows(row[None], ids, mask[None])
     return out
 
 

@@ -26,6 +26,7 @@ POLICY_NAMES = (
     "horizon_dp",
     "dp_sends",
     "dp_sends_all",
+    "dp_local",
     "planner",
     "planner_causal",
     "planner_greedy",

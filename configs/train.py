@@ -8,6 +8,7 @@ import dataclasses
 from configs.schema import doc, require
 
 ALGOS = ("hamrl", "maac", "hama", "mappo", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
+VALUE_SOURCES = ("rule", "local", "local_neutral")  # train.value_source
 SOFT_TEACHERS = ("dp_sends", "dp_sends_all")  # the rules with soft targets (train.bc_soft)
 
 
@@ -113,6 +114,18 @@ class TrainConfig:
         " the execute and best-send values too. No teacher: RL from scratch on these inputs."
         " Runs in hamrl eval and training, not in the swarm's UAV processes.",
         False,
+    )
+    value_source: str = doc(
+        'PPO hybrids with value_features: where the actions\' values come from. "rule":'
+        " the dp_sends_all rule (sim.value_sends), on the sender's whole queue and every"
+        " member's report, other groups' members included (more than the paper's observation"
+        ' holds; hamrl eval only). "local": sim.local_values, from each agent\'s own'
+        " observation row alone (its K smallest tasks and the rest as equal shares, its"
+        " region's forecast, its mates' reports; another group's member has no value: -clip,"
+        " as every action without one), so the swarm's UAV processes compute them too."
+        ' "local_neutral": "local" with another group\'s member at 0, so its logit is the'
+        " learnt one (from the leaders' messages) alone.",
+        "rule",
     )
     value_gain: float = doc(
         "PPO hybrids with value_features: an action's logit gains value_gain x slope_type x"
@@ -259,6 +272,12 @@ class TrainConfig:
             'false unless train.update = "ppo" and train.algo is a hybrid (hamrl, hama, hamrl_*)',
         )
         require(self.value_gain > 0, "train.value_gain", self.value_gain, "> 0")
+        require(
+            self.value_source in VALUE_SOURCES,
+            "train.value_source",
+            self.value_source,
+            " | ".join(VALUE_SOURCES),
+        )
         require(self.value_init >= 0, "train.value_init", self.value_init, ">= 0")
         require(self.value_clip > 0, "train.value_clip", self.value_clip, "> 0")
         require(self.value_warmup >= 0, "train.value_warmup", self.value_warmup, ">= 0")

@@ -32,6 +32,7 @@ from learner.networks import ILLEGAL_LOGIT, HybridActor, NetSpec
 from learner.policy_ops import set_threads, train_seeds
 from learner.replay_buffer import ReplayBuffer
 from sim.env import BatchEnv
+from sim.local_values import LocalRule
 from sim.obs import Observation, ObsLayout
 from sim.policies import value_rule
 from sim.value_sends import ValueSends
@@ -76,6 +77,8 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         value_init=cfg.train.value_init,
         value_clip=cfg.train.value_clip,
         value_log=cfg.train.value_log,
+        value_local=cfg.train.value_source.startswith("local"),
+        value_neutral=cfg.train.value_source == "local_neutral",
     )
 
 
@@ -133,8 +136,13 @@ class HybridBase(Algorithm):
         self._channels: dict[int, tuple[BatchEnv, MessageChannel]] = {}
         self._train_channel = MessageChannel(self.budget, self.env.B, self.M, self.spec.msg_dim)
         # train.value_features: the rule whose values the actor reads
-        self._value_rule: ValueSends | None = (
-            value_rule(self.spec.value_clip, self.spec.value_log)
+        self._value_rule: ValueSends | LocalRule | None = (
+            value_rule(
+                self.spec.value_clip,
+                self.spec.value_log,
+                self.spec.value_local,
+                self.spec.value_neutral,
+            )  # fmt: skip
             if self.spec.value_features
             else None
         )
@@ -187,7 +195,8 @@ class HybridBase(Algorithm):
     # ----------------------------------------------------------------------------- acting
     def action_values(self, env: BatchEnv, obs: Observation) -> torch.Tensor | None:
         """``[B, N, N+1]`` the actions' values an actor with ``train.value_features`` reads
-        (``sim.value_sends.ValueSends.features`` of the ``dp_sends_all`` rule); None without."""
+        (``sim.value_sends.ValueSends.features`` of the ``dp_sends_all`` rule, or with
+        ``train.value_source = "local"`` ``sim.local_values``'); None without."""
         if self._value_rule is None:
             return None
         return torch.from_numpy(self._value_rule.features(env, obs))

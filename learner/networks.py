@@ -86,6 +86,8 @@ class NetSpec:
     value_init: float = 0.0  # value_features: the slopes' start, logits per reward unit
     value_clip: float = 10.0  # value_features: the values' clip (sim.value_sends.encode_value)
     value_log: bool = False  # value_features: the values on a log scale
+    value_local: bool = False  # value_features: from each agent's row (sim.local_values)
+    value_neutral: bool = False  # value_local: another group's member reads 0, not -clip
 
     @property
     def learned_dim(self) -> int:

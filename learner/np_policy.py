@@ -28,6 +28,7 @@ from learner.np_flat import FlatActor, algo_of
 
 if TYPE_CHECKING:
     from sim.env import BatchEnv
+    from sim.local_values import LocalRule
     from sim.obs import Observation
     from sim.value_sends import ValueSends
 
@@ -74,11 +75,13 @@ class NumpyPolicy:
         else:
             self.budget = actor_budget(actor, budget)
         self._channel: tuple[int, MessageChannel] | None = None
-        self._value_rule: ValueSends | None = None  # the rule whose values the actor reads
+        self._value_rule: ValueSends | LocalRule | None = None  # the values the actor reads
         if isinstance(actor, NumpyActor) and actor.value_features:
             from sim.policies import value_rule
 
-            self._value_rule = value_rule(actor.value_clip, actor.value_log)
+            self._value_rule = value_rule(
+                actor.value_clip, actor.value_log, actor.value_local, actor.value_neutral
+            )
 
     def check(self, n_uavs: int, n_groups: int, sizes: tuple[int, ...]) -> None:
         """A one-line error when the actor was trained for another swarm shape."""

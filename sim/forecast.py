@@ -24,6 +24,7 @@ from sim.errors import SimError
 from sim.risk import risk_series
 
 if TYPE_CHECKING:
+    from configs.env import RiskConfig
     from sim.env import BatchEnv
 
 
@@ -80,6 +81,14 @@ class RiskForecast:
         return np.where((ahead > 0)[:, None, :], guess, risk)
 
 
+def fit_series(rc: RiskConfig, series: np.ndarray | None = None) -> np.ndarray:
+    """The series a forecast is fitted on: the one ``risk.forecast_fit`` names, else the run's
+    own (``series``, or ``rc``'s when not given)."""
+    if rc.forecast_fit:
+        return risk_series(dataclasses.replace(rc, source=rc.forecast_fit, forecast_fit=""))
+    return risk_series(rc) if series is None else series
+
+
 class ForecastCache:
     """The forecast window of an env's current step, the fit made once per risk series: the
     env's own, or the one ``risk.forecast_fit`` names (same stride and history); ``shift`` as
@@ -96,9 +105,7 @@ class ForecastCache:
         assert st is not None
         if self._forecast is None or self._series is not env.series:
             rc = env.risk_cfg
-            fit = env.series
-            if rc.forecast_fit:
-                fit = risk_series(dataclasses.replace(rc, source=rc.forecast_fit, forecast_fit=""))
-            self._forecast = RiskForecast(fit, rc.stride, env.L, env.T, self.shift)
+            self._forecast = RiskForecast(fit_series(rc, env.series), rc.stride, env.L, env.T,
+                                          self.shift)  # fmt: skip
             self._series = env.series
         return self._forecast.window(st.risk, st.t)

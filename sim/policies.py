@@ -14,6 +14,7 @@ from sim.evaluate import Policy
 from sim.obs import Observation, execute_actions
 
 if TYPE_CHECKING:
+    from sim.local_values import LocalRule
     from sim.value_sends import ValueSends
 
 
@@ -202,18 +203,31 @@ def _dp_sends(seed: int) -> Policy:
     return ValueSends(group_offers, horizon_room)
 
 
-def value_rule(clip: float | None = None, log: bool = False) -> ValueSends:
+def value_rule(
+    clip: float | None = None, log: bool = False, local: bool = False, neutral: bool = False
+) -> ValueSends | LocalRule:
     """The ``dp_sends_all`` rule, whose ``ValueSends.features`` an actor trained with
     ``train.value_features`` reads, encoded with ``clip`` (default ``FEATURE_CLIP``) and
-    ``log`` (``sim.value_sends.encode_value``; ``train.value_clip`` / ``train.value_log``)."""
+    ``log`` (``sim.value_sends.encode_value``; ``train.value_clip`` / ``train.value_log``);
+    ``local``: the ``dp_local`` rule instead (``sim.local_values``, ``train.value_source``;
+    ``neutral``: another group's member valued 0, ``"local_neutral"``)."""
+    from sim.local_values import LocalRule
     from sim.value_sends import FEATURE_CLIP, SHIFT, ValueSends
 
     c = FEATURE_CLIP if clip is None else clip
+    if local:
+        return LocalRule(c, log, neutral)
     return ValueSends(group_offers, horizon_room, every_member=True, shift=SHIFT, clip=c, log=log)
 
 
 def _dp_sends_all(seed: int) -> Policy:
     return value_rule()
+
+
+def _dp_local(seed: int) -> Policy:
+    from sim.local_values import LocalRule
+
+    return LocalRule()
 
 
 def _planner_greedy(seed: int) -> Policy:
@@ -235,6 +249,7 @@ POLICIES: dict[str, Callable[[int], Policy]] = {
     "horizon_dp": _horizon_dp,
     "dp_sends": _dp_sends,
     "dp_sends_all": _dp_sends_all,
+    "dp_local": _dp_local,
     "planner": _planner,
     "planner_causal": _planner_causal,
     "planner_greedy": _planner_greedy,

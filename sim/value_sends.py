@@ -59,6 +59,33 @@ def encode_value(x: np.ndarray | float, clip: float, log: bool) -> np.ndarray:
     return np.sign(x) * np.log1p(np.abs(x)) if log else x
 
 
+def advantages(score: np.ndarray, gain: np.ndarray, can_execute: np.ndarray, ids: np.ndarray,
+               clip: float, log: bool, raw: bool = False) -> np.ndarray:  # fmt: skip
+    """``[..., N + 1]`` every action's advantage over keeping the queue (``ValueSends.features``)
+    from the net value of each send ``score`` [..., N] (-inf: none), the DP's gain from executing
+    now ``gain`` [...], whether execution is legal [...] and each row's agent ``ids`` [...];
+    encoded by ``encode_value`` (``raw``: float64, -inf where there is none)."""
+    c = np.inf if raw else clip
+    exe = can_execute & np.isfinite(gain)
+    g = np.where(exe, gain, 0.0)
+    out = np.empty((*gain.shape, score.shape[-1] + 1))
+    out[..., 0] = np.minimum(-g, 0.0)
+    out[..., 1:] = np.where(np.isfinite(score), score, -c)
+    own = np.where(exe, np.minimum(g, 0.0), -c)
+    np.put_along_axis(out, (np.asarray(ids) + 1)[..., None], own[..., None], axis=-1)
+    return out if raw else encode_value(out, c, log).astype(np.float32)
+
+
+def rule_actions(score: np.ndarray, gain: np.ndarray, can_execute: np.ndarray, ids: np.ndarray,
+                 margin: float) -> np.ndarray:  # fmt: skip
+    """The rule's actions [...] from ``advantages``' inputs: the best send where it beats
+    ``margin``, else execute where the DP executes now (``gain > 0``), else stand by."""
+    idle = np.where(can_execute & (gain > 0), np.asarray(ids) + 1, 0)
+    best = score.argmax(axis=-1)
+    send = np.take_along_axis(score, best[..., None], -1)[..., 0] > margin
+    return np.where(send, best + 1, idle).astype(np.int64)
+
+
 class ValueSends:
     """The ``dp_sends`` rule (a ``Policy``); ``offers(env, room)`` is
     ``sim.policies.group_offers`` and ``room(env)`` ``sim.policies.horizon_room`` (passed in:
@@ -90,12 +117,9 @@ class ValueSends:
 
     def _actions(self, score: np.ndarray, gain: np.ndarray, can_execute: np.ndarray
                  ) -> np.ndarray:  # fmt: skip
-        """The rule's actions from ``_choices``: the best send where it beats the margin,
-        else execute where the DP executes now, else stand by."""
-        idle = np.where(can_execute & (gain > 0), np.arange(gain.shape[1]) + 1, 0)
-        best = score.argmax(axis=2)
-        send = np.take_along_axis(score, best[:, :, None], 2)[:, :, 0] > self.margin
-        return np.where(send, best + 1, idle).astype(np.int64)
+        """The rule's actions from ``_choices`` (``rule_actions``)."""
+        ids = np.broadcast_to(np.arange(gain.shape[1]), gain.shape)
+        return rule_actions(score, gain, can_execute, ids, self.margin)
 
     def targets(self, env: BatchEnv, obs: Observation, tau: float) -> tuple[np.ndarray, np.ndarray]:
         """(the rule's actions [B, N], soft targets [B, N, N + 1]) for cloning at temperature
@@ -135,15 +159,8 @@ class ValueSends:
         ``raw``: the float64 values, -inf where there is none (``bench/rule_search.py``: a clip
         ties the large sends)."""
         score, gain, can_execute = self._choices(env, obs)
-        N, c = env.N, (np.inf if raw else self.clip)
-        exe = can_execute & np.isfinite(gain)
-        g = np.where(exe, gain, 0.0)
-        out = np.zeros((env.B, N, N + 1))
-        out[:, :, 0] = np.minimum(-g, 0.0)
-        out[:, :, 1:] = np.where(np.isfinite(score), score, -c)
-        i = np.arange(N)
-        out[:, i, i + 1] = np.where(exe, np.minimum(g, 0.0), -c)
-        return out if raw else encode_value(out, c, self.log).astype(np.float32)
+        ids = np.broadcast_to(np.arange(env.N), gain.shape)
+        return advantages(score, gain, can_execute, ids, self.clip, self.log, raw)
 
     def _choices(self, env: BatchEnv, obs: Observation) -> tuple[np.ndarray, ...]:
         """(net value of each send ``[B, sender, receiver]``, -inf where not a candidate; the

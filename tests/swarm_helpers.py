@@ -203,6 +203,12 @@ def actor_reference(actor: Any) -> Callable[[BatchEnv, Observation], np.ndarray]
     """
     bits = actor.bits if actor.quantise else 32
     state: dict[str, Any] = {}
+    values = None
+    if actor.value_features:  # train.value_source = "local": each UAV's values from its row
+        from sim.local_values import LocalRule
+
+        assert actor.value_local, "the swarm computes the local values only"
+        values = LocalRule(actor.value_clip, actor.value_log)
 
     def policy(env: BatchEnv, obs: Observation) -> np.ndarray:
         B, M = env.B, env.M
@@ -221,9 +227,10 @@ def actor_reference(actor: Any) -> Callable[[BatchEnv, Observation], np.ndarray]
                     state["last"][b, m] = t[b]
         avail = state["last"] >= 0
         ages = np.where(avail, t[:, None] - state["last"], 0).astype(np.float32)
+        vfeat = None if values is None else values.features(env, obs)
+        held = state["held"][:, None]
         return np.asarray(
-            actor.act(flat, obs.action_mask, state["held"][:, None], avail[:, None], ages[:, None]),
-            np.int64,
+            actor.act(flat, obs.action_mask, held, avail[:, None], ages[:, None], vfeat), np.int64
         )
 
     return policy

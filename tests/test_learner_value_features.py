@@ -106,9 +106,15 @@ def test_log_values_keep_the_rule_and_part_the_large_sends() -> None:
         load_config("configs/ci.toml", ["train.value_features=true", "train.value_clip=0"])
 
 
-@pytest.mark.parametrize("log", [False, True])
-def test_value_features_reach_the_logits_and_numpy_matches_torch(tmp_path: Path, log: bool) -> None:
-    cfg = replace(CFG, train={"value_log": log, "value_clip": 100.0 if log else 10.0})
+@pytest.mark.parametrize(
+    ("log", "source"),
+    [(False, "rule"), (True, "rule"), (False, "local"), (False, "local_neutral")],
+)
+def test_value_features_reach_the_logits_and_numpy_matches_torch(
+    tmp_path: Path, log: bool, source: str
+) -> None:
+    clip = 100.0 if log else 10.0
+    cfg = replace(CFG, train={"value_log": log, "value_clip": clip, "value_source": source})
     algo = HybridPPO(cfg, "hamrl")
     assert torch.all(algo.actor.value_slope == 0), "the slopes start at 0 (from scratch)"
     algo.iterate()
@@ -141,8 +147,13 @@ def test_value_features_reach_the_logits_and_numpy_matches_torch(tmp_path: Path,
     actor = NumpyActor.load(export_actor(algo, tmp_path / "actor.npz"))
     assert actor.value_features and actor.value_gain == 3.0
     assert actor.value_log == log and actor.value_clip == cfg.train.value_clip
+    assert actor.value_local == source.startswith("local")
+    assert actor.value_neutral == (source == "local_neutral")
     if log:  # the actor read the values on the log scale
         assert float(vfeat.abs().max()) <= np.log1p(100.0) + 1e-5
+    if source.startswith("local"):  # each agent's values from its own row (sim.local_values)
+        other = vfeat.numpy()[..., 1:][:, env.group_of[:, None] != env.group_of]
+        assert np.all(other == (0.0 if source == "local_neutral" else -clip))
     rows = run_episodes(CFG.env, CFG.risk, NumpyPolicy(actor, CFG.budget), 2, 1_000_000)
     torch_rows = run_episodes(CFG.env, CFG.risk, algo.act, 2, 1_000_000)
     np.testing.assert_allclose(rows["reward"], torch_rows["reward"], rtol=1e-6)
@@ -177,6 +188,16 @@ def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
         _check_swarm_actor(str(tmp_path), path)
     with pytest.raises(ConfigError, match="UAV process does not compute"):
         ActorAdapter(CFG, str(path))
+    # the local values a UAV process computes from its row: accepted, and a rule actor's
+    # weights sent to it later are rejected (counted by the UAV), the old kept
+    local = replace(CFG, train={"value_source": "local"})
+    here = export_actor(HybridPPO(local, "hamrl"), tmp_path / "local.npz")
+    _check_swarm_actor(str(tmp_path), here)
+    adapter = ActorAdapter(local, str(here))
+    assert adapter.values is not None
+    with pytest.raises(ValueError, match="rule's values"):
+        adapter.load(dict(np.load(path)), 1)
+    assert adapter.actor.value_local and adapter.version == 0
 
 
 def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from swarm_helpers import Swarm, actor_reference, children_of_run, find_pid
+from swarm_helpers import CI, Swarm, actor_reference, children_of_run, find_pid
 
 from agents.launch import STOP_GRACE_S
 from agents.local_policy import as_policy, nntm_local
@@ -118,6 +118,46 @@ def test_actor_swarm_equals_inprocess_numpy_actor(tmp_path: Path, swarms: list[S
     rows = read_rows(s.run_dir / "metrics.csv")
     assert all(r["missed_actions"] == 0 for r in rows)
     ref = run_episodes(cfg.env, cfg.risk, actor_reference(actor), episodes=2, seed=0, batch=1)
+    assert_equal_to_inprocess(rows, ref)
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("source", ["local", "local_neutral"])
+def test_local_values_actor_swarm_equals_inprocess(
+    tmp_path: Path, swarms: list[Swarm], source: str
+) -> None:
+    """An actor reading the actions' local values (``train.value_source = "local"``, its slopes
+    set away from 0 so the values move its actions): every UAV process computes them from the
+    row it assembles from its mates' reports, action for action as in-process."""
+    import torch
+
+    from learner.export import export_actor
+    from learner.hybrid_ppo import HybridPPO
+
+    over = ["train.value_features=true", f"train.value_source={source}", "train.value_clip=100"]
+    cfg = load_config(CI, over)
+    algo = HybridPPO(cfg, "hamrl")
+    path = export_actor(algo, tmp_path / "plain.npz")  # slopes 0: the values unread
+    plain = NumpyActor.load(path)
+    with torch.no_grad():
+        algo.actor.value_slope.copy_(torch.tensor([0.5, 0.8, 0.6, 0.3]))
+    path = export_actor(algo, tmp_path / "actor.npz")
+    actor = NumpyActor.load(path)
+    assert actor.value_features and actor.value_local
+    assert actor.value_neutral == (source == "local_neutral")
+    ref = run_episodes(cfg.env, cfg.risk, actor_reference(actor), episodes=2, seed=0, batch=1)
+    unread = run_episodes(cfg.env, cfg.risk, actor_reference(plain), episodes=2, seed=0, batch=1)
+    assert not np.array_equal(ref["reward"], unread["reward"]), "the values changed nothing"
+    s = Swarm(
+        tmp_path / "run",
+        ["--episodes", "2", "--no-record", "--policy", "actor", "--no-learn",
+         "--checkpoint", str(path), *PATIENT],
+    )  # fmt: skip
+    swarms.append(s)
+    s.wait(140)
+    assert_no_late_views(s.run_dir, cfg.env.n_uavs)
+    rows = read_rows(s.run_dir / "metrics.csv")
+    assert all(r["missed_actions"] == 0 for r in rows)
     assert_equal_to_inprocess(rows, ref)
 
 

@@ -1,0 +1,100 @@
+"""``sim.local_values``: the ``dp_sends`` values from an agent's own observation row."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from configs.errors import ConfigError
+from configs.run import load_config
+from sim.env import BatchEnv
+from sim.evaluate import run_episodes
+from sim.local_values import LocalValues
+from sim.policies import make_policy, value_rule
+
+CFG = load_config("configs/ci.toml")
+PAPER = load_config("configs/paper.toml")
+
+
+def _states(cfg, steps=(0, 3, 8), batch=3, seed=11):  # type: ignore[no-untyped-def]
+    """(env, obs) at a few steps of episodes run by the dp_sends_all rule."""
+    env = BatchEnv(cfg.env, cfg.risk, batch=batch, auto_reset=False)
+    obs = env.reset(np.arange(batch) + seed)
+    rule = make_policy("dp_sends_all", 0)
+    for t in range(max(steps) + 1):
+        if t in steps:
+            yield env, obs
+        obs, *_ = env.step(rule(env, obs))
+
+
+@pytest.mark.parametrize("cfg", [CFG, PAPER], ids=["ci", "paper"])
+def test_local_values_are_the_rules_where_the_row_shows_the_queue(cfg) -> None:  # type: ignore[no-untyped-def]
+    """Where the sender's queue is at most K tasks (the row shows all of it), its standby,
+    execute and mate values equal ``ValueSends``'; another group's member has none."""
+    rule = value_rule(clip=100.0)
+    compared = longer = 0
+    for env, obs in _states(cfg):
+        local = LocalValues(cfg.env, cfg.risk, clip=100.0, series=env.series)
+        a, b = rule.features(env, obs, raw=True), local.features(env, obs, raw=True)
+        assert b.shape == a.shape
+        same = env.group_of[:, None] == env.group_of[None, :]
+        short = env.derived.qlen <= cfg.env.queue_obs
+        longer += int((~short).sum())
+        for bb, i in zip(*np.nonzero(short), strict=True):
+            cols = np.concatenate([[0], np.nonzero(same[i])[0] + 1])
+            np.testing.assert_array_equal(np.isfinite(a[bb, i, cols]), np.isfinite(b[bb, i, cols]))
+            fin = np.isfinite(a[bb, i, cols])
+            np.testing.assert_allclose(b[bb, i, cols][fin], a[bb, i, cols][fin], atol=1e-4)
+            compared += int(fin.sum())
+        assert np.all(b[..., 1:][:, ~same] == -np.inf), "another group's member has a value"
+        neutral = LocalValues(cfg.env, cfg.risk, clip=100.0, series=env.series, neutral=True)
+        n = neutral.features(env, obs)
+        assert np.all(n[..., 1:][:, ~same] == 0), "local_neutral: another group's member is 0"
+        enc = local.features(env, obs)
+        np.testing.assert_array_equal(n[..., 1:][:, same], enc[..., 1:][:, same])
+        np.testing.assert_array_equal(n[..., 0], enc[..., 0])
+    assert compared > 100
+    assert cfg is CFG or longer > 0, "no queue longer than K: the equal shares go untested"
+
+
+def test_rows_of_one_agent_are_its_features_and_the_rule_their_argmax() -> None:
+    """What a UAV process computes from its one row equals the batch's row for it, encoded
+    as trained; the ``dp_local`` rule sends where a mate's value beats the margin."""
+    sends = 0
+    for env, obs in _states(PAPER, steps=(2, 9)):
+        local = LocalValues(PAPER.env, PAPER.risk, clip=100.0, log=True, series=env.series)
+        f = local.features(env, obs)
+        assert f.dtype == np.float32 and np.all(np.abs(f) <= np.log1p(100.0) + 1e-6)
+        for b, i in [(0, 0), (1, 17), (2, env.N - 1)]:
+            one = local.rows(obs.flat[b, i][None], np.array([i]), obs.action_mask[b, i][None])
+            np.testing.assert_allclose(one[0], f[b, i], atol=1e-5)
+        acts = local(env, obs)
+        raw = local.features(env, obs, raw=True)
+        i = np.arange(env.N)
+        sent = (acts > 0) & (acts - 1 != i[None, :])
+        for b, a in zip(*np.nonzero(sent), strict=True):
+            assert raw[b, a, acts[b, a]] == pytest.approx(np.delete(raw[b, a, 1:], a).max())
+            assert raw[b, a, acts[b, a]] > local.margin
+            sends += 1
+        best = np.where(np.arange(env.N + 1)[None, None] == (i + 1)[None, :, None], -np.inf, raw)
+        quiet = best[..., 1:].max(-1) <= local.margin
+        # no send: it executes where standby's value, min(-gain, 0), is below 0
+        execute = acts == i[None, :] + 1
+        np.testing.assert_array_equal(execute[quiet], (raw[..., 0] < 0)[quiet])
+    assert sends > 0, "dp_local sent nothing: the test checks nothing"
+
+
+def test_dp_local_beats_horizon_dp_by_its_sends() -> None:
+    """On 4 paper episodes the mates' sends earn more than the DP's timing alone."""
+    local = run_episodes(PAPER.env, PAPER.risk, make_policy("dp_local", 0), 4, 1_000_000)
+    alone = run_episodes(PAPER.env, PAPER.risk, make_policy("horizon_dp", 0), 4, 1_000_000)
+    assert local["reward"].mean() > alone["reward"].mean()
+    assert local["migrations"].mean() > alone["migrations"].mean()
+    assert np.all(local["cost_inter"] == 0), "dp_local sends to mates only"
+
+
+def test_value_source_is_checked() -> None:
+    cfg = load_config("configs/ci.toml", ["train.value_features=true", "train.value_source=local"])
+    assert cfg.train.value_source == "local"
+    with pytest.raises(ConfigError, match="train.value_source.*rule \\| local"):
+        load_config("configs/ci.toml", ["train.value_features=true", "train.value_source=leader"])
