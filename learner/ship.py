@@ -37,6 +37,7 @@ REFERENCES = (
     "horizon_dp",
     "dp_sends",
     "dp_sends_all",
+    "dp_local",
     "exec_if_pays",
     "planner",
 )
@@ -55,6 +56,7 @@ class Recipe:
 
 
 TYPE_FIRST_VALUES = 3.0  # paper-hamrl-values' decoding, chosen on validation (docs/learner.md)
+TYPE_FIRST_LOCAL = 0.0  # paper-hamrl-local: the argmax (type-first 1-3 within 7 on validation)
 
 RECIPES: dict[str, Recipe] = {
     "demo-hamrl": Recipe(
@@ -135,6 +137,20 @@ RECIPES: dict[str, Recipe] = {
         " clipped at 100, slopes learnt from 0; no exploration bonus), 55 min wall: a labelled"
         " extension (engineered inputs); runs in hamrl eval, not in the swarm",
         type_first=TYPE_FIRST_VALUES,
+    ),
+    "paper-hamrl-local": Recipe(
+        "configs/paper.toml",
+        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=3300",
+         "train.eval_every=16000", "train.eval_episodes=16", "train.value_features=true",
+         "train.value_source=local", "train.value_gain=16", "train.value_clip=100",
+         "train.ppo_entropy_coef=0"),
+        "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value computed"
+        " from its own observation row alone (train.value_source=local, sim.local_values: the"
+        " DP on its K smallest tasks and the rest as equal shares, its region's forecast, its"
+        " mates' reports; other groups through the leaders' learnt messages), the"
+        " paper-hamrl-values recipe otherwise, 55 min wall: a labelled extension (engineered"
+        " inputs from the paper's observation); runs in the swarm's UAV processes too",
+        type_first=TYPE_FIRST_LOCAL,
     ),
     "paper-hama": Recipe(
         "configs/paper.toml",

@@ -213,6 +213,23 @@ def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:
     assert np.all(mine["reward"].to_numpy() > nntm["reward"].to_numpy())
 
 
+def test_shipped_local_actor_runs_in_a_uav_and_beats_horizon_dp() -> None:
+    """``models/paper-hamrl-local``: the swarm's UAV policy takes it, its values from the row
+    alone, and on 2 paper episodes it beats NNTM and the local rule ``horizon_dp``."""
+    from agents.actor_adapter import ActorAdapter
+    from learner.np_policy import load_shipped
+
+    folder = "models/paper-hamrl-local"
+    shipped = load_shipped(folder)
+    assert shipped.actor.value_local and not shipped.actor.value_neutral
+    cfg = load_config(f"{folder}/config.toml")
+    assert ActorAdapter(cfg, f"{folder}/actor.npz").values is not None
+    mine = run_episodes(cfg.env, cfg.risk, NumpyPolicy(shipped.actor, cfg.budget), 2, 2_000_000)
+    for name in ("nntm", "horizon_dp"):
+        ref = run_episodes(cfg.env, cfg.risk, make_policy(name, 0), 2, 2_000_000)
+        assert np.all(mine["reward"].to_numpy() > ref["reward"].to_numpy()), name
+
+
 @pytest.mark.parametrize("log", [False, True])
 def test_value_init_starts_at_the_rule(log: bool) -> None:
     """``train.value_init``: the first actor's argmax is the ``dp_sends_all`` rule's action
