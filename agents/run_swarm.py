@@ -125,6 +125,34 @@ def initial_actor(cfg: RunConfig, path: Path) -> Path:
     return export_actor(make_algorithm(cfg), path)
 
 
+def check_learner_start(cfg: RunConfig, init: str) -> None:
+    """With the learner on, the actor ``init`` (.npz) it starts from must fit the network this
+    config builds: a one-line error naming the parameters that differ, before any process
+    starts (the learner would otherwise fail at its start and be restarted in vain)."""
+    import numpy as np
+
+    from learner.hamrl import VARIANTS, net_spec
+    from learner.networks import HybridActor
+
+    if not init.endswith(".npz") or cfg.train.algo not in VARIANTS:
+        return
+    with np.load(init, allow_pickle=False) as data:
+        have = {k[2:]: tuple(data[k].shape) for k in data.files if k.startswith("p.")}
+    actor = HybridActor(net_spec(cfg, cfg.train.algo))
+    want = {k: tuple(v.shape) for k, v in actor.state_dict().items()}
+    if have == want:
+        return
+    differ = sorted(k for k in have.keys() & want.keys() if have[k] != want[k])
+    parts = [f"{k} {have[k]} not {want[k]}" for k in differ[:2]]
+    parts += [f"no {k}" for k in sorted(want.keys() - have.keys())[:2]]
+    parts += [f"an extra {k}" for k in sorted(have.keys() - want.keys())[:2]]
+    raise ConfigError(
+        f"--checkpoint {init!r} does not fit the learner this config builds ({'; '.join(parts)}):"
+        " launch with the settings it was trained with (its config.toml, e.g. --set"
+        " train.hidden=64, train.value_features, train.value_source) or with --no-learn"
+    )
+
+
 def resolve_checkpoint(path: str | None) -> tuple[str | None, str | None]:
     """(actor .npz, what the learner starts from) of ``--checkpoint``: an .npz, a shipped model
     folder (``models/NAME``: the learner continues from its actor) or a training run folder
@@ -187,6 +215,8 @@ def run_swarm(
 
     ``view_port``: also start ``hamrl view`` on this port (0 = a free one) beside the swarm."""
     check_launch(cfg)  # sizes, ports, a live run: before anything is started or exported
+    if policy == "actor" and cfg.swarm.learn and learner_init:
+        check_learner_start(cfg, learner_init)
     if policy == "actor" and (cfg.swarm.learn or not weights):
         from agents.learner_proc import ONLINE_ALGOS
 

@@ -112,7 +112,8 @@ class TrainConfig:
         " executing now, the net value of each send on the receivers' reports) and adds"
         " slope_type x value to its logit, the four slopes learnt from 0; the value net reads"
         " the execute and best-send values too. No teacher: RL from scratch on these inputs."
-        " Runs in hamrl eval and training, not in the swarm's UAV processes.",
+        " Runs in hamrl eval and training; in the swarm's UAV processes with value_source"
+        ' "local" only.',
         False,
     )
     value_source: str = doc(

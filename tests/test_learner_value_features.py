@@ -198,6 +198,14 @@ def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="rule's values"):
         adapter.load(dict(np.load(path)), 1)
     assert adapter.actor.value_local and adapter.version == 0
+    # with the learner on, the actor must fit the network the launch config builds
+    from agents.run_swarm import check_learner_start
+
+    check_learner_start(local, str(here))
+    with pytest.raises(ConfigError, match="does not fit the learner .*an extra value_slope"):
+        check_learner_start(load_config("configs/ci.toml"), str(here))
+    with pytest.raises(ConfigError, match="embed.bias"):
+        check_learner_start(replace(local, train={"hidden": 16}), str(here))
 
 
 def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:
