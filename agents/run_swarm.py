@@ -125,6 +125,21 @@ def initial_actor(cfg: RunConfig, path: Path) -> Path:
     return export_actor(make_algorithm(cfg), path)
 
 
+def check_actor_shape(cfg: RunConfig, weights: str) -> None:
+    """The UAVs' actor must be one for this swarm's shape: a one-line error naming both shapes,
+    before any process starts (each UAV process would otherwise fail at its start, again and
+    again)."""
+    from learner.np_policy import load_actor
+
+    actor = load_actor(Path(weights))
+    if (actor.n_uavs, actor.n_groups) != (cfg.env.n_uavs, cfg.env.n_groups):
+        raise ConfigError(
+            f"--checkpoint {weights!r} was trained for {actor.n_uavs} UAVs in {actor.n_groups}"
+            f" groups; this run has {cfg.env.n_uavs} in {cfg.env.n_groups} (pass the config it"
+            " was trained with, or --checkpoint '' for a freshly initialised actor)"
+        )
+
+
 def check_learner_start(cfg: RunConfig, init: str) -> None:
     """With the learner on, the actor ``init`` (.npz) it starts from must fit the network this
     config builds: a one-line error naming the parameters that differ, before any process
@@ -215,6 +230,8 @@ def run_swarm(
 
     ``view_port``: also start ``hamrl view`` on this port (0 = a free one) beside the swarm."""
     check_launch(cfg)  # sizes, ports, a live run: before anything is started or exported
+    if policy == "actor" and weights:
+        check_actor_shape(cfg, weights)
     if policy == "actor" and cfg.swarm.learn and learner_init:
         check_learner_start(cfg, learner_init)
     if policy == "actor" and (cfg.swarm.learn or not weights):

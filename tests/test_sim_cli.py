@@ -76,6 +76,8 @@ def test_console_script_run(tmp_path: Path) -> None:
             "configs/ci.toml",
             "--set",
             "swarm.episodes=2",
+            "--checkpoint",
+            "",  # the shipped demo actor is for demo.toml's 12 UAVs: a fresh one for ci's 6
             "--out",
             str(tmp_path),
         ],  # fmt: skip
@@ -88,6 +90,7 @@ def test_console_script_run(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["episodes"] == 2, summary
+    assert summary["restarts"] == {}, summary  # no process failed and was restarted
     assert f"hamrl replay info {tmp_path / 'traffic.mcap'}" in proc.stdout
     assert (tmp_path / "episodes.png").is_file()
     assert (tmp_path / "traffic.mcap").is_file()
