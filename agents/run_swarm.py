@@ -126,18 +126,13 @@ def initial_actor(cfg: RunConfig, path: Path) -> Path:
 
 
 def check_actor_shape(cfg: RunConfig, weights: str) -> None:
-    """The UAVs' actor must be one for this swarm's shape: a one-line error naming both shapes,
-    before any process starts (each UAV process would otherwise fail at its start, again and
-    again)."""
-    from learner.np_policy import load_actor
+    """The UAVs' actor must fit this swarm: the UAV policy every process would build
+    (``agents.actor_adapter.ActorAdapter``: its shape check, its values), built once here so
+    its one-line error comes before any process starts (each would otherwise fail at its
+    start, again and again)."""
+    from agents.actor_adapter import ActorAdapter
 
-    actor = load_actor(Path(weights))
-    if (actor.n_uavs, actor.n_groups) != (cfg.env.n_uavs, cfg.env.n_groups):
-        raise ConfigError(
-            f"--checkpoint {weights!r} was trained for {actor.n_uavs} UAVs in {actor.n_groups}"
-            f" groups; this run has {cfg.env.n_uavs} in {cfg.env.n_groups} (pass the config it"
-            " was trained with, or --checkpoint '' for a freshly initialised actor)"
-        )
+    ActorAdapter(cfg, weights)
 
 
 def check_learner_start(cfg: RunConfig, init: str) -> None:
