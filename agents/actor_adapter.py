@@ -27,6 +27,12 @@ class ActorAdapter:
                 f"actor {weights!r} was trained for {actor.n_uavs} UAVs in "
                 f"{actor.n_groups} groups; this run has {cfg.env.n_uavs} in {cfg.env.n_groups}"
             )
+        if actor.algo != "hamrl_nomsg" and actor.msg_dim != cfg.budget.d_msg:
+            raise ConfigError(
+                f"actor {weights!r} sends group messages of {actor.msg_dim} values; this run's"
+                f" budget.d_msg is {cfg.budget.d_msg} (the UAVs would cut or pad them): run"
+                f" with --set budget.d_msg={actor.msg_dim}"
+            )
         if actor.value_features and not actor.value_local:
             raise ConfigError(
                 f"actor {weights!r} reads the dp_sends_all rule's values (train.value_features,"
@@ -45,11 +51,11 @@ class ActorAdapter:
             self.values = None
         else:
             v = self.values
-            want = (actor.value_clip, actor.value_log, actor.value_neutral)
-            if v is None or (v.clip, v.log, v.neutral) != want:
+            want = (actor.value_clip, actor.value_log, actor.value_neutral, actor.value_reports)
+            if v is None or (v.clip, v.log, v.neutral, v.reports) != want:
                 self.values = LocalValues(
                     self.cfg.env, self.cfg.risk, clip=actor.value_clip, log=actor.value_log,
-                    neutral=actor.value_neutral,
+                    neutral=actor.value_neutral, reports=actor.value_reports,
                 )  # fmt: skip
 
     @property
@@ -73,7 +79,8 @@ class ActorAdapter:
         avail = ages >= 0
         vfeat = None
         if self.values is not None:
-            vfeat = self.values.rows(row[None], np.array([uav]), mask[None])[0]
+            more = {"msgs": msgs[None], "avail": avail[None]} if self.values.reports else {}
+            vfeat = self.values.rows(row[None], np.array([uav]), mask[None], **more)[0]
         return int(self.actor.act(row, mask, msgs, avail, np.maximum(ages, 0), vfeat))
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:

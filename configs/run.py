@@ -27,6 +27,7 @@ POLICY_NAMES = (
     "dp_sends",
     "dp_sends_all",
     "dp_local",
+    "dp_reports",
     "planner",
     "planner_causal",
     "planner_greedy",

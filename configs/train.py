@@ -8,7 +8,7 @@ import dataclasses
 from configs.schema import doc, require
 
 ALGOS = ("hamrl", "maac", "hama", "mappo", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
-VALUE_SOURCES = ("rule", "local", "local_neutral")  # train.value_source
+VALUE_SOURCES = ("rule", "local", "local_neutral", "reports")  # train.value_source
 SOFT_TEACHERS = ("dp_sends", "dp_sends_all")  # the rules with soft targets (train.bc_soft)
 
 
@@ -125,7 +125,10 @@ class TrainConfig:
         " region's forecast, its mates' reports; another group's member has no value: -clip,"
         " as every action without one), so the swarm's UAV processes compute them too."
         ' "local_neutral": "local" with another group\'s member at 0, so its logit is the'
-        " learnt one (from the leaders' messages) alone.",
+        ' learnt one (from the leaders\' messages) alone. "reports": "local", and another'
+        " group's member valued as a mate on the report its leader's message closes with, as"
+        " received (quantised, or held; needs train.report_message = true; the rule"
+        " dp_reports), in the swarm too.",
         "rule",
     )
     value_gain: float = doc(
@@ -278,6 +281,12 @@ class TrainConfig:
             "train.value_source",
             self.value_source,
             " | ".join(VALUE_SOURCES),
+        )
+        require(
+            self.value_source != "reports" or self.report_message,
+            "train.value_source",
+            self.value_source,
+            'not "reports" unless train.report_message = true (it values the reports)',
         )
         require(self.value_init >= 0, "train.value_init", self.value_init, ">= 0")
         require(self.value_clip > 0, "train.value_clip", self.value_clip, "> 0")

@@ -41,6 +41,7 @@ def actor_arrays(algorithm: Any) -> dict[str, np.ndarray]:
         out["meta.value_log"] = np.asarray(int(spec.value_log), dtype=np.int64)
         out["meta.value_local"] = np.asarray(int(spec.value_local), dtype=np.int64)
         out["meta.value_neutral"] = np.asarray(int(spec.value_neutral), dtype=np.int64)
+        out["meta.value_reports"] = np.asarray(int(spec.value_reports), dtype=np.int64)
     out["meta.algo"] = np.frombuffer(algorithm.name.encode(), dtype=np.uint8).copy()
     for name, tensor in algorithm.actor.state_dict().items():
         out[f"p.{name}"] = tensor.detach().cpu().numpy().astype(np.float32)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -77,8 +78,9 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         value_init=cfg.train.value_init,
         value_clip=cfg.train.value_clip,
         value_log=cfg.train.value_log,
-        value_local=cfg.train.value_source.startswith("local"),
+        value_local=cfg.train.value_source != "rule",
         value_neutral=cfg.train.value_source == "local_neutral",
+        value_reports=cfg.train.value_source == "reports",
     )
 
 
@@ -142,6 +144,7 @@ class HybridBase(Algorithm):
                 self.spec.value_log,
                 self.spec.value_local,
                 self.spec.value_neutral,
+                self.spec.value_reports,
             )  # fmt: skip
             if self.spec.value_features
             else None
@@ -186,20 +189,46 @@ class HybridBase(Algorithm):
         leader: torch.Tensor,
         snap: dict[str, torch.Tensor],
         mask: torch.Tensor,
+        values: Callable[[torch.Tensor, torch.Tensor], torch.Tensor | None] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(masked logits [S, N, N+1], context [S, N, H], messages sent [S, M, d]) of a step."""
+        """(masked logits [S, N, N+1], context [S, N, H], messages sent [S, M, d]) of a step;
+        ``values`` (``action_values`` of the step): ``parts["vfeat"]`` from the messages as
+        received and their availability (``train.value_source = "reports"`` reads them)."""
         msgs, avail, ages, sent, summ = self.messages(actor, parts, leader, snap)
+        if values is not None:
+            vfeat = values(msgs, avail)
+            if vfeat is not None:
+                parts["vfeat"] = vfeat
         logits, ctx = actor.policy(parts, *summ, msgs, avail, ages, mask)
         return logits, ctx, sent
 
     # ----------------------------------------------------------------------------- acting
-    def action_values(self, env: BatchEnv, obs: Observation) -> torch.Tensor | None:
+    def action_values(
+        self,
+        env: BatchEnv,
+        obs: Observation,
+        msgs: torch.Tensor | None = None,
+        avail: torch.Tensor | None = None,
+    ) -> torch.Tensor | None:
         """``[B, N, N+1]`` the actions' values an actor with ``train.value_features`` reads
         (``sim.value_sends.ValueSends.features`` of the ``dp_sends_all`` rule, or with
-        ``train.value_source = "local"`` ``sim.local_values``'); None without."""
-        if self._value_rule is None:
+        ``train.value_source = "local"`` ``sim.local_values``'; with ``"reports"`` from the
+        messages ``msgs`` [B, M, d] as received, ``avail`` [B, M]); None without."""
+        rule = self._value_rule
+        if rule is None:
             return None
-        return torch.from_numpy(self._value_rule.features(env, obs))
+        if self.spec.value_reports:
+            assert isinstance(rule, LocalRule) and msgs is not None and avail is not None
+            return torch.from_numpy(
+                rule.features(env, obs, msgs=msgs.numpy(), avail=avail.numpy())
+            )  # fmt: skip
+        return torch.from_numpy(rule.features(env, obs))
+
+    def step_values(
+        self, env: BatchEnv, obs: Observation
+    ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor | None]:
+        """``_logits``' ``values`` at ``obs``: ``action_values`` once the messages are known."""
+        return lambda msgs, avail: self.action_values(env, obs, msgs, avail)
 
     @torch.inference_mode()
     def _policy_step(
@@ -207,17 +236,15 @@ class HybridBase(Algorithm):
         obs: Observation,
         snap: dict[str, np.ndarray],
         deterministic: bool,
-        vfeat: torch.Tensor | None = None,
+        values: Callable[[torch.Tensor, torch.Tensor], torch.Tensor | None] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(actions [B, N], messages sent [B, M, d]) at ``obs`` with the channel's ``snap``
-        (``vfeat``: ``action_values``, for an actor that reads them)."""
+        (``values``: ``step_values``, for an actor that reads the actions' values)."""
         parts = split_obs(self.layout, torch.from_numpy(obs.flat))
-        if vfeat is not None:
-            parts["vfeat"] = vfeat
         leader = torch.as_tensor(obs.leader, dtype=torch.long)
         snap_t = {k: torch.as_tensor(v) for k, v in snap.items()}
         mask = torch.as_tensor(obs.action_mask)
-        logits, _, sent = self._logits(self.actor, parts, leader, snap_t, mask)
+        logits, _, sent = self._logits(self.actor, parts, leader, snap_t, mask, values)
         if deterministic:
             actions = logits.argmax(-1)
         else:
@@ -228,8 +255,8 @@ class HybridBase(Algorithm):
         assert env.state is not None
         channel = self._channel(env)
         channel.begin_step(env.state.t == 0, obs.leader >= 0)
-        vfeat = self.action_values(env, obs)
-        actions, sent = self._policy_step(obs, channel.snapshot(), deterministic, vfeat)
+        values = None if self._value_rule is None else self.step_values(env, obs)
+        actions, sent = self._policy_step(obs, channel.snapshot(), deterministic, values)
         channel.receive(sent)
         return actions
 

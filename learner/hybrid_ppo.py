@@ -158,13 +158,12 @@ class HybridPPO(HybridBase):
             active = ~env.state.done
             snap = channel.snapshot()
             parts = split_obs(self.layout, torch.from_numpy(obs.flat))
-            vfeat = self.action_values(env, obs)
-            if vfeat is not None:
-                parts["vfeat"] = vfeat
+            values = None if self._value_rule is None else self.step_values(env, obs)
             leader = torch.as_tensor(obs.leader, dtype=torch.long)
             snap_t = {k: torch.as_tensor(v) for k, v in snap.items()}
             mask = torch.as_tensor(obs.action_mask)
-            logits, ctx, sent = self._logits(self.actor, parts, leader, snap_t, mask)
+            logits, ctx, sent = self._logits(self.actor, parts, leader, snap_t, mask, values)
+            vfeat = parts.get("vfeat")
             if teacher is None and greedy:
                 actions = logits.argmax(-1)
             elif teacher is None:

@@ -88,6 +88,7 @@ class NetSpec:
     value_log: bool = False  # value_features: the values on a log scale
     value_local: bool = False  # value_features: from each agent's row (sim.local_values)
     value_neutral: bool = False  # value_local: another group's member reads 0, not -clip
+    value_reports: bool = False  # value_local: another group's member from its leader's report
 
     @property
     def learned_dim(self) -> int:

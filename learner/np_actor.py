@@ -109,6 +109,7 @@ class NumpyActor:
         self.value_log = bool(int(meta.get("value_log", 0)))  # train.value_log
         self.value_local = bool(int(meta.get("value_local", 0)))  # train.value_source = "local"
         self.value_neutral = bool(int(meta.get("value_neutral", 0)))  # ... "local_neutral"
+        self.value_reports = bool(int(meta.get("value_reports", 0)))  # ... "reports"
         self.type_first = float(meta.get("type_first", 0.0))  # act's decoding (0: the argmax)
         self.algo = bytes(np.asarray(meta["algo"], np.uint8)).decode()
         sizes = np.asarray(meta["sizes"], np.int64)

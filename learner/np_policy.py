@@ -80,7 +80,11 @@ class NumpyPolicy:
             from sim.policies import value_rule
 
             self._value_rule = value_rule(
-                actor.value_clip, actor.value_log, actor.value_local, actor.value_neutral
+                actor.value_clip,
+                actor.value_log,
+                actor.value_local,
+                actor.value_neutral,
+                actor.value_reports,
             )
 
     def check(self, n_uavs: int, n_groups: int, sizes: tuple[int, ...]) -> None:
@@ -117,7 +121,10 @@ class NumpyPolicy:
         _, sent = actor.leader_message(leader_obs, snap["bits"])
         msgs, avail, ages = received(sent, snap | {"delivered": snap["delivered"] & has_leader})
         ch.receive(sent)
-        vfeat = None if self._value_rule is None else self._value_rule.features(env, obs)
+        vfeat = None
+        if self._value_rule is not None:  # "reports": from the messages as received
+            more = {"msgs": msgs, "avail": avail} if self.actor.value_reports else {}
+            vfeat = self._value_rule.features(env, obs, **more)
         actions = actor.act(
             flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None], vfeat
         )

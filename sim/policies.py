@@ -204,19 +204,24 @@ def _dp_sends(seed: int) -> Policy:
 
 
 def value_rule(
-    clip: float | None = None, log: bool = False, local: bool = False, neutral: bool = False
+    clip: float | None = None,
+    log: bool = False,
+    local: bool = False,
+    neutral: bool = False,
+    reports: bool = False,
 ) -> ValueSends | LocalRule:
     """The ``dp_sends_all`` rule, whose ``ValueSends.features`` an actor trained with
     ``train.value_features`` reads, encoded with ``clip`` (default ``FEATURE_CLIP``) and
     ``log`` (``sim.value_sends.encode_value``; ``train.value_clip`` / ``train.value_log``);
     ``local``: the ``dp_local`` rule instead (``sim.local_values``, ``train.value_source``;
-    ``neutral``: another group's member valued 0, ``"local_neutral"``)."""
+    ``neutral``: another group's member valued 0, ``"local_neutral"``; ``reports``: valued on
+    its leader's report, ``"reports"``, the ``dp_reports`` rule)."""
     from sim.local_values import LocalRule
     from sim.value_sends import FEATURE_CLIP, SHIFT, ValueSends
 
     c = FEATURE_CLIP if clip is None else clip
-    if local:
-        return LocalRule(c, log, neutral)
+    if local or reports:
+        return LocalRule(c, log, neutral, reports)
     return ValueSends(group_offers, horizon_room, every_member=True, shift=SHIFT, clip=c, log=log)
 
 
@@ -228,6 +233,12 @@ def _dp_local(seed: int) -> Policy:
     from sim.local_values import LocalRule
 
     return LocalRule()
+
+
+def _dp_reports(seed: int) -> Policy:
+    from sim.local_values import LocalRule
+
+    return LocalRule(reports=True)
 
 
 def _planner_greedy(seed: int) -> Policy:
@@ -250,6 +261,7 @@ POLICIES: dict[str, Callable[[int], Policy]] = {
     "dp_sends": _dp_sends,
     "dp_sends_all": _dp_sends_all,
     "dp_local": _dp_local,
+    "dp_reports": _dp_reports,
     "planner": _planner,
     "planner_causal": _planner_causal,
     "planner_greedy": _planner_greedy,

@@ -208,7 +208,8 @@ def actor_reference(actor: Any) -> Callable[[BatchEnv, Observation], np.ndarray]
         from sim.local_values import LocalRule
 
         assert actor.value_local, "the swarm computes the local values only"
-        values = LocalRule(actor.value_clip, actor.value_log)
+        values = LocalRule(actor.value_clip, actor.value_log, actor.value_neutral,
+                           actor.value_reports)  # fmt: skip
 
     def policy(env: BatchEnv, obs: Observation) -> np.ndarray:
         B, M = env.B, env.M
@@ -227,7 +228,8 @@ def actor_reference(actor: Any) -> Callable[[BatchEnv, Observation], np.ndarray]
                     state["last"][b, m] = t[b]
         avail = state["last"] >= 0
         ages = np.where(avail, t[:, None] - state["last"], 0).astype(np.float32)
-        vfeat = None if values is None else values.features(env, obs)
+        more = {"msgs": state["held"], "avail": avail} if actor.value_reports else {}
+        vfeat = None if values is None else values.features(env, obs, **more)
         held = state["held"][:, None]
         return np.asarray(
             actor.act(flat, obs.action_mask, held, avail[:, None], ages[:, None], vfeat), np.int64

@@ -108,27 +108,39 @@ def test_log_values_keep_the_rule_and_part_the_large_sends() -> None:
 
 @pytest.mark.parametrize(
     ("log", "source"),
-    [(False, "rule"), (True, "rule"), (False, "local"), (False, "local_neutral")],
+    [
+        (False, "rule"),
+        (True, "rule"),
+        (False, "local"),
+        (False, "local_neutral"),
+        (False, "reports"),
+    ],  # fmt: skip
 )
 def test_value_features_reach_the_logits_and_numpy_matches_torch(
     tmp_path: Path, log: bool, source: str
 ) -> None:
     clip = 100.0 if log else 10.0
-    cfg = replace(CFG, train={"value_log": log, "value_clip": clip, "value_source": source})
+    more = {"report_message": True} if source == "reports" else {}  # reports close messages
+    cfg = replace(
+        CFG, train={"value_log": log, "value_clip": clip, "value_source": source, **more},
+        budget={"d_msg": 17} if more else {},
+    )  # fmt: skip
     algo = HybridPPO(cfg, "hamrl")
     assert torch.all(algo.actor.value_slope == 0), "the slopes start at 0 (from scratch)"
     algo.iterate()
     with torch.no_grad():
         algo.actor.value_slope.copy_(torch.tensor([0.0, 0.4, -0.3, 0.7]))
     env, obs = _env_at(4)
-    vfeat = algo.action_values(env, obs)
-    assert vfeat is not None
     parts = split_obs(algo.layout, torch.from_numpy(obs.flat))
     leader = torch.as_tensor(obs.leader, dtype=torch.long)
     channel = algo._channel(env)
     channel.begin_step(np.ones(env.B, bool), obs.leader >= 0)
     snap = {k: torch.as_tensor(v) for k, v in channel.snapshot().items()}
     mask = torch.as_tensor(obs.action_mask)
+    with torch.no_grad():
+        msgs, avail = algo.messages(algo.actor, parts, leader, snap)[:2]
+    vfeat = algo.action_values(env, obs, msgs, avail)
+    assert vfeat is not None
     with torch.no_grad():
         logits, _, _ = algo._logits(algo.actor, {**parts, "vfeat": vfeat}, leader, snap, mask)
         # one action's value moves that action's logit alone, by VALUE_GAIN x slope x change
@@ -147,13 +159,17 @@ def test_value_features_reach_the_logits_and_numpy_matches_torch(
     actor = NumpyActor.load(export_actor(algo, tmp_path / "actor.npz"))
     assert actor.value_features and actor.value_gain == 3.0
     assert actor.value_log == log and actor.value_clip == cfg.train.value_clip
-    assert actor.value_local == source.startswith("local")
+    assert actor.value_local == (source != "rule")
     assert actor.value_neutral == (source == "local_neutral")
+    assert actor.value_reports == (source == "reports")
     if log:  # the actor read the values on the log scale
         assert float(vfeat.abs().max()) <= np.log1p(100.0) + 1e-5
     if source.startswith("local"):  # each agent's values from its own row (sim.local_values)
         other = vfeat.numpy()[..., 1:][:, env.group_of[:, None] != env.group_of]
         assert np.all(other == (0.0 if source == "local_neutral" else -clip))
+    if source == "reports":  # another group's member valued on its leader's report
+        other = vfeat.numpy()[..., 1:][:, env.group_of[:, None] != env.group_of]
+        assert np.any(np.abs(other) < clip)
     rows = run_episodes(CFG.env, CFG.risk, NumpyPolicy(actor, CFG.budget), 2, 1_000_000)
     torch_rows = run_episodes(CFG.env, CFG.risk, algo.act, 2, 1_000_000)
     np.testing.assert_allclose(rows["reward"], torch_rows["reward"], rtol=1e-6)

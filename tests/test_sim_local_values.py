@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from configs.errors import ConfigError
 from configs.run import load_config
+from learner.quant_ste import quantise_values
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
-from sim.local_values import LocalValues
+from sim.local_values import LocalValues, exact_reports
 from sim.policies import make_policy, value_rule
 
 CFG = load_config("configs/ci.toml")
@@ -98,3 +100,48 @@ def test_value_source_is_checked() -> None:
     assert cfg.train.value_source == "local"
     with pytest.raises(ConfigError, match="train.value_source.*rule \\| local"):
         load_config("configs/ci.toml", ["train.value_features=true", "train.value_source=leader"])
+
+
+@pytest.mark.parametrize("cfg", [CFG, PAPER], ids=["ci", "paper"])
+def test_report_values_are_the_rules_on_every_member(cfg) -> None:  # type: ignore[no-untyped-def]
+    """With ``reports`` (``dp_reports``) and the leaders' exact reports, every send of a short
+    queue equals ``ValueSends``' (``dp_sends_all``), other groups' members included; a group
+    whose message has not arrived has none; quantised reports change the values a little."""
+    rule = value_rule(clip=100.0)
+    compared = 0
+    for env, obs in _states(cfg):
+        rep = LocalValues(cfg.env, cfg.risk, clip=100.0, series=env.series, reports=True)
+        a, b = rule.features(env, obs, raw=True), rep.features(env, obs, raw=True)
+        other = env.group_of[:, None] != env.group_of[None, :]
+        short = env.derived.qlen <= cfg.env.queue_obs
+        for bb, i in zip(*np.nonzero(short), strict=True):
+            np.testing.assert_array_equal(np.isfinite(a[bb, i]), np.isfinite(b[bb, i]))
+            fin = np.isfinite(a[bb, i])
+            np.testing.assert_allclose(b[bb, i][fin], a[bb, i][fin], atol=1e-4)
+            compared += int((fin[1:] & other[i]).sum())
+        reports, avail = exact_reports(obs.flat, obs.leader, rep.layout)
+        msgs = reports.reshape(*reports.shape[:2], -1)
+        np.testing.assert_array_equal(rep.features(env, obs, True, msgs, avail), b)
+        none = rep.features(env, obs, True, msgs, np.zeros_like(avail))
+        assert np.all(none[..., 1:][:, other] == -np.inf), "a value without a message"
+        bits8 = quantise_values(torch.from_numpy(msgs.astype(np.float32)), 8).numpy()
+        q = rep.features(env, obs, True, bits8, avail)
+        np.testing.assert_array_equal(np.isfinite(q), np.isfinite(b))
+    assert compared > 50, "no other group's member compared"
+
+
+def test_dp_reports_sends_across_groups_and_beats_dp_local() -> None:
+    reports = run_episodes(PAPER.env, PAPER.risk, make_policy("dp_reports", 0), 4, 1_000_000)
+    local = run_episodes(PAPER.env, PAPER.risk, make_policy("dp_local", 0), 4, 1_000_000)
+    assert np.all(reports["cost_inter"] > 0)
+    assert reports["reward"].mean() > local["reward"].mean()
+
+
+def test_report_values_need_the_report_message() -> None:
+    with pytest.raises(ConfigError, match="train.value_source.*report_message"):
+        load_config("configs/ci.toml", ["train.value_features=true", "train.value_source=reports"])
+    with pytest.raises(ValueError, match="pass msgs and avail"):
+        env = BatchEnv(CFG.env, CFG.risk, batch=1, auto_reset=False)
+        obs = env.reset(np.arange(1))
+        LocalValues(CFG.env, CFG.risk, reports=True).rows(obs.flat[0], np.arange(env.N),
+                                                          obs.action_mask[0])  # fmt: skip

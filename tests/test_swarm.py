@@ -122,7 +122,7 @@ def test_actor_swarm_equals_inprocess_numpy_actor(tmp_path: Path, swarms: list[S
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.parametrize("source", ["local", "local_neutral"])
+@pytest.mark.parametrize("source", ["local", "local_neutral", "reports"])
 def test_local_values_actor_swarm_equals_inprocess(
     tmp_path: Path, swarms: list[Swarm], source: str
 ) -> None:
@@ -135,6 +135,8 @@ def test_local_values_actor_swarm_equals_inprocess(
     from learner.hybrid_ppo import HybridPPO
 
     over = ["train.value_features=true", f"train.value_source={source}", "train.value_clip=100"]
+    if source == "reports":  # valued on the reports closing the leaders' messages
+        over += ["train.report_message=true", "budget.d_msg=17"]
     cfg = load_config(CI, over)
     algo = HybridPPO(cfg, "hamrl")
     path = export_actor(algo, tmp_path / "plain.npz")  # slopes 0: the values unread
@@ -148,10 +150,11 @@ def test_local_values_actor_swarm_equals_inprocess(
     ref = run_episodes(cfg.env, cfg.risk, actor_reference(actor), episodes=2, seed=0, batch=1)
     unread = run_episodes(cfg.env, cfg.risk, actor_reference(plain), episodes=2, seed=0, batch=1)
     assert not np.array_equal(ref["reward"], unread["reward"]), "the values changed nothing"
+    sets = [a for o in over for a in ("--set", o)]
     s = Swarm(
         tmp_path / "run",
         ["--episodes", "2", "--no-record", "--policy", "actor", "--no-learn",
-         "--checkpoint", str(path), *PATIENT],
+         "--checkpoint", str(path), *sets, *PATIENT],
     )  # fmt: skip
     swarms.append(s)
     s.wait(140)
