@@ -79,8 +79,11 @@ class ActorAdapter:
         avail = ages >= 0
         vfeat = None
         if self.values is not None:
-            more = {"msgs": msgs[None], "avail": avail[None]} if self.values.reports else {}
-            vfeat = self.values.rows(row[None], np.array([uav]), mask[None], **more)[0]
+            rep = self.values.reports  # "reports": from the messages as received
+            vfeat = self.values.rows(
+                row[None], np.array([uav]), mask[None],
+                msgs=msgs[None] if rep else None, avail=avail[None] if rep else None,
+            )[0]  # fmt: skip
         return int(self.actor.act(row, mask, msgs, avail, np.maximum(ages, 0), vfeat))
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:

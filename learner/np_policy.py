@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -122,9 +122,11 @@ class NumpyPolicy:
         msgs, avail, ages = received(sent, snap | {"delivered": snap["delivered"] & has_leader})
         ch.receive(sent)
         vfeat = None
-        if self._value_rule is not None:  # "reports": from the messages as received
-            more = {"msgs": msgs, "avail": avail} if self.actor.value_reports else {}
-            vfeat = self._value_rule.features(env, obs, **more)
+        rule = self._value_rule
+        if rule is not None and getattr(rule, "reports", False):  # from the messages received
+            vfeat = cast("LocalRule", rule).features(env, obs, msgs=msgs, avail=avail)
+        elif rule is not None:
+            vfeat = rule.features(env, obs)
         actions = actor.act(
             flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None], vfeat
         )

@@ -222,6 +222,9 @@ def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
         check_learner_start(load_config("configs/ci.toml"), str(here))
     with pytest.raises(ConfigError, match="embed.bias"):
         check_learner_start(replace(local, train={"hidden": 16}), str(here))
+    # messages of another width than the run's budget.d_msg: one line, before any process
+    with pytest.raises(ConfigError, match=r"messages of 8 values; this run's budget.d_msg is 17"):
+        ActorAdapter(replace(local, budget={"d_msg": 17}), str(here))
 
 
 def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:
