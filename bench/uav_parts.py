@@ -78,7 +78,7 @@ def paper_parts() -> dict[str, Any]:
     """A paper-setting UAV's policy work (configs/paper.toml, 10 steps into an episode): the
     shipped ``models/paper-hamrl`` actor on one row, and beside it the local values an actor
     with ``train.value_source = "local"`` adds (``sim.local_values``; left out where the
-    checkout lacks it)."""
+    checkout lacks it), and with ``"reports"`` (every other group's member valued too)."""
     from configs.run import load_config
     from learner.np_actor import NumpyActor
     from sim.env import BatchEnv
@@ -105,6 +105,16 @@ def paper_parts() -> dict[str, Any]:
     local = LocalValues(cfg.env, cfg.risk, clip=100.0, series=env.series)
     ids = np.array([uav])
     out["paper local values, one row"] = lambda: local.rows(row[None], ids, mask[None])
+    if not hasattr(local, "reports"):  # checkouts before value_source = "reports"
+        return out
+    from sim.local_values import exact_reports
+
+    rep = LocalValues(cfg.env, cfg.risk, clip=100.0, series=env.series, reports=True)
+    fields, has = exact_reports(obs.flat, obs.leader, rep.layout)
+    got = fields.reshape(1, cfg.env.n_groups, -1)  # every leader's reports, as received
+    out["paper report values, one row"] = lambda: rep.rows(
+        row[None], ids, mask[None], msgs=got, avail=has
+    )
     return out
 
 

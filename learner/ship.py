@@ -38,6 +38,7 @@ REFERENCES = (
     "dp_sends",
     "dp_sends_all",
     "dp_local",
+    "dp_reports",
     "exec_if_pays",
     "planner",
 )
@@ -56,6 +57,7 @@ class Recipe:
 
 
 TYPE_FIRST_VALUES = 3.0  # paper-hamrl-values' decoding, chosen on validation (docs/learner.md)
+TYPE_FIRST_REPORT_VALUES = 2.0  # paper-hamrl-report-values: type-first 2 (0, 1, 3 below it)
 TYPE_FIRST_LOCAL = 0.0  # paper-hamrl-local: the argmax (type-first 1-3 within 7 on validation)
 
 RECIPES: dict[str, Recipe] = {
@@ -151,6 +153,21 @@ RECIPES: dict[str, Recipe] = {
         " paper-hamrl-values recipe otherwise, 55 min wall: a labelled extension (engineered"
         " inputs from the paper's observation); runs in the swarm's UAV processes too",
         type_first=TYPE_FIRST_LOCAL,
+    ),
+    "paper-hamrl-report-values": Recipe(
+        "configs/paper.toml",
+        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=3300",
+         "train.eval_every=16000", "train.eval_episodes=16", "train.value_features=true",
+         "train.value_source=reports", "train.report_message=true", "budget.d_msg=23",
+         "train.value_gain=16", "train.value_clip=100", "train.ppo_entropy_coef=0"),
+        "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value computed"
+        " from its own observation row and the leaders' messages as received"
+        " (train.value_source=reports, sim.local_values: paper-hamrl-local's values, and every"
+        " other group's member valued on the report its leader's message closes with,"
+        " train.report_message, budget.d_msg=23), the paper-hamrl-values recipe otherwise, 55"
+        " min wall: a labelled extension (engineered inputs from the paper's observation and"
+        " messages); runs in the swarm's UAV processes too",
+        type_first=TYPE_FIRST_REPORT_VALUES,
     ),
     "paper-hama": Recipe(
         "configs/paper.toml",
