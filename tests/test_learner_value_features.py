@@ -315,3 +315,27 @@ def test_value_warmup_fits_the_critic_alone() -> None:
     assert "pi_loss" in plain.iterate()
     with pytest.raises(ConfigError, match="train.value_warmup"):
         load_config("configs/ci.toml", ["train.value_warmup=-1"])
+
+
+def test_shipped_report_values_actor_runs_in_a_uav_and_beats_dp_local() -> None:
+    """``models/paper-hamrl-report-values``: the UAV policy takes it under its config (messages of
+    23 values) and refuses it under 8; on 2 paper episodes it beats NNTM and ``horizon_dp`` on
+    each, and ``dp_local`` (the same values without other groups' members) on their mean."""
+    from agents.actor_adapter import ActorAdapter
+    from learner.np_policy import load_shipped
+
+    folder = "models/paper-hamrl-report-values"
+    shipped = load_shipped(folder)
+    assert shipped.actor.value_reports and shipped.actor.reports and shipped.actor.value_local
+    cfg = load_config(f"{folder}/config.toml")
+    adapter = ActorAdapter(cfg, f"{folder}/actor.npz")
+    assert adapter.values is not None and adapter.values.reports
+    with pytest.raises(ConfigError, match="budget.d_msg=23"):
+        ActorAdapter(replace(cfg, budget={"d_msg": 8}), f"{folder}/actor.npz")
+    mine = run_episodes(cfg.env, cfg.risk, NumpyPolicy(shipped.actor, cfg.budget), 2, 2_000_000)
+    for name in ("nntm", "horizon_dp"):
+        ref = run_episodes(cfg.env, cfg.risk, make_policy(name, 0), 2, 2_000_000)
+        assert np.all(mine["reward"].to_numpy() > ref["reward"].to_numpy()), name
+    local = run_episodes(cfg.env, cfg.risk, make_policy("dp_local", 0), 2, 2_000_000)
+    assert mine["reward"].mean() > local["reward"].mean()  # 88 of 128 won: not every one
+    assert np.all(mine["cost_inter"].to_numpy() > 0), "no send to another group"
