@@ -72,17 +72,22 @@ def _clean(x: np.ndarray) -> np.ndarray:
 
 def _key(cols: list[np.ndarray]) -> np.ndarray:
     """One int64 per row of the non-negative integer columns ``cols``, equal where they all
-    are (mixed radix; ``np.unique`` on it is much faster than on rows)."""
-    key = np.zeros(len(cols[0]), np.int64)
-    for col in cols:
-        x = np.asarray(col).astype(np.int64)
-        key = key * (int(x.max(initial=0)) + 1) + x
+    are (mixed radix; ``np.unique`` on it is much faster than on rows). Where the radices
+    would overflow int64, the rows' ranks among the distinct rows instead."""
+    xs = [np.asarray(col).astype(np.int64) for col in cols]
+    radix = [int(x.max(initial=0)) + 1 for x in xs]
+    if np.prod([float(r) for r in radix]) >= 2.0**62:
+        return np.unique(np.stack(xs, 1), axis=0, return_inverse=True)[1].reshape(-1)
+    key = np.zeros(len(xs[0]), np.int64)
+    for x, r in zip(xs, radix, strict=True):
+        key = key * r + x
     return key
 
 
 class _Sender(NamedTuple):
     """What the sends of a batch of rows share: each row's risk [R, S] and its distinct-row
-    id [R], its head's size (at least 1) [R], its loss from sending the head [R], the width."""
+    id [R], its head's size (at least 1) [R], its loss from sending the head [R], the DP's
+    width, and whether it has a head to send [R]."""
 
     risk: np.ndarray
     risk_id: np.ndarray

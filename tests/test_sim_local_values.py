@@ -145,3 +145,14 @@ def test_report_values_need_the_report_message() -> None:
         obs = env.reset(np.arange(1))
         LocalValues(CFG.env, CFG.risk, reports=True).rows(obs.flat[0], np.arange(env.N),
                                                           obs.action_mask[0])  # fmt: skip
+
+
+def test_receiver_keys_are_equal_exactly_where_the_rows_are() -> None:
+    from sim.local_values import _key
+
+    rows = np.array([[0, 3, 7], [0, 3, 7], [1, 0, 7], [0, 3, 8]])
+    for cols in ([rows[:, 0], rows[:, 1], rows[:, 2]],
+                 [rows[:, 0] * 2**40, rows[:, 1] * 2**40, rows[:, 2]]):  # fmt: skip
+        k = _key(cols)  # the second overflows the mixed radix: ranks instead
+        same = k[:, None] == k[None, :]
+        np.testing.assert_array_equal(same, (rows[:, None] == rows[None, :]).all(-1))
