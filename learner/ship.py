@@ -156,7 +156,7 @@ RECIPES: dict[str, Recipe] = {
     ),
     "paper-hamrl-report-values": Recipe(
         "configs/paper.toml",
-        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=3300",
+        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=6000",
          "train.eval_every=16000", "train.eval_episodes=16", "train.value_features=true",
          "train.value_source=reports", "train.report_message=true", "budget.d_msg=23",
          "train.value_gain=16", "train.value_clip=100", "train.ppo_entropy_coef=0"),
@@ -164,9 +164,9 @@ RECIPES: dict[str, Recipe] = {
         " from its own observation row and the leaders' messages as received"
         " (train.value_source=reports, sim.local_values: paper-hamrl-local's values, and every"
         " other group's member valued on the report its leader's message closes with,"
-        " train.report_message, budget.d_msg=23), the paper-hamrl-values recipe otherwise, 55"
-        " min wall: a labelled extension (engineered inputs from the paper's observation and"
-        " messages); runs in the swarm's UAV processes too",
+        " train.report_message, budget.d_msg=23), the paper-hamrl-values recipe otherwise, 100"
+        " min wall (selected at 61 min): a labelled extension (engineered inputs from the"
+        " paper's observation and messages); runs in the swarm's UAV processes too",
         type_first=TYPE_FIRST_REPORT_VALUES,
     ),
     "paper-hama": Recipe(
