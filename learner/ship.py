@@ -60,6 +60,19 @@ TYPE_FIRST_VALUES = 3.0  # paper-hamrl-values' decoding, chosen on validation (d
 TYPE_FIRST_REPORT_VALUES = 2.0  # paper-hamrl-report-values: type-first 2 (0, 1, 3 below it)
 TYPE_FIRST_LOCAL = 0.0  # paper-hamrl-local: the argmax (type-first 1-3 within 7 on validation)
 
+
+def _values_recipe(wall_s: int, *source: str) -> tuple[str, ...]:
+    """The overrides of the values recipes (``paper-hamrl-values`` and its sources): hidden 64,
+    PPO from scratch on ``train.value_features`` at gain 16, clip 100, no bonus, ``wall_s``
+    seconds of wall; ``source`` where the values come from (``train.value_source``, ...)."""
+    return (
+        "train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000",
+        f"train.max_wall_s={wall_s}", "train.eval_every=16000", "train.eval_episodes=16",
+        "train.value_features=true", *source, "train.value_gain=16", "train.value_clip=100",
+        "train.ppo_entropy_coef=0",
+    )  # fmt: skip
+
+
 RECIPES: dict[str, Recipe] = {
     "demo-hamrl": Recipe(
         "configs/demo.toml",
@@ -131,9 +144,7 @@ RECIPES: dict[str, Recipe] = {
     ),
     "paper-hamrl-values": Recipe(
         "configs/paper.toml",
-        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=3300",
-         "train.eval_every=16000", "train.eval_episodes=16", "train.value_features=true",
-         "train.value_gain=16", "train.value_clip=100", "train.ppo_entropy_coef=0"),
+        _values_recipe(3300),
         "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value from"
         " the dp_sends_all rule's DP (train.value_features: advantages over keeping the queue,"
         " clipped at 100, slopes learnt from 0; no exploration bonus), 55 min wall: a labelled"
@@ -142,10 +153,7 @@ RECIPES: dict[str, Recipe] = {
     ),
     "paper-hamrl-local": Recipe(
         "configs/paper.toml",
-        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=3300",
-         "train.eval_every=16000", "train.eval_episodes=16", "train.value_features=true",
-         "train.value_source=local", "train.value_gain=16", "train.value_clip=100",
-         "train.ppo_entropy_coef=0"),
+        _values_recipe(3300, "train.value_source=local"),
         "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value computed"
         " from its own observation row alone (train.value_source=local, sim.local_values: the"
         " DP on its K smallest tasks and the rest as equal shares, its region's forecast, its"
@@ -156,10 +164,9 @@ RECIPES: dict[str, Recipe] = {
     ),
     "paper-hamrl-report-values": Recipe(
         "configs/paper.toml",
-        ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=6000",
-         "train.eval_every=16000", "train.eval_episodes=16", "train.value_features=true",
-         "train.value_source=reports", "train.report_message=true", "budget.d_msg=23",
-         "train.value_gain=16", "train.value_clip=100", "train.ppo_entropy_coef=0"),
+        _values_recipe(
+            6000, "train.value_source=reports", "train.report_message=true", "budget.d_msg=23"
+        ),
         "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value computed"
         " from its own observation row and the leaders' messages as received"
         " (train.value_source=reports, sim.local_values: paper-hamrl-local's values, and every"
