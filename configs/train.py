@@ -218,6 +218,13 @@ class TrainConfig:
         " again for the RL after it; 1 = constant.",
         1.0,
     )
+    lr_end: float = doc(
+        "PPO hybrids: the learning rate of the RL at train.env_steps, as a fraction of lr: it"
+        " falls linearly with the env steps trained from lr at the RL's first step (after any"
+        " warm start and DAgger) to lr * lr_end at train.env_steps (a run that train.max_wall_s"
+        " stops first ends above it); 1 = constant.",
+        1.0,
+    )
 
     def __post_init__(self) -> None:
         require(self.algo in ALGOS, "train.algo", self.algo, " | ".join(ALGOS))
@@ -317,6 +324,13 @@ class TrainConfig:
             self.bc_lr_end == 1 or (self.algo not in ("maac", "mappo") and self.update == "ppo"),
             "train.bc_lr_end",
             self.bc_lr_end,
+            "1 unless a hybrid (HAMRL, HAMA, an ablation) trains with train.update = ppo",
+        )
+        require(0 < self.lr_end <= 1, "train.lr_end", self.lr_end, "0 < fraction <= 1")
+        require(
+            self.lr_end == 1 or (self.algo not in ("maac", "mappo") and self.update == "ppo"),
+            "train.lr_end",
+            self.lr_end,
             "1 unless a hybrid (HAMRL, HAMA, an ablation) trains with train.update = ppo",
         )
         require(

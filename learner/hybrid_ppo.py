@@ -320,10 +320,16 @@ class HybridPPO(HybridBase):
 
     def bc_lr(self, bc_done: int | None) -> float:
         """The learning rate of an update after ``bc_done`` env steps of the warm start (None:
-        RL): ``lr`` falling linearly to ``lr * bc_lr_end`` over ``bc_steps`` (``train.bc_lr_end``),
-        ``lr`` itself in RL."""
+        RL): ``lr`` falling linearly to ``lr * bc_lr_end`` over ``bc_steps`` (``train.bc_lr_end``);
+        in RL ``lr`` falling linearly with the env steps from the RL's first to ``lr * lr_end``
+        at ``env_steps`` (``train.lr_end``; the RL starts after the warm start and DAgger)."""
         tc = self.tc
-        if bc_done is None or tc.bc_steps == 0:
+        if bc_done is None:
+            start = tc.bc_steps + tc.dagger_steps if tc.bc_steps else 0
+            span = max(tc.env_steps - start, 1)
+            done = min(max(self.total_env_steps - start, 0) / span, 1.0)
+            return tc.lr * (1.0 - (1.0 - tc.lr_end) * done)
+        if tc.bc_steps == 0:
             return tc.lr
         done = min(bc_done / tc.bc_steps, 1.0)
         return tc.lr * (1.0 - (1.0 - tc.bc_lr_end) * done)

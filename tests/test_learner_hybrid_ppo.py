@@ -241,3 +241,27 @@ def test_cloning_learning_rate_falls_to_its_end_then_rl_takes_lr() -> None:
         replace(CFG, train={"bc_lr_end": 0.0})
     with pytest.raises(ConfigError, match="train.bc_lr_end"):
         replace(CFG, train={"bc_lr_end": 0.5, "algo": "maac", "bc_steps": 10})
+
+
+def test_rl_learning_rate_falls_linearly_to_lr_end_at_env_steps() -> None:
+    """``train.lr_end``: the RL's rate falls linearly with the env steps trained, from lr at the
+    RL's first step (after the warm start) to lr * lr_end at ``train.env_steps``, then stays."""
+    cfg = replace(CFG, train={"n_envs": 2, "env_steps": 200, "lr_end": 0.1, "lr": 1e-3})
+    algo = HybridPPO(cfg, "hamrl")
+    assert algo.bc_lr(None) == pytest.approx(1e-3)
+    algo.iterate()
+    done = algo.total_env_steps
+    assert 0 < done < 200
+    assert algo.opt.param_groups[0]["lr"] == pytest.approx(1e-3 * (1 - 0.9 * done / 200))
+    algo.total_env_steps = 1_000
+    assert algo.bc_lr(None) == pytest.approx(1e-4)
+    warm = replace(cfg, train={"bc_steps": 100, "env_steps": 300})
+    algo = HybridPPO(warm, "hamrl")
+    algo.total_env_steps = 100  # the warm start done: the RL starts at lr
+    assert algo.bc_lr(None) == pytest.approx(1e-3)
+    algo.total_env_steps = 200
+    assert algo.bc_lr(None) == pytest.approx(0.55e-3)
+    with pytest.raises(ConfigError, match="train.lr_end"):
+        replace(CFG, train={"lr_end": 0.0})
+    with pytest.raises(ConfigError, match="train.lr_end"):
+        replace(CFG, train={"lr_end": 0.5, "algo": "maac"})
