@@ -29,7 +29,7 @@ fuzz: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check configs sim bus learner agents replay bench tests
-	$(VENV)/bin/ruff format --check configs sim bus learner agents replay bench tests
+	$(VENV)/bin/ruff format --check configs sim bus learner agents replay bench tests docs
 	$(VENV)/bin/mypy
 
 # the shipped actors (models/*/): train, select on validation seeds, evaluate on test seeds
