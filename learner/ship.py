@@ -61,12 +61,13 @@ TYPE_FIRST_REPORT_VALUES = 2.0  # paper-hamrl-report-values: type-first 2 (0, 1,
 TYPE_FIRST_LOCAL = 0.0  # paper-hamrl-local: the argmax (type-first 1-3 within 7 on validation)
 
 
-def _values_recipe(wall_s: int, *source: str) -> tuple[str, ...]:
+def _values_recipe(wall_s: int, *source: str, env_steps: int = 2_000_000) -> tuple[str, ...]:
     """The overrides of the values recipes (``paper-hamrl-values`` and its sources): hidden 64,
     PPO from scratch on ``train.value_features`` at gain 16, clip 100, no bonus, ``wall_s``
-    seconds of wall; ``source`` where the values come from (``train.value_source``, ...)."""
+    seconds of wall or ``env_steps``; ``source`` where the values come from and the rest
+    (``train.value_source``, ...)."""
     return (
-        "train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000",
+        "train.algo=hamrl", "train.hidden=64", f"train.env_steps={env_steps}",
         f"train.max_wall_s={wall_s}", "train.eval_every=16000", "train.eval_episodes=16",
         "train.value_features=true", *source, "train.value_gain=16", "train.value_clip=100",
         "train.ppo_entropy_coef=0",
@@ -165,15 +166,17 @@ RECIPES: dict[str, Recipe] = {
     "paper-hamrl-report-values": Recipe(
         "configs/paper.toml",
         _values_recipe(
-            6000, "train.value_source=reports", "train.report_message=true", "budget.d_msg=23"
-        ),
+            6300, "train.value_source=reports", "train.report_message=true", "budget.d_msg=23",
+            "train.lr_end=0.1", env_steps=330_000,
+        ),  # fmt: skip
         "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value computed"
         " from its own observation row and the leaders' messages as received"
         " (train.value_source=reports, sim.local_values: paper-hamrl-local's values, and every"
         " other group's member valued on the report its leader's message closes with,"
-        " train.report_message, budget.d_msg=23), the paper-hamrl-values recipe otherwise, 100"
-        " min wall (selected at 61 min): a labelled extension (engineered inputs from the"
-        " paper's observation and messages); runs in the swarm's UAV processes too",
+        " train.report_message, budget.d_msg=23), the paper-hamrl-values recipe otherwise, the"
+        " learning rate falling linearly to a tenth over 330k env steps (train.lr_end=0.1; 93"
+        " min wall, selected at 256k): a labelled extension (engineered inputs from the paper's"
+        " observation and messages); runs in the swarm's UAV processes too",
         type_first=TYPE_FIRST_REPORT_VALUES,
     ),
     "paper-hama": Recipe(
