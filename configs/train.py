@@ -319,20 +319,15 @@ class TrainConfig:
         )
         require(self.bc_send_weight > 0, "train.bc_send_weight", self.bc_send_weight, "> 0")
         require(self.bc_soft >= 0, "train.bc_soft", self.bc_soft, ">= 0")
-        require(0 < self.bc_lr_end <= 1, "train.bc_lr_end", self.bc_lr_end, "0 < fraction <= 1")
-        require(
-            self.bc_lr_end == 1 or (self.algo not in ("maac", "mappo") and self.update == "ppo"),
-            "train.bc_lr_end",
-            self.bc_lr_end,
-            "1 unless a hybrid (HAMRL, HAMA, an ablation) trains with train.update = ppo",
-        )
-        require(0 < self.lr_end <= 1, "train.lr_end", self.lr_end, "0 < fraction <= 1")
-        require(
-            self.lr_end == 1 or (self.algo not in ("maac", "mappo") and self.update == "ppo"),
-            "train.lr_end",
-            self.lr_end,
-            "1 unless a hybrid (HAMRL, HAMA, an ablation) trains with train.update = ppo",
-        )
+        for name in ("bc_lr_end", "lr_end"):  # the learning-rate schedules' end fractions
+            end = getattr(self, name)
+            require(0 < end <= 1, f"train.{name}", end, "0 < fraction <= 1")
+            require(
+                end == 1 or (self.algo not in ("maac", "mappo") and self.update == "ppo"),
+                f"train.{name}",
+                end,
+                "1 unless a hybrid (HAMRL, HAMA, an ablation) trains with train.update = ppo",
+            )
         require(
             self.bc_soft == 0 or self.bc_policy in SOFT_TEACHERS,
             "train.bc_soft",
