@@ -3,8 +3,12 @@
 A UAV alone works through its queue in a fixed order (the head is the smallest remaining task and
 stays the head while it is executed), so the k-th execution does a known work ``w_k`` from a known
 load, and the only choice is which steps to spend on executions. The reward of the k-th execution
-at step t is ``eta w_k - s v_t (1 + kappa ov_k)``; a backward DP over (step, executions done) gives
-the best value of the queue from every start step, vectorised over many queues at once.
+at step t is ``eta w_k - s v_t (1 + kappa ov_k)`` (``sim.equations.agent_reward``); a backward DP
+over (step, executions done) gives the best value of the queue from every start step, vectorised
+over many queues at once: only the states a schedule can reach (by step t at most t executions,
+and no more than the longest queue holds), laid out execution-first so that each step's update
+runs over contiguous memory (about 3x faster than the full square on row-major arrays, the same
+floats: ``bench/value_speed.py``).
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sim.equations import agent_reward, execution_cost, execution_work, overload
+from sim.equations import execution_cost, execution_work, overload
 
 
 class QueueValues(NamedTuple):
@@ -38,10 +42,14 @@ def execution_works(works: np.ndarray, speed: np.ndarray, steps: int) -> np.ndar
     n = np.ceil(h / s)  # executions per task (0 for padding)
     cum = np.cumsum(n, axis=1)
     start = cum - n
+    Q = h.shape[1]
+    # [V, steps] task of execution k: how many tasks end at or before k, by a count of the end
+    # steps (O(V (Q + steps)); fmin sends a nan of speed 0 past the last step, as <= would)
+    end = np.fmin(cum, steps).astype(np.int64) + (np.arange(V) * (steps + 1))[:, None]
+    ends = np.bincount(end.ravel(), minlength=V * (steps + 1)).reshape(V, steps + 1)
+    task = np.minimum(np.cumsum(ends[:, :steps], axis=1), Q - 1)
     k = np.arange(steps, dtype=float)
-    task = (cum[:, None, :] <= k[None, :, None]).sum(axis=2)  # [V, steps] task of execution k
     valid = k[None, :] < cum[:, -1:]
-    task = np.minimum(task, h.shape[1] - 1)
     head = np.take_along_axis(h, task, 1)
     done_before = np.take_along_axis(start, task, 1)
     w = execution_work(s, head - s * (k[None, :] - done_before))
@@ -67,18 +75,27 @@ def queue_values(
     before = load[:, None] - (np.cumsum(w, axis=1) - w)
     # [V, K] Eq. 4's cost per unit risk of execution k (E is linear in v)
     factor = execution_cost(speed[:, None], 1.0, overload(before, h_cap), kappa)
-    value = np.zeros((V, S + 1))  # after the last step: nothing more to earn
-    value_from = np.zeros((V, S + 1))
-    execute_gain = np.full(V, -np.inf)
     has = w > 0
+    K = int(has.sum(1).max()) if V else 0  # executions of the longest queue: beyond, none earn
+    # [K, V], execution k first so that each step's slices are contiguous; the reward of
+    # execution k at step t (the agent's own part of Eq. 11) is gain_k - factor_k v_t, -inf
+    # where the queue has no k-th execution (factor 1 there: no 0 x inf)
+    gain = np.ascontiguousarray(np.where(has, eta * w, -np.inf)[:, :K].T)
+    factor = np.ascontiguousarray(np.where(has, factor, 1.0)[:, :K].T)
+    risk_t = np.ascontiguousarray(risk.T)  # [S, V]
+    value = np.zeros((K + 1, V))  # best value from step t with k executions done
+    value_from = np.zeros((S + 1, V))  # after the last step: nothing more to earn
+    execute_gain = np.full(V, -np.inf)
+    buf = np.empty((K, V))
     for t in range(S - 1, -1, -1):
-        # [V, K] reward of execution k at step t: the agent's own part of Eq. 11
-        reward = np.where(has, agent_reward(eta, w, factor * risk[:, t : t + 1]), -np.inf)
-        take = reward + value[:, 1:]
-        nxt = value.copy()
-        np.maximum(value[:, :S], take, out=nxt[:, :S])
-        if t == 0:
-            execute_gain = take[:, 0] - value[:, 0]
-        value = nxt
-        value_from[:, t] = value[:, 0]
-    return QueueValues(value_from, execute_gain > 0, execute_gain)
+        n = min(t + 1, K)  # by step t at most t executions are done
+        if n > 0:
+            take = buf[:n]
+            np.multiply(factor[:n], risk_t[t], out=take)
+            np.subtract(gain[:n], take, out=take)
+            take += value[1 : n + 1]
+            if t == 0:
+                execute_gain = take[0] - value[0]
+            np.maximum(value[:n], take, out=value[:n])
+        value_from[t] = value[0]
+    return QueueValues(np.ascontiguousarray(value_from.T), execute_gain > 0, execute_gain)

@@ -37,6 +37,55 @@ def test_queue_values_by_hand() -> None:
     assert res.value_from[0, 0] == pytest.approx(first + second)
 
 
+def _queue_dp_by_loops(works, load, speed, risk, eta, kappa, h_cap):
+    """One queue at a time, plain loops: the executions' works, then the full (t, k) DP."""
+    V, S = risk.shape
+    value_from, gain = np.zeros((V, S + 1)), np.full(V, -np.inf)
+    for v in range(V):
+        rest, w = [x for x in works[v] if x > 0], []
+        while rest and len(w) < S and speed[v] > 0:
+            w.append(min(speed[v], rest[0]))
+            rest[0] -= w[-1]
+            rest = rest[1:] if rest[0] <= 0 else rest
+        before = load[v] - np.concatenate([[0.0], np.cumsum(w)[:-1]]) if w else []
+        cost = [speed[v] * (1 + kappa * max(b - h_cap, 0.0) / h_cap) for b in before]
+        nxt = [0.0] * (len(w) + 1)  # value after the last step, k executions done
+        for t in range(S - 1, -1, -1):
+            cur = list(nxt)
+            for k in range(len(w)):
+                cur[k] = max(nxt[k], eta * w[k] - cost[k] * risk[v, t] + nxt[k + 1])
+            if t == 0 and w:
+                gain[v] = eta * w[0] - cost[0] * risk[v, 0] + nxt[1] - nxt[0]
+            nxt = cur
+            value_from[v, t] = cur[0]
+    return value_from, gain
+
+
+def test_queue_values_equal_plain_loops_on_random_queues() -> None:
+    """The triangular, execution-first DP against the square one written as loops: random
+    queues with empty ones, zero speeds (a dead row's), overloads and steps past the horizon."""
+    rng = np.random.default_rng(3)
+    for S, Q in [(1, 1), (6, 3), (17, 9), (40, 41)]:
+        V = 60
+        works = np.sort(rng.integers(1, 21, (V, Q)).astype(float), axis=1)
+        works[rng.random((V, Q)) < 0.3] = 0.0
+        works = np.sort(np.where(works > 0, works, np.inf), axis=1)
+        works = np.where(np.isfinite(works), works, 0.0)
+        works[:5] = 0.0  # empty queues
+        load = works.sum(1) + rng.integers(0, 120, V) * (rng.random(V) < 0.5)
+        speed = rng.integers(1, 10, V).astype(float)
+        speed[5:8] = 0.0
+        risk = rng.random((V, S))
+        risk[8:12, S // 2 :] = np.inf  # the steps past an episode's end
+        res = queue_values(works, load, speed, risk, 1.0, 2.0, 80.0)
+        want, gain = _queue_dp_by_loops(works, load, speed, risk, 1.0, 2.0, 80.0)
+        assert np.allclose(res.value_from, want, rtol=1e-12, atol=1e-9)
+        assert np.array_equal(np.isfinite(res.execute_gain), np.isfinite(gain))
+        ok = np.isfinite(gain)
+        assert np.allclose(res.execute_gain[ok], gain[ok], rtol=1e-12, atol=1e-9)
+        assert (res.execute_now == (res.execute_gain > 0)).all()
+
+
 def test_planner_sends_where_it_pays_by_hand() -> None:
     sim = two_uavs()
     planner = RewardPlanner()
