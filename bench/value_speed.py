@@ -103,10 +103,21 @@ def dp(fn: Callable[..., QueueValues]) -> Iterator[None]:
             module.queue_values = queue_values  # type: ignore[attr-defined]
 
 
-def timed(work: Callable[[], Any]) -> tuple[float, Any]:
+def episodes(cfg: Any, policy: str, n: int, seed: int) -> tuple[float, int, np.ndarray]:
+    """(seconds, env steps, rewards) of ``policy`` on ``n`` episodes from ``seed``."""
     start = time.monotonic_ns()
-    out = work()
-    return (time.monotonic_ns() - start) / 1e9, out
+    reward = run_episodes(cfg.env, cfg.risk, make_policy(policy), n, seed)["reward"].to_numpy()
+    return (time.monotonic_ns() - start) / 1e9, n * cfg.env.horizon, reward
+
+
+def second_iteration(cfg: Any) -> tuple[float, int, None]:
+    """(seconds, env steps, None) of a training iteration, the second (the first pays one-off
+    costs); its updates sample, so only the time is compared."""
+    algorithm = make_algorithm(cfg)
+    algorithm.iterate()
+    start = time.monotonic_ns()
+    steps = int(algorithm.iterate()["env_steps"])
+    return (time.monotonic_ns() - start) / 1e9, steps, None
 
 
 def main() -> None:
@@ -118,36 +129,22 @@ def main() -> None:
     parser.add_argument("--no-train", action="store_true", help="skip the training iteration")
     args = parser.parse_args()
     cfg = load_config(args.config, RECIPE)
-    steps = cfg.env.horizon
     rows: list[dict[str, Any]] = []
-    work: dict[str, tuple[Callable[[], Any], int]] = {
-        "dp_reports": (
-            lambda: run_episodes(
-                cfg.env, cfg.risk, make_policy("dp_reports"), args.episodes, args.seed
-            )["reward"].to_numpy(),
-            args.episodes * steps,
-        ),
-        "planner": (
-            lambda: run_episodes(
-                cfg.env, cfg.risk, make_policy("planner"), args.planner_episodes, args.seed
-            )["reward"].to_numpy(),
-            args.planner_episodes * steps,
-        ),
+    work: dict[str, Callable[[], tuple[float, int, Any]]] = {
+        "dp_reports": lambda: episodes(cfg, "dp_reports", args.episodes, args.seed),
+        "planner": lambda: episodes(cfg, "planner", args.planner_episodes, args.seed),
     }
     if not args.no_train:
-        work["train"] = (lambda: make_algorithm(cfg).iterate()["env_steps"], 0)
-    for name, (fn, env_steps) in work.items():
-        out = {}
+        work["train"] = lambda: second_iteration(cfg)
+    for name, fn in work.items():
+        out = []
         for label, impl in (("square (23 Dec)", square_queue_values), ("reachable", queue_values)):
             with dp(impl):
-                seconds, result = timed(fn)
-            out[label] = result
-            n = env_steps or int(result)
+                seconds, n, result = fn()
+            out.append(result)
             rows.append(dict(workload=name, dp=label, seconds=seconds, env_steps_per_s=n / seconds))
-        if name != "train":  # the same floats: the same episodes
-            a, b = out.values()
-            if not np.array_equal(a, b):
-                raise SystemExit(f"{name}: the two DPs gave different rewards: {a} vs {b}")
+        if out[0] is not None and not np.array_equal(out[0], out[1]):  # the same floats
+            raise SystemExit(f"{name}: the two DPs gave different rewards: {out[0]} vs {out[1]}")
     OUT.mkdir(parents=True, exist_ok=True)
     with (OUT / "value_speed.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
