@@ -77,7 +77,8 @@ def test_queue_values_equal_plain_loops_on_random_queues() -> None:
         speed[5:8] = 0.0
         risk = rng.random((V, S))
         risk[8:12, S // 2 :] = np.inf  # the steps past an episode's end
-        res = queue_values(works, load, speed, risk, 1.0, 2.0, 80.0)
+        with np.errstate(divide="ignore", invalid="ignore"):  # the zero speeds' h / 0
+            res = queue_values(works, load, speed, risk, 1.0, 2.0, 80.0)
         want, gain = _queue_dp_by_loops(works, load, speed, risk, 1.0, 2.0, 80.0)
         assert np.allclose(res.value_from, want, rtol=1e-12, atol=1e-9)
         assert np.array_equal(np.isfinite(res.execute_gain), np.isfinite(gain))
