@@ -59,15 +59,21 @@ class Recipe:
 TYPE_FIRST_VALUES = 3.0  # paper-hamrl-values' decoding, chosen on validation (docs/learner.md)
 TYPE_FIRST_REPORT_VALUES = 2.0  # paper-hamrl-report-values: type-first 2 (0, 1, 3 below it)
 TYPE_FIRST_LOCAL = 0.0  # paper-hamrl-local: the argmax (type-first 1-3 within 7 on validation)
+REPORT_VALUES = (  # the values on the leaders' messages as received, the rate annealed
+    "train.value_source=reports", "train.report_message=true", "budget.d_msg=23",
+    "train.lr_end=0.1",
+)  # fmt: skip
 
 
-def _values_recipe(wall_s: int, *source: str, env_steps: int = 2_000_000) -> tuple[str, ...]:
-    """The overrides of the values recipes (``paper-hamrl-values`` and its sources): hidden 64,
-    PPO from scratch on ``train.value_features`` at gain 16, clip 100, no bonus, ``wall_s``
-    seconds of wall or ``env_steps``; ``source`` where the values come from and the rest
-    (``train.value_source``, ...)."""
+def _values_recipe(
+    wall_s: int, *source: str, env_steps: int = 2_000_000, algo: str = "hamrl"
+) -> tuple[str, ...]:
+    """The overrides of the values recipes (``paper-hamrl-values`` and its sources): ``algo``
+    at hidden 64, PPO from scratch on ``train.value_features`` at gain 16, clip 100, no bonus,
+    ``wall_s`` seconds of wall or ``env_steps``; ``source`` where the values come from and the
+    rest (``train.value_source``, ...)."""
     return (
-        "train.algo=hamrl", "train.hidden=64", f"train.env_steps={env_steps}",
+        f"train.algo={algo}", "train.hidden=64", f"train.env_steps={env_steps}",
         f"train.max_wall_s={wall_s}", "train.eval_every=16000", "train.eval_episodes=16",
         "train.value_features=true", *source, "train.value_gain=16", "train.value_clip=100",
         "train.ppo_entropy_coef=0",
@@ -84,9 +90,22 @@ RECIPES: dict[str, Recipe] = {
     ),
     "paper-hamrl": Recipe(
         "configs/paper.toml",
+        _values_recipe(1800, *REPORT_VALUES, env_steps=130_000),
+        "HAMRL from scratch (PPO, no teacher) at the paper setting (50 UAVs, 10 groups, 400"
+        " tasks) whose actor also reads each action's value computed from its own observation"
+        " row and the leaders' messages as received (train.value_source=reports: the DP on its"
+        " own queue, its mates' reports, and every other group's member valued on the report"
+        " its leader's message closes with, train.report_message, budget.d_msg=23), the"
+        " learning rate falling linearly to a tenth over 130k env steps (train.lr_end=0.1),"
+        " 30 min wall; runs in the swarm's UAV processes",
+        type_first=TYPE_FIRST_REPORT_VALUES,
+    ),
+    "paper-hamrl-plain": Recipe(
+        "configs/paper.toml",
         ("train.algo=hamrl", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
          "train.eval_every=16000", "train.eval_episodes=16"),
-        "HAMRL from scratch at the paper setting (50 UAVs, 10 groups, 400 tasks), 30 min wall",
+        "HAMRL from scratch at the paper setting (50 UAVs, 10 groups, 400 tasks), 30 min wall,"
+        " the paper's network without the value inputs (models/paper-hamrl until 24 Dec 2026)",
         type_first=1.75,
     ),
     "paper-hamrl-warm": Recipe(
@@ -166,8 +185,7 @@ RECIPES: dict[str, Recipe] = {
     "paper-hamrl-report-values": Recipe(
         "configs/paper.toml",
         _values_recipe(
-            6300, "train.value_source=reports", "train.report_message=true", "budget.d_msg=23",
-            "train.lr_end=0.1", env_steps=330_000,
+            6300, *REPORT_VALUES, env_steps=330_000,
         ),  # fmt: skip
         "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value computed"
         " from its own observation row and the leaders' messages as received"
@@ -181,10 +199,19 @@ RECIPES: dict[str, Recipe] = {
     ),
     "paper-hama": Recipe(
         "configs/paper.toml",
+        _values_recipe(1800, *REPORT_VALUES, env_steps=130_000, algo="hama"),
+        "HAMA (PPO, from scratch, the same trainer, credit, budget and value inputs as"
+        " paper-hamrl: its leaders' unquantised 64 values closed by the members' reports) at the"
+        " paper setting, 30 min wall",
+        type_first=2.0,
+    ),
+    "paper-hama-plain": Recipe(
+        "configs/paper.toml",
         ("train.algo=hama", "train.hidden=64", "train.env_steps=2000000", "train.max_wall_s=1800",
          "train.eval_every=16000", "train.eval_episodes=16"),
-        "HAMA (PPO, from scratch, the same trainer, credit and budget as paper-hamrl) at the "
-        "paper setting, 30 min wall",
+        "HAMA (PPO, from scratch, the same trainer, credit and budget as paper-hamrl-plain) at"
+        " the paper setting, 30 min wall, without the value inputs (models/paper-hama until 24"
+        " Dec 2026)",
         type_first=2.0,
     ),
     "paper-mappo": Recipe(

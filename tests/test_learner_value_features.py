@@ -317,14 +317,15 @@ def test_value_warmup_fits_the_critic_alone() -> None:
         load_config("configs/ci.toml", ["train.value_warmup=-1"])
 
 
-def test_shipped_report_values_actor_runs_in_a_uav_and_beats_dp_local() -> None:
-    """``models/paper-hamrl-report-values``: the UAV policy takes it under its config (messages of
-    23 values) and refuses it under 8; on 2 paper episodes it beats NNTM and ``horizon_dp`` on
-    each, and ``dp_local`` (the same values without other groups' members) on their mean."""
+@pytest.mark.parametrize("folder", ["models/paper-hamrl", "models/paper-hamrl-report-values"])
+def test_shipped_report_values_actor_runs_in_a_uav_and_beats_dp_local(folder: str) -> None:
+    """The report-values actors (``models/paper-hamrl``, 30 min, and the 93-minute
+    ``models/paper-hamrl-report-values``): the UAV policy takes each under its config (messages
+    of 23 values) and refuses it under 8; on 2 paper episodes it beats NNTM and ``horizon_dp``
+    on each, and ``dp_local`` (the same values without other groups' members) on their mean."""
     from agents.actor_adapter import ActorAdapter
     from learner.np_policy import load_shipped
 
-    folder = "models/paper-hamrl-report-values"
     shipped = load_shipped(folder)
     assert shipped.actor.value_reports and shipped.actor.reports and shipped.actor.value_local
     cfg = load_config(f"{folder}/config.toml")

@@ -12,7 +12,7 @@ from agents.experiments import core as ex
 from configs.errors import ConfigError
 from configs.run import RunConfig, replace
 
-FAST_TRAIN = {"hidden": 64}  # the shipped paper actors' width (models/paper-hamrl)
+FAST_TRAIN = {"hidden": 64}  # the shipped paper actors' width (models/paper-hamrl and the rest)
 GROUPS = (8, 10, 12, 14, 16)
 TASKS = (200, 300, 400, 500)
 ETAS = (0.5, 1.0, 2.0)
