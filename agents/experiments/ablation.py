@@ -64,7 +64,14 @@ def run_swarm_point(
     return {"reward": summary["mean_reward"], "completion_rate": summary["mean_completion_rate"]}
 
 
+def series(label: str) -> str:
+    """The line a point is drawn on: its message width and bits (``d8-b4``), or ``none``."""
+    return "none" if label == "none" else label.rsplit("-", 1)[0]
+
+
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    """Reward and completion against the bytes per step, one line per message width and bits
+    (the mean over seeds, their std as bars), no messages as a dashed line."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -75,18 +82,26 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     g = df.groupby(["label", "bytes_per_step"], as_index=False)[["reward", "completion_rate"]]
     stats = g.agg(["mean", "std"]).reset_index()
     stats.columns = ["_".join(c).strip("_") for c in stats.columns]
-    stats = stats.sort_values("bytes_per_step")
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
-    x = stats["bytes_per_step"].to_numpy()
+    stats["series"] = [series(lab) for lab in stats["label"]]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     for a, metric in zip(ax, ["reward", "completion_rate"], strict=True):
-        a.errorbar(
-            x, stats[f"{metric}_mean"], yerr=stats[f"{metric}_std"].fillna(0), marker="o", capsize=3
-        )
+        for name, part in stats.groupby("series", sort=False):
+            if name == "none":
+                a.axhline(part[f"{metric}_mean"].iloc[0], color="gray", linestyle="--",
+                          label="no messages")  # fmt: skip
+                continue
+            part = part.sort_values("bytes_per_step")
+            d, b = name.split("-")
+            a.errorbar(
+                part["bytes_per_step"], part[f"{metric}_mean"],
+                yerr=part[f"{metric}_std"].fillna(0), marker="o", capsize=3,
+                label=f"{d[1:]} values, {b[1:]} bits",
+            )  # fmt: skip
         a.set(xlabel="inter-group bytes per step per leader", ylabel=metric.replace("_", " "))
-        a.set_xscale("symlog", linthresh=1.0)
-        for xi, yi, lab in zip(x, stats[f"{metric}_mean"], stats["label"], strict=True):
-            a.annotate(lab, (xi, yi), fontsize=6, rotation=20)
-    fig.suptitle("bandwidth ablation (none = no messages)")
+        if (stats["bytes_per_step"] > 0).any():
+            a.set_xscale("log")
+    ax[0].legend(fontsize=7)
+    fig.suptitle("bandwidth ablation: the budget's bytes per step, by message bits")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
