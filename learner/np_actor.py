@@ -24,6 +24,8 @@ MATE_FIELDS, GROUP_FIELDS, OWN_FIELDS = 6, 2, 6
 MATE_IS_SELF, GROUP_COST, GROUP_IS_OWN = 5, 0, 1
 REPORT_FIELDS, MATE_ALIVE = (0, 1, 2), 3  # ``learner.networks.REPORT_FIELDS``: speed, load, length
 MATE_INTRA_COST = 4
+MATE_QUEUE = REPORT_FIELDS[2]  # the queue length / Q_max column of a mate row and a report
+FULL_QUEUE = np.float32(1.0 - 1.0 / 128)  # a reported queue length / Q_max read as full (Q_max)
 
 
 def quantise_roundtrip(x: np.ndarray, bits: int | np.ndarray) -> np.ndarray:
@@ -111,6 +113,7 @@ class NumpyActor:
         self.value_neutral = bool(int(meta.get("value_neutral", 0)))  # ... "local_neutral"
         self.value_reports = bool(int(meta.get("value_reports", 0)))  # ... "reports"
         self.type_first = float(meta.get("type_first", 0.0))  # act's decoding (0: the argmax)
+        self.skip_full = bool(int(meta.get("skip_full", 0)))  # no send to a reported-full queue
         self.algo = bytes(np.asarray(meta["algo"], np.uint8)).decode()
         sizes = np.asarray(meta["sizes"], np.int64)
         self.sizes: tuple[int, ...] = tuple(int(v) for v in sizes)
@@ -306,7 +309,28 @@ class NumpyActor:
             slope = self.p["value_slope"][kind]
             gain = self.value_gain * slope
             out = out + (gain * np.asarray(vfeat, np.float32)).astype(np.float32)
-        return np.where(np.asarray(action_mask, bool), out, ILLEGAL_LOGIT)
+        legal = np.asarray(action_mask, bool)
+        if self.skip_full:
+            legal = legal & ~self.full_sends(p, msgs, kind)
+        return np.where(legal, out, ILLEGAL_LOGIT)
+
+    def full_sends(self, p: dict[str, np.ndarray], msgs: np.ndarray, kind: np.ndarray
+                   ) -> np.ndarray:  # fmt: skip
+        """``[..., N+1]`` the sends to a UAV whose queue holds ``Q_max`` tasks as the agent knows
+        it (its mate row; another group's member from the report closing its leader's message,
+        with ``reports``): they fail, the task stays and the cost is paid (MODEL.md, "Migrate").
+        ``meta.skip_full`` (a decoding, like ``type_first``) makes them illegal in ``logits``."""
+        is_own = p["groups"][..., GROUP_IS_OWN] > 0.5  # [..., M]
+        mate_q = p["mates"][..., MATE_QUEUE]  # [..., G]
+        other_q = (
+            self.report_fields(msgs)[..., REPORT_FIELDS.index(MATE_QUEUE)]
+            if self.reports
+            else np.zeros(is_own.shape + mate_q.shape[-1:], np.float32)
+        )  # [..., M, G]; unknown (no report): not full
+        q = np.where(is_own[..., None], mate_q[..., None, :], other_q)
+        full = (q >= FULL_QUEUE).reshape(*q.shape[:-2], -1)[..., self.slot_of_uav]
+        sends = np.concatenate([np.zeros_like(full[..., :1]), full], -1)
+        return sends & (kind >= 2)
 
     def pair_scores(
         self, p: dict[str, np.ndarray], h: np.ndarray, msgs: np.ndarray, is_own: np.ndarray

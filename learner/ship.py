@@ -54,6 +54,9 @@ class Recipe:
     note: str
     type_first: float = 0.0
     """The shipped actor's decoding (``NumpyActor.act``; 0: the argmax), chosen on validation."""
+    skip_full: bool = False
+    """No send to a UAV whose queue, as the agent knows it, is full (``NumpyActor.full_sends``):
+    a decoding too, checked on validation."""
 
 
 TYPE_FIRST_VALUES = 3.0  # paper-hamrl-values' decoding, chosen on validation (docs/learner.md)
@@ -100,6 +103,7 @@ RECIPES: dict[str, Recipe] = {
         " 30 min wall, seed 2 (the best of seeds 0-2 on 64 unused validation episodes); runs in"
         " the swarm's UAV processes",
         type_first=TYPE_FIRST_REPORT_VALUES,
+        skip_full=True,  # +5.0 on the 64 unused validation episodes (one episode changed)
     ),
     "paper-hamrl-plain": Recipe(
         "configs/paper.toml",
@@ -206,6 +210,7 @@ RECIPES: dict[str, Recipe] = {
         " paper setting, 30 min wall, seed 2 (the best of seeds 0-2 on 64 unused validation"
         " episodes)",
         type_first=2.0,
+        skip_full=True,  # +0.25 on the 64 unused validation episodes (three changed)
     ),
     "paper-hama-plain": Recipe(
         "configs/paper.toml",
@@ -323,8 +328,8 @@ def build(
     out = models / name
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run / BEST_ACTOR, out / ACTOR_FILE)
-    if recipe.type_first > 0:
-        set_type_first(out / ACTOR_FILE, recipe.type_first)
+    if recipe.type_first > 0 or recipe.skip_full:
+        set_decoding(out / ACTOR_FILE, recipe)
     shutil.copyfile(run / "config.toml", out / CONFIG_FILE)
     size = (out / ACTOR_FILE).stat().st_size
     if size > MAX_BYTES:
@@ -375,7 +380,8 @@ def build(
 
 
 def decoding_text(recipe: Recipe) -> str:
-    return f"type first at temperature {recipe.type_first}" if recipe.type_first else "argmax"
+    text = f"type first at temperature {recipe.type_first}" if recipe.type_first else "argmax"
+    return text + ("; no send to a reported-full queue" if recipe.skip_full else "")
 
 
 def redecode(folder: Path, recipe: Recipe) -> dict[str, dict[str, float]]:
@@ -384,9 +390,10 @@ def redecode(folder: Path, recipe: Recipe) -> dict[str, dict[str, float]]:
     (deterministic, on the same episodes), and gets the actor's new row and any missing one."""
     from learner.np_policy import ACTOR_FILE, TRAIN_FILE
 
-    set_type_first(folder / ACTOR_FILE, recipe.type_first)
+    set_decoding(folder / ACTOR_FILE, recipe)
     record = json.loads((folder / TRAIN_FILE).read_text(encoding="utf-8"))
     record["decoding"] = decoding_text(recipe)
+    record["actor_bytes"] = (folder / ACTOR_FILE).stat().st_size
     old = record["evaluation"]["table"]
     table = {**old, **evaluate_folder(folder, TEST_EPISODES, TEST_SEED, skip=list(old))}
     record["evaluation"]["table"] = table
@@ -394,13 +401,15 @@ def redecode(folder: Path, recipe: Recipe) -> dict[str, dict[str, float]]:
     return table
 
 
-def set_type_first(path: Path, temperature: float) -> None:
-    """Write ``meta.type_first`` (``NumpyActor.act``'s decoding) into the actor file ``path``."""
+def set_decoding(path: Path, recipe: Recipe) -> None:
+    """Write ``recipe``'s decoding (``meta.type_first``, ``meta.skip_full``: ``NumpyActor.act``
+    and ``logits``) into the actor file ``path``."""
     import numpy as np
 
     with np.load(path, allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
-    arrays["meta.type_first"] = np.asarray(float(temperature))
+    arrays["meta.type_first"] = np.asarray(float(recipe.type_first))
+    arrays["meta.skip_full"] = np.asarray(int(recipe.skip_full))
     with open(path, "wb") as fh:
         np.savez(fh, **arrays)
 

@@ -53,6 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
         " best action; 0 = the argmax",
     )
     parser.add_argument(
+        "--skip-full",
+        choices=("on", "off"),
+        default=None,
+        help="a shipped HAMRL/HAMA actor's decoding, overriding its file's: on = no send to a"
+        " UAV whose queue, as the agent knows it, holds Q_max tasks (such a send fails)",
+    )
+    parser.add_argument(
         "--gap-to",
         default="",
         metavar="POLICY",
@@ -68,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _shipped_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
     """(config, policy, name, env steps) of a model folder or ``actor.npz``: numpy only."""
+    from configs.errors import ConfigError
     from configs.run import RunConfig
     from configs.schema import apply_overrides, from_mapping, read_toml
     from learner.np_policy import CONFIG_FILE, NumpyPolicy, load_shipped
@@ -75,6 +83,13 @@ def _shipped_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
     shipped = load_shipped(args.checkpoint)
     if args.type_first is not None:
         shipped.actor.type_first = args.type_first
+    if args.skip_full is not None:
+        if not hasattr(shipped.actor, "skip_full"):
+            raise ConfigError(
+                f"--skip-full: {args.checkpoint} is a {shipped.actor.algo} actor; only HAMRL and"
+                " HAMA actors (which read their mates' and the leaders' reports) take it"
+            )
+        shipped.actor.skip_full = args.skip_full == "on"
     data = apply_overrides(read_toml(shipped.path / CONFIG_FILE), args.overrides)
     cfg = from_mapping(RunConfig, data)
     policy = NumpyPolicy(shipped.actor, cfg.budget)
@@ -130,6 +145,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(
             f"--type-first {args.type_first} is not allowed: expected a temperature >= 0"
             " (0 = the argmax), for a shipped actor (models/NAME or its actor.npz)"
+        )
+    if args.skip_full is not None and not shipped:
+        parser.error(
+            f"--skip-full {args.skip_full} is not allowed: it is for a shipped actor (models/NAME"
+            " or its actor.npz)"
         )
     cfg, policy, name, env_steps = (_shipped_policy if shipped else _torch_policy)(args)
     start = time.monotonic_ns()
