@@ -66,16 +66,12 @@ def read_runs(specs: list[str]) -> pd.DataFrame:
 
 
 def reference_lines(config: str, episodes: int, seed: int) -> dict[str, float]:
-    from sim.evaluate import run_episodes
-    from sim.policies import make_policy
+    """The references' mean rewards on the runs' validation episodes (``core.references``)."""
+    from agents.experiments.core import references
 
-    cfg = load_config(ROOT / config if not Path(config).is_file() else Path(config))
-    return {
-        name: float(
-            run_episodes(cfg.env, cfg.risk, make_policy(name, 0), episodes, seed)["reward"].mean()
-        )
-        for name in REFERENCES
-    }
+    path = Path(config) if Path(config).is_file() else ROOT / config
+    table = references(load_config(path), episodes, seed, REFERENCES)
+    return {name: row["reward"] for name, row in table.items()}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -110,7 +110,14 @@ class NumpyPolicy:
         actor = self.actor
         if isinstance(actor, FlatActor):
             return np.asarray(actor.act(obs.flat, obs.action_mask), dtype=np.int64)
-        assert env.state is not None
+        return np.asarray(actor.act(*self.inputs(env, obs)), dtype=np.int64)
+
+    def inputs(self, env: BatchEnv, obs: Observation) -> tuple[Any, ...]:
+        """``NumpyActor.act`` / ``logits``' arguments at ``obs`` (observations, masks, the
+        messages as received, their availability and ages, the actions' values); it advances
+        the message channel by one step, as acting does."""
+        actor = self.actor
+        assert isinstance(actor, NumpyActor) and env.state is not None
         ch = self.channel(env)
         has_leader = obs.leader >= 0
         ch.begin_step(env.state.t == 0, has_leader)
@@ -127,10 +134,7 @@ class NumpyPolicy:
             vfeat = cast("LocalRule", rule).features(env, obs, msgs=msgs, avail=avail)
         elif rule is not None:
             vfeat = rule.features(env, obs)
-        actions = actor.act(
-            flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None], vfeat
-        )
-        return np.asarray(actions, dtype=np.int64)
+        return flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None], vfeat
 
 
 @dataclasses.dataclass(frozen=True)

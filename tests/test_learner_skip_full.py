@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from configs.run import load_config
-from learner.np_policy import NumpyPolicy, load_shipped, received
+from learner.np_policy import NumpyPolicy, load_shipped
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
 
@@ -33,22 +33,12 @@ def first_step(skip: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     assert env.state is not None
     owner = env.state.owner[0]
     qlen = np.bincount(owner[owner >= 0], minlength=env.N)
-    ch = policy.channel(env)
-    has = obs.leader >= 0
-    ch.begin_step(env.state.t == 0, has)
-    snap = ch.snapshot()
     actor = shipped.actor
-    lead = obs.flat[np.arange(1)[:, None], np.maximum(obs.leader, 0)]
-    _, sent = actor.leader_message(lead, snap["bits"])
-    msgs, avail, ages = received(sent, snap | {"delivered": snap["delivered"] & has})
-    rule = policy._value_rule
-    assert rule is not None
-    vfeat = rule.features(env, obs, msgs=msgs, avail=avail)
-    args = (obs.flat, obs.action_mask, msgs[:, None], avail[:, None], ages[:, None], vfeat)
+    args = policy.inputs(env, obs)
     logits = actor.logits(*args)[0]
     p = actor.split(obs.flat)
-    full = actor.full_sends(p, np.broadcast_to(msgs[:, None], (1, env.N, *msgs.shape[1:])),
-                            actor.action_kinds(p))[0]  # fmt: skip
+    msgs = np.broadcast_to(args[2], (1, env.N, *args[2].shape[2:]))  # each agent's received
+    full = actor.full_sends(p, msgs, actor.action_kinds(p))[0]
     return np.asarray(actor.act(*args))[0], logits, full, qlen
 
 
