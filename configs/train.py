@@ -113,7 +113,8 @@ class TrainConfig:
         " slope_type x value to its logit, the four slopes learnt from 0; the value net reads"
         " the execute and best-send values too. No teacher: RL from scratch on these inputs."
         " Runs in hamrl eval and training; in the swarm's UAV processes with value_source"
-        ' "local" only.',
+        ' "local" or "reports". MAPPO and MAAC (learner.flat_values) read them the same way'
+        ' (value_source "rule", "local" or "local_neutral": they send no messages).',
         False,
     )
     value_source: str = doc(
@@ -277,10 +278,18 @@ class TrainConfig:
             "false unless train.report_message = true (the pair score reads the reports)",
         )
         require(
-            not self.value_features or (self.update == "ppo" and self.algo not in FLAT_ALGOS),
+            not self.value_features or self.update == "ppo" or self.algo in FLAT_ALGOS,
             "train.value_features",
             self.value_features,
-            'false unless train.update = "ppo" and train.algo is a hybrid (hamrl, hama, hamrl_*)',
+            'false unless train.update = "ppo" or train.algo is mappo or maac',
+        )
+        require(
+            not (self.value_features and self.algo in FLAT_ALGOS)
+            or self.value_source in ("rule", "local", "local_neutral"),
+            "train.value_source",
+            self.value_source,
+            "rule | local | local_neutral with train.algo = mappo or maac (they send no"
+            ' messages: "reports" reads the leaders\')',
         )
         require(self.value_gain > 0, "train.value_gain", self.value_gain, "> 0")
         require(
@@ -299,10 +308,11 @@ class TrainConfig:
         require(self.value_clip > 0, "train.value_clip", self.value_clip, "> 0")
         require(self.value_warmup >= 0, "train.value_warmup", self.value_warmup, ">= 0")
         require(
-            self.value_init == 0 or self.value_features,
+            self.value_init == 0 or (self.value_features and self.algo not in FLAT_ALGOS),
             "train.value_init",
             self.value_init,
-            "0 unless train.value_features = true (it starts the values' slopes)",
+            "0 unless train.value_features = true and train.algo is a hybrid (it starts the"
+            " values' slopes and the hybrids' type biases)",
         )
         require(self.dagger_steps >= 0, "train.dagger_steps", self.dagger_steps, ">= 0")
         require(

@@ -54,11 +54,13 @@ def flat_actor_arrays(
     *,
     type_prior: bool = False,
     relative: dict[str, np.ndarray] | None = None,
+    values: Any = None,
 ) -> dict[str, np.ndarray]:
     """``meta.*`` and ``p.<parameter>`` arrays of a flat MLP actor (``learner.np_flat``): MAPPO's
     actor or MAAC's policy network ``net`` (an ``nn.Sequential``), sizes from the algorithm's
     training env; ``type_prior``: MAAC's prior is added to the logits; ``relative``: MAPPO's
-    index tables ``unit_of_action [N, N+1]`` and ``obs_index [N, D]``."""
+    index tables ``unit_of_action [N, N+1]`` and ``obs_index [N, D]``; ``values``: the value
+    slopes (``learner.flat_values.FlatValues``, ``train.value_features``) or None."""
     env = algorithm.env
     meta: dict[str, Any] = {
         "format": np_flat.FORMAT,
@@ -79,6 +81,8 @@ def flat_actor_arrays(
         out[f"meta.{key}"] = np.asarray(value, dtype=np.int64)
     for name, tensor in net.state_dict().items():
         out[f"p.{name}"] = tensor.detach().cpu().numpy().astype(np.float32)
+    if values is not None:
+        out.update(values.export())
     return out
 
 

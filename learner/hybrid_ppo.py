@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from configs.run import RunConfig
+from learner.flat_values import VALUE_SUMMARY, value_inputs
 from learner.hamrl import HybridAC, HybridBase, split_obs
 from learner.networks import ILLEGAL_LOGIT, HybridActor
 from learner.policy_ops import (
@@ -44,7 +45,7 @@ from learner.policy_ops import (
     iter_minibatches,
     train_seeds,
 )
-from sim.value_sends import FEATURE_CLIP, encode_value
+from sim.value_sends import encode_value
 
 GRAD_CLIP = 1.0
 SNAP_KEYS = ("held", "avail", "age", "delivered", "bits")
@@ -382,26 +383,6 @@ class HybridPPO(HybridBase):
                 data["value_only"] = torch.ones_like(data["active"])
             stats = self._optimise(data, self.tc.ppo_epochs, bc=False)
         return {"env_steps": float(env_steps), "train_reward": team, **stats}
-
-
-VALUE_SUMMARY = 2
-"""``train.value_features``: the value net also reads each agent's execute value and its best
-send's value (``value_inputs``)."""
-
-
-def value_inputs(
-    flat: torch.Tensor, vfeat: torch.Tensor | None, bound: float = FEATURE_CLIP
-) -> torch.Tensor:
-    """The value net's input ``[..., N, D (+ 2)]``: the flat observation, and with the actions'
-    values ``vfeat [..., N, N+1]`` the agent's execute value and its best send's value (over
-    ``bound``, the largest encoded value: ``encode_value(train.value_clip)``)."""
-    if vfeat is None:
-        return flat
-    N = vfeat.shape[-2]
-    own = torch.diagonal(vfeat[..., 1:], dim1=-2, dim2=-1)  # [..., N] execute
-    eye = torch.eye(N, dtype=torch.bool)
-    send = torch.where(eye, -bound, vfeat[..., 1:]).amax(-1)
-    return torch.cat([flat, torch.stack([own, send], -1) / bound], -1)
 
 
 def soft_logp(log_probs: torch.Tensor, probs: torch.Tensor) -> torch.Tensor:

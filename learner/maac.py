@@ -36,7 +36,11 @@ by default: ``maac.cql > 0`` adds CQL(H)'s conservative term to the critic loss 
 ``maac.explore > 0`` draws that share of the training actions from the type-balanced prior over
 standby, execute and the mates (never another group, which MAAC cannot see). An
 eighth, off by default: ``maac.kl > 0`` adds ``kl * KL(pi || target policy)`` to the exact
-expected policy loss (mirror-descent SAC, Tomar et al. 2020).
+expected policy loss (mirror-descent SAC, Tomar et al. 2020). A ninth, off by default:
+``train.value_features`` (``learner.flat_values``) adds ``value_gain * slope[type] * value`` of
+each action's value from the agent's own row (``train.value_source = "local"``) to the policy's
+logits, the slopes part of the policy (and of its target and average copies), the values stored
+in the replay at both observations of a transition.
 
 Deviations, all deliberate: the reference's input BatchNorm is left out (observations are already
 scaled to about [0, 1]); the entropy term of the target is inside the discount and cut at terminal
@@ -60,7 +64,9 @@ from torch import nn
 from configs.run import RunConfig
 from configs.train import MaacConfig
 from learner.base import Algorithm
-from learner.maac_replay import JointReplay, Step, n_step_targets
+from learner.flat_values import flat_values
+from learner.maac_nets import AttentionCritic, DiscretePolicy
+from learner.maac_replay import JointReplay, NextObs, Step, n_step_targets
 from learner.mappo import relative_orders
 from learner.policy_ops import (
     agent_rewards,
@@ -69,61 +75,12 @@ from learner.policy_ops import (
     gumbel_sample,
     legal_argmax,
     masked_logits,
-    mlp,
     set_threads,
     soft_update,
     train_seeds,
 )
 from sim.env import BatchEnv
 from sim.obs import Observation
-
-
-class DiscretePolicy(nn.Module):
-    """Shared actor: own flat observation -> logits over the N + 1 actions (mask applied later)."""
-
-    def __init__(self, obs_dim: int, n_actions: int, hidden: int) -> None:
-        super().__init__()
-        self.net = mlp([obs_dim, hidden, hidden, n_actions])
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs)
-
-
-class AttentionCritic(nn.Module):
-    """Shared attention critic: Q of every action of every agent, ``[S, N, A]``."""
-
-    def __init__(self, obs_dim: int, n_actions: int, hidden: int, heads: int) -> None:
-        super().__init__()
-        if hidden % heads:
-            raise ValueError(
-                f"train.hidden={hidden} must be divisible by maac.attend_heads={heads}"
-            )
-        self.heads, self.head_dim, self.n_actions = heads, hidden // heads, n_actions
-        self.sa_encoder = nn.Sequential(nn.Linear(obs_dim + n_actions, hidden), nn.LeakyReLU())
-        self.s_encoder = nn.Sequential(nn.Linear(obs_dim, hidden), nn.LeakyReLU())
-        self.key = nn.Linear(hidden, hidden, bias=False)  # the heads' key extractors, stacked
-        self.selector = nn.Linear(hidden, hidden, bias=False)
-        self.value = nn.Sequential(nn.Linear(hidden, hidden), nn.LeakyReLU())
-        self.head_out = mlp([2 * hidden, hidden, n_actions])
-
-    def forward(
-        self, obs: torch.Tensor, actions: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``obs`` [S, N, D], ``actions`` [S, N] -> (Q of every action [S, N, A], logits)."""
-        S, N, _ = obs.shape
-        h, dh = self.heads, self.head_dim
-        onehot = F.one_hot(actions, self.n_actions).to(obs.dtype)
-        sa = self.sa_encoder(torch.cat([obs, onehot], dim=-1))  # [S, N, H]
-        s = self.s_encoder(obs)
-        keys = self.key(sa).view(S, N, h, dh).transpose(1, 2)  # [S, h, N, dh]
-        values = self.value(sa).view(S, N, h, dh).transpose(1, 2)
-        queries = self.selector(s).view(S, N, h, dh).transpose(1, 2)
-        logits = queries @ keys.transpose(-1, -2)  # [S, h, N(i), N(j)]
-        others = ~torch.eye(N, dtype=torch.bool)
-        weights = torch.softmax((logits / math.sqrt(dh)).masked_fill(~others, -1e10), dim=-1)
-        attended = (weights @ values).transpose(1, 2).reshape(S, N, h * dh)  # [S, N, H]
-        q_all = self.head_out(torch.cat([s, attended], dim=-1))
-        return q_all, logits.masked_fill(~others, 0.0)
 
 
 class Maac(Algorithm):
@@ -147,7 +104,8 @@ class Maac(Algorithm):
         self._obs_index = torch.as_tensor(obs_index)  # [N, D] input column of each relative one
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.tc.seed)
-            self.policy = DiscretePolicy(self.D, self.A, self.tc.hidden)
+            values = flat_values(self.tc, tuple(cfg.env.sizes))  # train.value_features
+            self.policy = DiscretePolicy(self.D, self.A, self.tc.hidden, values)
             self.critic = AttentionCritic(self.D, self.A, self.tc.hidden, self.mc.attend_heads)
             # maac.twin_q: the second critic (made after the others: their init is unchanged)
             self.critic2 = AttentionCritic(self.D, self.A, self.tc.hidden, self.mc.attend_heads)
@@ -177,6 +135,7 @@ class Maac(Algorithm):
             self.D,
             self.A,
             self.tc.gamma,
+            values=self.tc.value_features,
         )
         self.rng = np.random.default_rng([self.tc.seed, 0x4D41])  # minibatch draws
         self.generator = torch.Generator().manual_seed(self.tc.seed + 0x4D41)  # action draws
@@ -234,13 +193,37 @@ class Maac(Algorithm):
         """The policy network's output in absolute action order, before prior and mask."""
         return self._absolute(net(self._view(flat)))
 
-    def _logits(self, net: nn.Module, flat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Masked logits of ``net`` with the type prior."""
-        return masked_logits(self._raw(net, flat) + self.type_prior(mask), mask)
+    def _value_logits(self, net: nn.Module, vfeat: torch.Tensor | None) -> torch.Tensor | float:
+        """``net``'s value logits of the actions' values ``vfeat`` (0 without
+        ``train.value_features``)."""
+        values = getattr(net, "values", None)
+        if values is None:
+            return 0.0
+        if vfeat is None:
+            raise ValueError("this policy reads the actions' values: pass vfeat")
+        return values(vfeat)
 
-    def policy_logits(self, flat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def _logits(
+        self,
+        net: nn.Module,
+        flat: torch.Tensor,
+        mask: torch.Tensor,
+        vfeat: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Masked logits of ``net`` with the type prior (and the value logits)."""
+        out = self._raw(net, flat) + self.type_prior(mask) + self._value_logits(net, vfeat)
+        return masked_logits(out, mask)
+
+    def policy_logits(
+        self, flat: torch.Tensor, mask: torch.Tensor, vfeat: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Masked logits ``[..., N, A]`` (absolute action order) of the current policy."""
-        return self._logits(self.policy, flat, mask)
+        return self._logits(self.policy, flat, mask, vfeat)
+
+    def step_values(self, env: BatchEnv, obs: Observation) -> torch.Tensor | None:
+        """The actions' values ``[B, N, N+1]`` the policy reads at ``obs`` (None without)."""
+        values = self.policy.values
+        return None if values is None else values.features(env, obs)
 
     def _q(
         self, critic: AttentionCritic, flat: torch.Tensor, actions: torch.Tensor
@@ -251,11 +234,16 @@ class Maac(Algorithm):
         return self._absolute(q), attend
 
     def _policy_actions(
-        self, flat: torch.Tensor, mask: torch.Tensor, deterministic: bool, target: bool = False
+        self,
+        flat: torch.Tensor,
+        mask: torch.Tensor,
+        deterministic: bool,
+        target: bool = False,
+        vfeat: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(actions, their log-probabilities) of the (target) policy on ``flat`` [..., D]."""
         net = self.target_policy if target else self.policy
-        logits = self._logits(net, flat, mask)
+        logits = self._logits(net, flat, mask, vfeat)
         if deterministic:
             actions = torch.argmax(logits, dim=-1)
         else:
@@ -268,13 +256,24 @@ class Maac(Algorithm):
         return self.eval_policy if self.mc.eval_ema > 0 else self.policy
 
     @torch.no_grad()
-    def act(self, env: BatchEnv, obs: Observation, deterministic: bool = True) -> np.ndarray:
+    def act(
+        self,
+        env: BatchEnv,
+        obs: Observation,
+        deterministic: bool = True,
+        vfeat: torch.Tensor | None = None,
+    ) -> np.ndarray:
+        """The policy's actions at ``obs`` (``vfeat``: the actions' values there where the
+        caller has them; computed otherwise)."""
         mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
         flat = torch.from_numpy(obs.flat)
+        if vfeat is None:
+            vfeat = self.step_values(env, obs)
         if deterministic:
-            raw = self._raw(self._eval_net(), flat)
+            net = self._eval_net()
+            raw = self._raw(net, flat) + self._value_logits(net, vfeat)
             return legal_argmax(raw + self.type_prior(mask), mask).numpy()
-        return self._policy_actions(flat, mask, deterministic=False)[0].numpy()
+        return self._policy_actions(flat, mask, deterministic=False, vfeat=vfeat)[0].numpy()
 
     def _explore(self, obs: Observation, actions: np.ndarray) -> np.ndarray:
         """``maac.explore``: that share of ``actions`` replaced by draws from the type prior over
@@ -295,13 +294,17 @@ class Maac(Algorithm):
         batched_steps = env_steps = 0
         episode_reward = 0.0
         steps: list[Step] = []
+        values: list[np.ndarray] = []  # train.value_features: the actions' values at each obs
         assert env.state is not None
         while not env.state.done.all():
             active = ~env.state.done
+            vfeat = self.step_values(env, obs)
+            if vfeat is not None:
+                values.append(vfeat.numpy())
             if teacher is not None:
                 actions = np.asarray(teacher(env, obs), dtype=np.int64)
             else:
-                actions = self._explore(obs, self.act(env, obs, deterministic=False))
+                actions = self._explore(obs, self.act(env, obs, False, vfeat))
             next_obs, reward, done, info = env.step(actions)
             rewards = torch.from_numpy(agent_rewards(info, self.tc))
             credit = credit_mix(rewards, self._group_mean, self.tc).numpy().astype(np.float32)
@@ -310,9 +313,20 @@ class Maac(Algorithm):
             batched_steps += 1
             env_steps += int(active.sum())
             obs = next_obs
+        if values:  # each step's next observation with its values (the last one's computed here)
+            last = self.step_values(env, obs)
+            assert last is not None
+            values.append(last.numpy())
+            steps = [
+                (o, a, c, NextObs(nx.flat, nx.action_mask, values[t + 1]), d, act)
+                for t, (o, a, c, nx, d, act) in enumerate(steps)
+            ]
         for t, row in enumerate(n_step_targets(steps, self.mc.n_step, self.tc.gamma)):
             o, actions, _, _, _, active = steps[t]
             ret, nxt, ended, discount = row
+            extra = {}
+            if values:
+                extra = {"vfeat": values[t][active], "next_vfeat": nxt.vfeat[active]}
             self.buffer.add(
                 obs=o.flat[active],
                 mask=o.action_mask[active],
@@ -322,6 +336,7 @@ class Maac(Algorithm):
                 next_mask=nxt.action_mask[active],
                 done=ended[active].astype(np.float32),
                 discount=discount[active].astype(np.float32),
+                **extra,
             )
         return batched_steps, env_steps, episode_reward / env.B
 
@@ -357,7 +372,7 @@ class Maac(Algorithm):
         # critic
         with torch.no_grad():
             next_a, next_logp = self._policy_actions(
-                b["next_obs"], b["next_mask"], deterministic=False, target=True
+                b["next_obs"], b["next_mask"], False, True, b.get("next_vfeat")
             )
             next_q_all, _ = self._q(self.target_critic, b["next_obs"], next_a)
             if mc.twin_q:
@@ -372,7 +387,8 @@ class Maac(Algorithm):
             self._critic_step(self.critic2, self.critic2_opt, b, target)
         # policy, with actions of all agents drawn from the current policy
         raw = self._raw(self.policy, b["obs"])
-        logits = masked_logits(raw + self.type_prior(b["mask"]), b["mask"])
+        value_logits = self._value_logits(self.policy, b.get("vfeat"))
+        logits = masked_logits(raw + self.type_prior(b["mask"]) + value_logits, b["mask"])
         log_probs = torch.log_softmax(logits, dim=-1)
         probs = log_probs.exp()
         with torch.no_grad():
@@ -390,7 +406,7 @@ class Maac(Algorithm):
             if mc.kl > 0:  # KL(pi || target policy): each step held near the slow policy
                 with torch.no_grad():
                     slow = torch.log_softmax(
-                        self._logits(self.target_policy, b["obs"], b["mask"]), -1
+                        self._logits(self.target_policy, b["obs"], b["mask"], b.get("vfeat")), -1
                     )
                 gap = torch.where(b["mask"], log_probs - slow, torch.zeros_like(log_probs))
                 pol_loss = pol_loss + mc.kl * (probs * gap).sum(-1).mean()
@@ -458,11 +474,13 @@ class Maac(Algorithm):
         from learner.export import flat_actor_arrays
 
         tables = {"unit_of_action": self._unit.numpy(), "obs_index": self._obs_index.numpy()}
+        net = self._eval_net()
         return flat_actor_arrays(
             self,
-            self._eval_net().net,
+            net.net,
             type_prior=self.mc.type_prior,
             relative=tables if self.mc.relative else None,
+            values=net.values,
         )
 
     # ----------------------------------------------------------------------------- checkpoints

@@ -15,27 +15,38 @@ import torch
 
 from learner.policy_ops import tensors_of
 
-# one collected step: (obs, actions, credit [B, N], next obs, done [B], active [B])
+# one collected step: (obs, actions, credit [B, N], next obs, done [B], active [B]); the next obs
+# a NextObs with the actions' values there where the learner reads them (train.value_features)
 Step = tuple[Any, np.ndarray, np.ndarray, Any, np.ndarray, np.ndarray]
 
 
-class _Next(NamedTuple):
+class NextObs(NamedTuple):
     """The observations to bootstrap from, gathered per env from different steps."""
 
     flat: np.ndarray  # [B, N, D]
     action_mask: np.ndarray  # [B, N, A]
+    vfeat: np.ndarray | None = None  # [B, N, A] the actions' values (train.value_features)
 
 
 class JointReplay:
-    """Ring buffer of joint transitions (all N agents of one episode step), numpy storage."""
+    """Ring buffer of joint transitions (all N agents of one episode step), numpy storage;
+    with ``values`` also the actions' values at both observations (``train.value_features``)."""
 
     FIELDS = ("obs", "mask", "action", "reward", "next_obs", "next_mask", "done", "discount")
+    VALUE_FIELDS = ("vfeat", "next_vfeat")
 
     def __init__(
-        self, capacity: int, n_agents: int, obs_dim: int, n_actions: int, gamma: float = 0.99
+        self,
+        capacity: int,
+        n_agents: int,
+        obs_dim: int,
+        n_actions: int,
+        gamma: float = 0.99,
+        values: bool = False,
     ) -> None:
         self.capacity = capacity
         self.gamma = gamma
+        self.fields = self.FIELDS + (self.VALUE_FIELDS if values else ())
         N, D, A = n_agents, obs_dim, n_actions
         self.data = {
             "obs": np.zeros((capacity, N, D), np.float32),
@@ -48,6 +59,8 @@ class JointReplay:
             # the factor of the bootstrapped value in the target: gamma^k, 0 after the end
             "discount": np.zeros(capacity, np.float32),
         }
+        for name in self.VALUE_FIELDS if values else ():
+            self.data[name] = np.zeros((capacity, N, A), np.float32)
         self.cursor = 0
         self.size = 0
 
@@ -55,14 +68,14 @@ class JointReplay:
         """Append a batch of joint transitions (leading dim n), overwriting the oldest."""
         n = len(batch["reward"])
         rows = (self.cursor + np.arange(n)) % self.capacity
-        for name in self.FIELDS:
+        for name in self.fields:
             self.data[name][rows] = batch[name]
         self.cursor = int((self.cursor + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
 
     def sample(self, n: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
         rows = rng.integers(0, self.size, size=n)
-        return {name: torch.from_numpy(self.data[name][rows]) for name in self.FIELDS}
+        return {name: torch.from_numpy(self.data[name][rows]) for name in self.fields}
 
     def state_dict(self) -> dict[str, Any]:
         kept = {name: arr[: self.size] for name, arr in self.data.items()}
@@ -99,6 +112,9 @@ def n_step_targets(
         if (last != t).any():  # the bootstrap observation of each env: after step last
             flat = np.stack([steps[int(s)][3].flat[b] for b, s in enumerate(last)])
             mask = np.stack([steps[int(s)][3].action_mask[b] for b, s in enumerate(last)])
-            nxt = _Next(flat, mask)
+            vfeat = None
+            if getattr(nxt, "vfeat", None) is not None:  # the values at the same observation
+                vfeat = np.stack([steps[int(s)][3].vfeat[b] for b, s in enumerate(last)])
+            nxt = NextObs(flat, mask, vfeat)
         out.append((ret, nxt, ended, np.where(ended, 0.0, factor)))
     return out

@@ -15,6 +15,11 @@
   value loss, an entropy bonus and gradient clipping; advantages standardised per rollout. An
   episode ends at the horizon or when every task is done; both are terminal states (the
   observation carries t / T), so nothing is bootstrapped past them.
+
+With ``train.value_features`` (an extension, ``learner.flat_values``) the actor also reads each
+action's value from the agent's own row (``train.value_source = "local"``): ``value_gain *
+slope[type] * value`` is added to its logits, the slopes learnt from 0, and the critic reads the
+agent's execute and best-send values as the hybrids' value net does.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from torch import nn
 from configs.run import RunConfig
 from configs.train import MappoConfig
 from learner.base import Algorithm
+from learner.flat_values import VALUE_SUMMARY, flat_values, value_inputs
 from learner.policy_ops import (
     agent_rewards,
     credit_mix,
@@ -133,16 +139,21 @@ class Mappo(Algorithm):
         env, H = self.env, self.tc.hidden
         self.N, self.A, self.D = env.N, env.n_actions, env.layout.flat_dim
         self.G = env.N * env.layout.own_dim + env.M
+        self.values = flat_values(self.tc, tuple(cfg.env.sizes))  # train.value_features
+        extra = VALUE_SUMMARY if self.values is not None else 0
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.tc.seed)
             self.actor = mlp([self.D, H, H, self.A], out_gain=0.01)
-            self.critic = mlp([self.D + self.G, H, H, 1], out_gain=1.0)
+            self.critic = mlp([self.D + extra + self.G, H, H, 1], out_gain=1.0)
         self.value_norm = ValueNorm(self.pc.value_norm_beta)
         unit, obs_index = relative_orders(tuple(cfg.env.sizes), env.layout.sizes)
         self._unit = torch.as_tensor(unit)  # [N, A] output unit of each absolute action
         self._obs_index = torch.as_tensor(obs_index)  # [N, D]
         self._group_mean = group_mean_matrix(env.group_of)
         params = [*self.actor.parameters(), *self.critic.parameters()]
+        if self.values is not None:
+            params.append(self.values.slope)
+            self.stateful = (*type(self).stateful, "values")
         self.opt = torch.optim.Adam(params, lr=self.tc.lr, eps=1e-5)
         self.rng = np.random.default_rng([self.tc.seed, 0x5050])  # minibatch order
         self.generator = torch.Generator().manual_seed(self.tc.seed + 0x5050)  # action draws
@@ -151,16 +162,31 @@ class Mappo(Algorithm):
         self.total_updates = 0
 
     # ----------------------------------------------------------------------------- acting
-    def _critic_in(self, flat: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """Per-agent critic input [..., N, D + G] from flat obs [..., N, D] and state [..., G]."""
+    def _critic_in(
+        self, flat: torch.Tensor, state: torch.Tensor, vfeat: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Per-agent critic input [..., N, D (+ 2) + G] from flat obs [..., N, D], state
+        [..., G] and the actions' values [..., N, N+1] (``train.value_features``)."""
+        if self.values is not None:
+            flat = value_inputs(flat, vfeat, self.values.bound)
         expanded = state.unsqueeze(-2).expand(*flat.shape[:-1], state.shape[-1])
         return torch.cat([flat, expanded], dim=-1)
 
-    def policy_logits(self, flat: torch.Tensor) -> torch.Tensor:
-        """Logits ``[..., N, N+1]`` in absolute action order from agent-relative units."""
+    def policy_logits(self, flat: torch.Tensor, vfeat: torch.Tensor | None = None) -> torch.Tensor:
+        """Logits ``[..., N, N+1]`` in absolute action order from agent-relative units; with
+        ``train.value_features`` plus the value logits of ``vfeat [..., N, N+1]``."""
         rel_in = flat.gather(-1, self._obs_index.expand(*flat.shape[:-1], -1))
         rel = self.actor(rel_in)
-        return rel.gather(-1, self._unit.expand(*rel.shape[:-1], -1))
+        logits = rel.gather(-1, self._unit.expand(*rel.shape[:-1], -1))
+        if self.values is not None:
+            if vfeat is None:
+                raise ValueError("this actor reads the actions' values: pass vfeat")
+            logits = logits + self.values(vfeat)
+        return logits
+
+    def step_values(self, env: BatchEnv, obs: Observation) -> torch.Tensor | None:
+        """The actions' values ``[B, N, N+1]`` the actor reads at ``obs`` (None without)."""
+        return None if self.values is None else self.values.features(env, obs)
 
     def credit(self, reward_agent: torch.Tensor) -> torch.Tensor:
         """Per-agent learning signal: the documented own / group / team mix (as the hybrids)."""
@@ -169,7 +195,7 @@ class Mappo(Algorithm):
     @torch.no_grad()
     def act(self, env: BatchEnv, obs: Observation, deterministic: bool = True) -> np.ndarray:
         mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
-        logits = self.policy_logits(torch.from_numpy(obs.flat))
+        logits = self.policy_logits(torch.from_numpy(obs.flat), self.step_values(env, obs))
         if deterministic:
             return legal_argmax(logits, mask).numpy()
         return gumbel_sample(masked_logits(logits, mask), self.generator).numpy()
@@ -193,6 +219,7 @@ class Mappo(Algorithm):
                 "reward",
                 "team",
                 "active",
+                *(("vfeat",) if self.values is not None else ()),
             )
         }
         while not env.state.done.all():
@@ -200,10 +227,14 @@ class Mappo(Algorithm):
             flat = torch.from_numpy(obs.flat)
             state = torch.from_numpy(global_state(obs))
             mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
-            logits = masked_logits(self.policy_logits(flat), mask)
+            vfeat = self.step_values(env, obs)
+            logits = masked_logits(self.policy_logits(flat, vfeat), mask)
             action = gumbel_sample(logits, self.generator)
             logp = torch.log_softmax(logits, -1).gather(-1, action[..., None])[..., 0]
-            value = self.value_norm.denormalize(self.critic(self._critic_in(flat, state))[..., 0])
+            critic_in = self._critic_in(flat, state, vfeat)
+            value = self.value_norm.denormalize(self.critic(critic_in)[..., 0])
+            if vfeat is not None:
+                steps["vfeat"].append(vfeat)
             obs, team, _, info = env.step(action.numpy())
             reward = self.credit(torch.from_numpy(agent_rewards(info, self.tc)))
             for key, item in (("flat", flat), ("state", state), ("mask", mask),
@@ -251,7 +282,8 @@ class Mappo(Algorithm):
         for _ in range(pc.epochs):
             for idx in iter_minibatches(len(keep.nonzero()), pc.minibatches, self.rng):
                 mb = {k: v[torch.from_numpy(idx)] for k, v in rows.items()}
-                logits = masked_logits(self.policy_logits(mb["flat"]), mb["mask"])
+                vfeat = mb.get("vfeat")
+                logits = masked_logits(self.policy_logits(mb["flat"], vfeat), mb["mask"])
                 log_probs = torch.log_softmax(logits, -1)
                 logp = log_probs.gather(-1, mb["action"][..., None])[..., 0]
                 ratio = torch.exp(logp - mb["logp"])
@@ -260,7 +292,7 @@ class Mappo(Algorithm):
                 )
                 pol_loss = -surr.mean()
                 entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
-                value = self.critic(self._critic_in(mb["flat"], mb["state"]))[..., 0]
+                value = self.critic(self._critic_in(mb["flat"], mb["state"], vfeat))[..., 0]
                 target = self.value_norm.normalize(mb["returns"])
                 value_loss = F.huber_loss(value, target, delta=pc.huber_delta)
                 loss = pol_loss - pc.entropy_coef * entropy + pc.value_coef * value_loss
@@ -296,10 +328,10 @@ class Mappo(Algorithm):
         from learner.export import flat_actor_arrays
 
         tables = {"unit_of_action": self._unit.numpy(), "obs_index": self._obs_index.numpy()}
-        return flat_actor_arrays(self, self.actor, relative=tables)
+        return flat_actor_arrays(self, self.actor, relative=tables, values=self.values)
 
     # ----------------------------------------------------------------------------- checkpoints
-    stateful = ("actor", "critic", "value_norm", "opt")
+    stateful: tuple[str, ...] = ("actor", "critic", "value_norm", "opt")
 
 
 def make_mappo(cfg: RunConfig) -> Mappo:

@@ -1,7 +1,9 @@
 """Numpy-only forward pass of an exported MAPPO actor or MAAC policy: greedy legal actions.
 
 Both are MLPs (``Linear``, ``LeakyReLU(0.01)``, ``Linear``, ``LeakyReLU``, ``Linear``) on an
-agent's flat observation ``[..., D]`` in the order of ``sim.obs``, with no messages. MAPPO reads
+agent's flat observation ``[..., D]`` in the order of ``sim.obs``, with no messages. An actor
+trained with ``train.value_features`` (``learner.flat_values``) adds ``value_gain * slope[type]
+* value`` of each action's value (``vfeat``, from the values' rule its metadata names). MAPPO reads
 its input and writes its output in agent-relative order (``learner.mappo.relative_orders``: the
 two index tables are stored in the file); MAAC adds the type-balanced prior (``maac.type_prior``)
 to its flat head. Unlike the hybrids', these networks need the agent's index, not only its
@@ -53,6 +55,12 @@ class FlatActor:
     type_prior: bool  # MAAC's ``maac.type_prior``
     relative: bool  # MAPPO's agent-relative input columns and output units
     type_first: float  # ``act``'s type-first decoding temperature; 0: the argmax
+    value_features: bool  # reads the actions' values (``train.value_features``)
+    value_gain: np.float32
+    value_clip: float
+    value_log: bool
+    value_local: bool  # ``train.value_source = "local"`` (or "local_neutral")
+    value_neutral: bool
 
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
         meta = {k[5:]: v for k, v in arrays.items() if k.startswith("meta.")}
@@ -71,6 +79,12 @@ class FlatActor:
         self.type_prior = bool(int(meta["type_prior"]))
         self.relative = bool(int(meta["relative"]))
         self.type_first = float(meta.get("type_first", 0.0))
+        self.value_features = "value_slope" in self.p
+        self.value_gain = np.float32(meta.get("value_gain", 4.0))
+        self.value_clip = float(meta.get("value_clip", 10.0))
+        self.value_log = bool(int(meta.get("value_log", 0)))
+        self.value_local = bool(int(meta.get("value_local", 0)))
+        self.value_neutral = bool(int(meta.get("value_neutral", 0)))
         N, A, D = self.n_uavs, self.n_actions, self.obs_dim
         if sum(self.sizes) != N or len(self.sizes) != self.n_groups or A != N + 1:
             raise ValueError(
@@ -118,11 +132,16 @@ class FlatActor:
         return np.broadcast_to(np.asarray(agent, np.int64), lead)
 
     def logits(
-        self, obs: np.ndarray, action_mask: np.ndarray, agent: int | np.ndarray | None = None
+        self,
+        obs: np.ndarray,
+        action_mask: np.ndarray,
+        agent: int | np.ndarray | None = None,
+        vfeat: np.ndarray | None = None,
     ) -> np.ndarray:
         """Masked logits ``[..., N+1]`` in absolute action order (0 standby, j + 1 UAV j) of
         observations ``obs [..., D]`` with ``action_mask [..., N+1]``; ``agent`` is the index of
-        each row (default: the second-to-last axis is the agent axis)."""
+        each row (default: the second-to-last axis is the agent axis); ``vfeat [..., N+1]`` the
+        actions' values, for an actor that reads them (``value_features``)."""
         x = np.asarray(obs, dtype=np.float32)
         if x.shape[-1] != self.obs_dim:
             raise ValueError(
@@ -137,6 +156,11 @@ class FlatActor:
             out = self._mlp(x)
         if self.type_prior:
             out = out + self.prior(mask, who)
+        if self.value_features:
+            if vfeat is None:
+                raise ValueError("this actor reads the actions' values (train.value_features)")
+            slope = self.p["value_slope"][self.action_type[who]]
+            out = out + self.value_gain * slope * np.asarray(vfeat, np.float32)
         return np.where(mask, out, ILLEGAL_LOGIT).astype(np.float32)
 
     def prior(self, mask: np.ndarray, who: np.ndarray) -> np.ndarray:
@@ -147,11 +171,15 @@ class FlatActor:
         return -np.log(np.take_along_axis(counts, kind, axis=-1))
 
     def act(
-        self, obs: np.ndarray, action_mask: np.ndarray, agent: int | np.ndarray | None = None
+        self,
+        obs: np.ndarray,
+        action_mask: np.ndarray,
+        agent: int | np.ndarray | None = None,
+        vfeat: np.ndarray | None = None,
     ) -> np.ndarray:
         """Greedy legal actions ``[...]`` (0 standby, j + 1 execute/migrate to UAV j); with
         ``type_first > 0`` the type-first decoding of ``learner.np_actor.NumpyActor.act``."""
-        logits = self.logits(obs, action_mask, agent)
+        logits = self.logits(obs, action_mask, agent, vfeat)
         if self.type_first <= 0:
             return np.argmax(logits, axis=-1)
         kind = self.action_type[self._agents(np.asarray(obs), agent)]

@@ -76,7 +76,7 @@ class NumpyPolicy:
             self.budget = actor_budget(actor, budget)
         self._channel: tuple[int, MessageChannel] | None = None
         self._value_rule: ValueSends | LocalRule | None = None  # the values the actor reads
-        if isinstance(actor, NumpyActor) and actor.value_features:
+        if actor.value_features:
             from sim.policies import value_rule
 
             self._value_rule = value_rule(
@@ -84,7 +84,7 @@ class NumpyPolicy:
                 actor.value_log,
                 actor.value_local,
                 actor.value_neutral,
-                actor.value_reports,
+                isinstance(actor, NumpyActor) and actor.value_reports,
             )
 
     def check(self, n_uavs: int, n_groups: int, sizes: tuple[int, ...]) -> None:
@@ -109,7 +109,9 @@ class NumpyPolicy:
     def __call__(self, env: BatchEnv, obs: Observation) -> np.ndarray:
         actor = self.actor
         if isinstance(actor, FlatActor):
-            return np.asarray(actor.act(obs.flat, obs.action_mask), dtype=np.int64)
+            rule = self._value_rule
+            vfeat = None if rule is None else rule.features(env, obs)
+            return np.asarray(actor.act(obs.flat, obs.action_mask, vfeat=vfeat), dtype=np.int64)
         return np.asarray(actor.act(*self.inputs(env, obs)), dtype=np.int64)
 
     def inputs(self, env: BatchEnv, obs: Observation) -> tuple[Any, ...]:

@@ -15,7 +15,8 @@ from learner_conformance import (
 
 from configs.errors import ConfigError
 from configs.run import RunConfig, load_config, replace
-from learner.maac import AttentionCritic, Maac
+from learner.maac import Maac
+from learner.maac_nets import AttentionCritic
 from learner.maac_replay import n_step_targets
 
 LEARN_ITERATIONS = 60  # 60 x 4 episodes x 20 steps = 4800 environment steps

@@ -11,8 +11,9 @@ import torch
 from configs.errors import ConfigError
 from configs.run import load_config, replace
 from learner.export import export_actor
+from learner.flat_values import value_inputs
 from learner.hamrl import split_obs
-from learner.hybrid_ppo import HybridPPO, value_inputs
+from learner.hybrid_ppo import HybridPPO
 from learner.np_actor import NumpyActor
 from learner.np_policy import NumpyPolicy
 from sim.env import BatchEnv
@@ -191,9 +192,9 @@ def test_value_net_reads_execute_and_best_send() -> None:
 
 
 def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
-    for algo in ("maac", "mappo"):
-        with pytest.raises(ConfigError, match="train.value_features"):
-            load_config("configs/ci.toml", ["train.value_features=true", f"train.algo={algo}"])
+    for algo in ("maac", "mappo"):  # the flat learners read them too (learner.flat_values)
+        cfg = load_config("configs/ci.toml", ["train.value_features=true", f"train.algo={algo}"])
+        assert cfg.train.value_features
     with pytest.raises(ConfigError, match="train.value_features"):
         load_config("configs/ci.toml", ["train.value_features=true", "train.update=maddpg"])
     from agents.actor_adapter import ActorAdapter
