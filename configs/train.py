@@ -118,7 +118,7 @@ class TrainConfig:
         False,
     )
     value_source: str = doc(
-        'PPO hybrids with value_features: where the actions\' values come from. "rule":'
+        'With value_features: where the actions\' values come from. "rule":'
         " the dp_sends_all rule (sim.value_sends), on the sender's whole queue and every"
         " member's report, other groups' members included (more than the paper's observation"
         ' holds; hamrl eval only). "local": sim.local_values, from each agent\'s own'
@@ -133,19 +133,22 @@ class TrainConfig:
         "rule",
     )
     value_gain: float = doc(
-        "PPO hybrids with value_features: an action's logit gains value_gain x slope_type x"
-        " value; a larger gain lets Adam move the slopes (from 0) further per update.",
+        "With value_features (hybrids, MAPPO, MAAC): an action's logit gains value_gain x"
+        " slope_type x value; a larger gain lets Adam move the slopes (from 0) further per"
+        " update. PPO's clip holds the hybrids and MAPPO at 16; MAAC's soft policy step has"
+        " no clip, and at 16 its first updates saturated it (docs/learner.md): it runs at"
+        " 0.25.",
         4.0,
     )
     value_clip: float = doc(
-        "PPO hybrids with value_features: the actions' values are clipped to +-value_clip"
+        "With value_features: the actions' values are clipped to +-value_clip"
         " reward units before the actor reads them (an action without a value reads"
         " -value_clip). At 10 (the default) 6% of the sending agents have a best send above"
         " the clip, which ties their large sends; models/paper-hamrl-values reads them at 100.",
         10.0,
     )
     value_log: bool = doc(
-        "PPO hybrids with value_features: the clipped values are read on a log scale,"
+        "With value_features: the clipped values are read on a log scale,"
         " sign(v) log(1 + |v|) (sim.value_sends.encode_value). Monotone, so the values' rule"
         " is still an argmax with a bias (log(1 + margin)) on the sends; with a wide"
         " value_clip the large sends stay apart without their logits growing linearly.",

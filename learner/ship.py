@@ -62,6 +62,7 @@ class Recipe:
 TYPE_FIRST_VALUES = 3.0  # paper-hamrl-values' decoding, chosen on validation (docs/learner.md)
 TYPE_FIRST_REPORT_VALUES = 2.0  # paper-hamrl-report-values: type-first 2 (0, 1, 3 below it)
 TYPE_FIRST_LOCAL = 0.0  # paper-hamrl-local: the argmax (type-first 1-3 within 7 on validation)
+LOCAL_VALUES = ("train.value_features=true", "train.value_source=local", "train.value_clip=100")
 REPORT_VALUES = (  # the values on the leaders' messages as received, the rate annealed
     "train.value_source=reports", "train.report_message=true", "budget.d_msg=23",
     "train.lr_end=0.1",
@@ -239,6 +240,27 @@ RECIPES: dict[str, Recipe] = {
         " mates (maac.explore), from scratch, the same credit as paper-hamrl) at the paper"
         " setting, 25 min wall; sends no messages",
         type_first=2.0,
+    ),
+    "paper-mappo-local": Recipe(
+        "configs/paper.toml",
+        ("train.algo=mappo", "train.hidden=64", "train.env_steps=4000000", "train.max_wall_s=1800",
+         "train.eval_every=16000", "train.eval_episodes=16", *LOCAL_VALUES, "train.value_gain=16",
+         "train.seed=1"),
+        "MAPPO (paper-mappo) whose actor also reads each action's value from its own observation"
+        " row (train.value_features, train.value_source=local: paper-hamrl-local's inputs,"
+        " learner.flat_values), 30 min wall, the best of seeds 0-1 on 64 unused validation"
+        " episodes; sends no messages",
+    ),
+    "paper-maac-local": Recipe(
+        "configs/paper.toml",
+        ("train.algo=maac", "train.hidden=64", "train.env_steps=8000000", "train.max_wall_s=1800",
+         "train.eval_every=16000", "train.eval_episodes=16", "train.updates_per_step=4",
+         "maac.n_step=40", "maac.explore=0.1", *LOCAL_VALUES, "train.value_gain=0.25",
+         "train.seed=1"),
+        "MAAC (paper-maac) whose policy also reads each action's value from its own observation"
+        " row (train.value_source=local; gain 0.25: at 16 its first soft policy steps saturated"
+        " it), 30 min wall, the best of seeds 0-1 on 64 unused validation episodes; sends no"
+        " messages",
     ),
 }  # fmt: skip
 
