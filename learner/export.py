@@ -11,6 +11,21 @@ from learner import np_flat
 from learner.np_actor import FORMAT
 
 
+def value_meta(
+    gain: float, clip: float, log: bool, local: bool, neutral: bool, reports: bool = False
+) -> dict[str, np.ndarray]:
+    """The ``meta.value_*`` fields of an actor that reads the actions' values (hybrid or flat;
+    ``learner.np_actor.value_settings`` reads them back)."""
+    return {
+        "meta.value_gain": np.asarray(float(gain)),
+        "meta.value_clip": np.asarray(float(clip)),
+        **{
+            f"meta.value_{k}": np.asarray(int(v), dtype=np.int64)
+            for k, v in (("log", log), ("local", local), ("neutral", neutral), ("reports", reports))
+        },
+    }
+
+
 def actor_arrays(algorithm: Any) -> dict[str, np.ndarray]:
     """``meta.*`` sizes and switches plus ``p.<parameter>`` float32 arrays of the actor of a
     hybrid learner (``learner.hamrl.HybridBase``, which calls this: typed ``Any`` so that this
@@ -36,12 +51,16 @@ def actor_arrays(algorithm: Any) -> dict[str, np.ndarray]:
     }
     out["meta.sizes"] = np.asarray(spec.sizes, dtype=np.int64)
     if spec.value_features:  # logit += value_gain * slope_type * value (train.value_gain)
-        out["meta.value_gain"] = np.asarray(float(spec.value_gain))
-        out["meta.value_clip"] = np.asarray(float(spec.value_clip))
-        out["meta.value_log"] = np.asarray(int(spec.value_log), dtype=np.int64)
-        out["meta.value_local"] = np.asarray(int(spec.value_local), dtype=np.int64)
-        out["meta.value_neutral"] = np.asarray(int(spec.value_neutral), dtype=np.int64)
-        out["meta.value_reports"] = np.asarray(int(spec.value_reports), dtype=np.int64)
+        out.update(
+            value_meta(
+                spec.value_gain,
+                spec.value_clip,
+                spec.value_log,
+                spec.value_local,
+                spec.value_neutral,
+                spec.value_reports,
+            )  # fmt: skip
+        )
     out["meta.algo"] = np.frombuffer(algorithm.name.encode(), dtype=np.uint8).copy()
     for name, tensor in algorithm.actor.state_dict().items():
         out[f"p.{name}"] = tensor.detach().cpu().numpy().astype(np.float32)

@@ -57,12 +57,10 @@ class FlatValues(nn.Module):
 
     def export(self) -> dict[str, np.ndarray]:
         """The ``meta.value_*`` fields and ``p.value_slope`` of an exported flat actor."""
+        from learner.export import value_meta
+
         return {
-            "meta.value_gain": np.asarray(self.gain),
-            "meta.value_clip": np.asarray(self.clip),
-            "meta.value_log": np.asarray(int(self.log), dtype=np.int64),
-            "meta.value_local": np.asarray(int(self.local), dtype=np.int64),
-            "meta.value_neutral": np.asarray(int(self.neutral), dtype=np.int64),
+            **value_meta(self.gain, self.clip, self.log, self.local, self.neutral),
             "p.value_slope": self.slope.detach().numpy().astype(np.float32),
         }
 

@@ -194,8 +194,7 @@ class Maac(Algorithm):
         return self._absolute(net(self._view(flat)))
 
     def _value_logits(self, net: nn.Module, vfeat: torch.Tensor | None) -> torch.Tensor | float:
-        """``net``'s value logits of the actions' values ``vfeat`` (0 without
-        ``train.value_features``)."""
+        """``net``'s value logits of ``vfeat`` (0 without ``train.value_features``)."""
         values = getattr(net, "values", None)
         if values is None:
             return 0.0
@@ -263,8 +262,7 @@ class Maac(Algorithm):
         deterministic: bool = True,
         vfeat: torch.Tensor | None = None,
     ) -> np.ndarray:
-        """The policy's actions at ``obs`` (``vfeat``: the actions' values there where the
-        caller has them; computed otherwise)."""
+        """The policy's actions at ``obs`` (``vfeat``: the values there, computed if None)."""
         mask = torch.from_numpy(np.ascontiguousarray(obs.action_mask))
         flat = torch.from_numpy(obs.flat)
         if vfeat is None:

@@ -68,6 +68,20 @@ def type_first_decode(logits: np.ndarray, kind: np.ndarray, temperature: float) 
     return np.argmax(np.where(kind == best, logits, -np.inf), axis=-1)
 
 
+def value_settings(meta: dict[str, np.ndarray]) -> tuple[np.float32, float, bool, bool, bool, bool]:
+    """``(value_gain, value_clip, value_log, value_local, value_neutral, value_reports)`` of an
+    exported actor's ``meta.*`` (hybrid or flat; ``learner.export.value_meta`` writes them):
+    ``train.value_gain``, ``value_clip``, ``value_log`` and where ``train.value_source`` reads."""
+    return (
+        np.float32(meta.get("value_gain", 4.0)),
+        float(meta.get("value_clip", 10.0)),
+        bool(int(meta.get("value_log", 0))),
+        bool(int(meta.get("value_local", 0))),  # "local" (and "local_neutral", "reports")
+        bool(int(meta.get("value_neutral", 0))),  # "local_neutral"
+        bool(int(meta.get("value_reports", 0))),  # "reports"
+    )
+
+
 class NumpyActor:
     """An exported actor; ``leader_message`` and ``act`` are the two halves the swarm runs."""
 
@@ -106,12 +120,10 @@ class NumpyActor:
         self.per_group_values = bool(int(meta["per_group_values"]))
         self.reports = "rep_key.weight" in self.p
         self.value_features = "value_slope" in self.p  # reads the actions' values (vfeat)
-        self.value_gain = np.float32(meta.get("value_gain", 4.0))  # train.value_gain
-        self.value_clip = float(meta.get("value_clip", 10.0))  # train.value_clip
-        self.value_log = bool(int(meta.get("value_log", 0)))  # train.value_log
-        self.value_local = bool(int(meta.get("value_local", 0)))  # train.value_source = "local"
-        self.value_neutral = bool(int(meta.get("value_neutral", 0)))  # ... "local_neutral"
-        self.value_reports = bool(int(meta.get("value_reports", 0)))  # ... "reports"
+        (
+            self.value_gain, self.value_clip, self.value_log,
+            self.value_local, self.value_neutral, self.value_reports,
+        ) = value_settings(meta)  # fmt: skip
         self.type_first = float(meta.get("type_first", 0.0))  # act's decoding (0: the argmax)
         self.skip_full = bool(int(meta.get("skip_full", 0)))  # no send to a reported-full queue
         self.algo = bytes(np.asarray(meta["algo"], np.uint8)).decode()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from learner.np_actor import type_first_decode  # numpy-only too
+from learner.np_actor import type_first_decode, value_settings  # numpy-only too
 
 FORMAT = 2  # not the hybrid actor's 1, so a hybrid reader refuses these files in one line
 ALGOS = ("mappo", "maac")
@@ -80,11 +80,10 @@ class FlatActor:
         self.relative = bool(int(meta["relative"]))
         self.type_first = float(meta.get("type_first", 0.0))
         self.value_features = "value_slope" in self.p
-        self.value_gain = np.float32(meta.get("value_gain", 4.0))
-        self.value_clip = float(meta.get("value_clip", 10.0))
-        self.value_log = bool(int(meta.get("value_log", 0)))
-        self.value_local = bool(int(meta.get("value_local", 0)))
-        self.value_neutral = bool(int(meta.get("value_neutral", 0)))
+        (
+            self.value_gain, self.value_clip, self.value_log,
+            self.value_local, self.value_neutral, _,
+        ) = value_settings(meta)  # fmt: skip
         N, A, D = self.n_uavs, self.n_actions, self.obs_dim
         if sum(self.sizes) != N or len(self.sizes) != self.n_groups or A != N + 1:
             raise ValueError(
