@@ -73,7 +73,7 @@ def test_value_logits_are_gain_slope_value(name: str, tmp_path: Path) -> None:
     vfeat = value_rule(100.0, False, local=True).features(env, obs)
     assert (np.abs(vfeat) > 0).any()
     flat, legal = obs.flat, obs.action_mask
-    x, m, v = torch.from_numpy(flat), torch.from_numpy(np.ascontiguousarray(legal)), None
+    x, m = torch.from_numpy(flat), torch.from_numpy(np.ascontiguousarray(legal))
     v = torch.from_numpy(vfeat.astype(np.float32))
     with torch.no_grad():
         if isinstance(algo, Mappo):
