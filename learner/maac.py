@@ -68,6 +68,7 @@ from learner.flat_values import flat_values
 from learner.maac_nets import AttentionCritic, DiscretePolicy
 from learner.maac_replay import JointReplay, NextObs, Step, n_step_targets
 from learner.mappo import relative_orders
+from learner.np_flat import action_types
 from learner.policy_ops import (
     agent_rewards,
     credit_mix,
@@ -95,10 +96,7 @@ class Maac(Algorithm):
         self.env = BatchEnv(cfg.env, cfg.risk, batch=self.tc.n_envs, auto_reset=False)
         self.N, self.A, self.D = self.env.N, self.env.n_actions, self.env.layout.flat_dim
         self._group_mean = group_mean_matrix(self.env.group_of)
-        g = self.env.group_of
-        kind = np.where(g[:, None] == g[None, :], 2, 3)  # [N, N] target j of agent i
-        np.fill_diagonal(kind, 1)
-        self._action_type = torch.as_tensor(np.concatenate([np.zeros((self.N, 1), int), kind], 1))
+        self._action_type = torch.as_tensor(action_types(tuple(cfg.env.sizes)))  # [N, A]
         unit, obs_index = relative_orders(tuple(cfg.env.sizes), self.env.layout.sizes)
         self._unit = torch.as_tensor(unit)  # [N, A] output unit of each absolute action
         self._obs_index = torch.as_tensor(obs_index)  # [N, D] input column of each relative one

@@ -100,9 +100,19 @@ def test_numpy_flat_actor_matches_torch(name: str, tmp_path: Path) -> None:
         assert int(actor.act(flat[b, i], legal[b, i], agent=i)) == typed[b, i]
 
 
-def test_maac_action_types_are_the_learners() -> None:
-    algo = Maac(CFG)
-    np.testing.assert_array_equal(action_types(tuple(CFG.env.sizes)), algo._action_type.numpy())
+def test_action_types_follow_the_environments_groups() -> None:
+    """The table every flat learner reads (MAAC, FlatValues, FlatActor): 0 standby, 1 execute,
+    2 a mate, 3 another group's member, from the environment's own ``group_of``."""
+    env = BatchEnv(CFG.env, CFG.risk, batch=1)
+    kind = action_types(tuple(CFG.env.sizes))
+    assert kind.shape == (env.N, env.n_actions)
+    g = env.group_of
+    for i in range(env.N):
+        assert kind[i, 0] == 0 and kind[i, 1 + i] == 1
+        for j in range(env.N):
+            if j != i:
+                assert kind[i, 1 + j] == (2 if g[i] == g[j] else 3), (i, j)
+    np.testing.assert_array_equal(Maac(CFG)._action_type.numpy(), kind)
 
 
 @pytest.mark.parametrize("name", ["mappo", "maac"])
