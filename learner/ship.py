@@ -245,10 +245,10 @@ RECIPES: dict[str, Recipe] = {
         "configs/paper.toml",
         ("train.algo=mappo", "train.hidden=64", "train.env_steps=4000000", "train.max_wall_s=1800",
          "train.eval_every=16000", "train.eval_episodes=16", *LOCAL_VALUES, "train.value_gain=16",
-         "train.seed=1"),
+         "train.seed=2"),
         "MAPPO (paper-mappo) whose actor also reads each action's value from its own observation"
         " row (train.value_features, train.value_source=local: paper-hamrl-local's inputs,"
-        " learner.flat_values), 30 min wall, the best of seeds 0-1 on 64 unused validation"
+        " learner.flat_values), 30 min wall, the best of seeds 0-2 on 64 unused validation"
         " episodes; sends no messages",
     ),
     "paper-maac-local": Recipe(
@@ -259,7 +259,7 @@ RECIPES: dict[str, Recipe] = {
          "train.seed=1"),
         "MAAC (paper-maac) whose policy also reads each action's value from its own observation"
         " row (train.value_source=local; gain 0.25: at 16 its first soft policy steps saturated"
-        " it), 30 min wall, the best of seeds 0-1 on 64 unused validation episodes; sends no"
+        " it), 30 min wall, the best of seeds 0-2 on 64 unused validation episodes; sends no"
         " messages",
     ),
 }  # fmt: skip
