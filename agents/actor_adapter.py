@@ -8,14 +8,14 @@ import numpy as np
 
 from configs.errors import ConfigError
 from configs.run import RunConfig
-from learner.np_actor import NumpyActor
-from sim.local_values import LocalValues
+from learner.runtime.actor import NumpyActor
+from sim.values.local_values import LocalValues
 
 log = logging.getLogger(__name__)
 
 
 class ActorAdapter:
-    """``learner.np_actor.NumpyActor`` behind the UAV policy protocol of ``agents.uav``."""
+    """``learner.runtime.actor.NumpyActor`` behind the UAV policy protocol of ``agents.uav``."""
 
     def __init__(self, cfg: RunConfig, weights: str | None) -> None:
         if not weights:
@@ -45,7 +45,7 @@ class ActorAdapter:
         self.version = 0
 
     def _values_for(self, actor: NumpyActor) -> None:
-        """The local values (``sim.local_values``) an actor with ``train.value_source =
+        """The local values (``sim.values.local_values``) an actor with ``train.value_source =
         "local"`` reads, encoded as it was trained."""
         if not actor.value_features:
             self.values = None

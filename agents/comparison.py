@@ -20,8 +20,8 @@ def evaluate(cfg: RunConfig, policy: str, episodes: int, seed: int, batch: int |
     them, ``df.attrs["seconds"]`` the wall time.
     """
     from sim.evaluate import run_episodes
-    from sim.planner_reward import RewardPlanner
     from sim.policies import make_policy
+    from sim.policies.planner_reward import RewardPlanner
 
     pol = make_policy(policy, seed)
     if isinstance(pol, RewardPlanner) and time_limit is not None:
@@ -75,9 +75,9 @@ def compare(cfg: RunConfig, episodes: int, seed: int, out: Path, batch: int | No
 
     ``bound`` is the tightest bound (LP), ``bound_fluid`` the loosest; ``seconds`` per policy.
     """
-    from sim.bound import bound_episodes
     from sim.evaluate import summarise
     from sim.policies import POLICIES
+    from sim.policies.bound import bound_episodes
 
     frames = []
     summaries: Summaries = {}

@@ -89,7 +89,7 @@ class OnlineLearner:
         from learner.checkpoint import load_checkpoint
 
         if init.suffix == ".npz":
-            from learner.np_actor import NumpyActor
+            from learner.runtime.actor import NumpyActor
 
             arrays = dict(np.load(init))
             NumpyActor(arrays)  # a clear error for a damaged or foreign file
@@ -125,8 +125,8 @@ class OnlineLearner:
         """Evaluate the candidate against the current weights (paired seeds); promote or reject.
 
         Returns whether the candidate was promoted (then ``current`` is the candidate)."""
-        from learner.np_actor import NumpyActor
-        from learner.np_policy import NumpyPolicy
+        from learner.runtime.actor import NumpyActor
+        from learner.runtime.policy import NumpyPolicy
         from sim.evaluate import run_episodes
 
         candidate = self.algo.export_actor()

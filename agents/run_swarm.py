@@ -188,11 +188,11 @@ def resolve_checkpoint(path: str | None) -> tuple[str | None, str | None]:
 
 def _check_swarm_actor(path: str, actor: Path) -> None:
     """The UAV processes run the hybrid actors (HAMRL, HAMA, ablations) only: a MAPPO or MAAC
-    export (``learner.np_flat``, evaluated by ``hamrl eval``) is refused here in one line."""
-    from learner.np_actor import FORMAT
-    from learner.np_flat import FORMAT as FLAT_FORMAT
-    from learner.np_flat import FlatActor
-    from learner.np_policy import load_actor
+    export (``learner.runtime.flat``, evaluated by ``hamrl eval``) is refused here in one line."""
+    from learner.runtime.actor import FORMAT
+    from learner.runtime.flat import FORMAT as FLAT_FORMAT
+    from learner.runtime.flat import FlatActor
+    from learner.runtime.policy import load_actor
 
     try:
         loaded = load_actor(actor)

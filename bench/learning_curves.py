@@ -37,9 +37,9 @@ from agents.experiments.core import POLICIES as REFERENCE_POLICIES  # the lines 
 from configs.run import load_config, replace
 from learner.tensorboard import TB_DIR, ScalarBoard
 from learner.train import evaluate, make_algorithm
-from sim.bound import bound_episodes
 from sim.evaluate import run_episodes
 from sim.policies import make_policy
+from sim.policies.bound import bound_episodes
 
 OUT = Path("results") / "bench"
 

@@ -13,7 +13,7 @@ the first rule that matches it (innermost frames first):
     encode     bus.codec encode
     put        the Zenoh put of a publisher (bus.pubsub.Publisher.put minus encode)
     budget     the bandwidth budget (bus.budget)
-    policy     the policy: local rule or numpy actor (agents.local_policy, learner.np_actor)
+    policy     the policy: local rule or numpy actor (agents.local_policy, learner.runtime.actor)
     assemble   building the observation row from the mates' reports (agents.swarm_core)
     stats      stats snapshots and publishing
     logging    the logging module

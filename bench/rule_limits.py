@@ -8,7 +8,7 @@ the values do not carry. This script measures two such things by giving the rule
 - **paired sends**: the senders' choices resolved centrally each step, best send first: a
   receiver takes at most one task, and an agent that receives does not send (nor sends to a
   sender); a sender that loses its receiver takes its next best one above the margin, else its
-  own DP action. The rule's senders do not see each other (`sim.value_sends`), so several may
+  own DP action. The rule's senders do not see each other (`sim.values.value_sends`), so several may
   send to one receiver; this is what that costs.
 
 Both are central information (neither runs in the swarm); they bound what a local learner could
@@ -31,7 +31,7 @@ from configs.run import load_config
 from sim.env import BatchEnv, Observation
 from sim.evaluate import run_episodes
 from sim.policies import value_rule
-from sim.value_sends import ValueSends
+from sim.values.value_sends import ValueSends
 
 
 class TrueRisk:

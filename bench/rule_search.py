@@ -1,7 +1,8 @@
 """Black-box search (cross-entropy method) over the `dp_sends_all` rule's decision weights.
 
 How much reward lies near the rule? The rule takes the argmax of its actions' values
-(`sim.value_sends.ValueSends.features`) with its margin off the sends. This script searches the
+(`sim.values.value_sends.ValueSends.features`) with its margin off the sends. This script searches
+the
 family ``logit = slope_type x value + bias_type`` (standby's slope 1 and bias 0 fix the scale; the
 rule is slopes 1 and biases 0 / -margin / -margin for execute / intra / inter) on the team
 reward of Eq. 11 directly (no credit assignment, no critic), on tuning episodes that are neither
@@ -23,7 +24,7 @@ from configs.run import RunConfig, load_config
 from sim.env import BatchEnv, Observation
 from sim.evaluate import run_episodes
 from sim.policies import value_rule
-from sim.value_sends import MARGIN
+from sim.values.value_sends import MARGIN
 
 NAMES = ("slope_execute", "slope_intra", "slope_inter", "bias_execute", "bias_intra", "bias_inter")
 RULE = np.array([1.0, 1.0, 1.0, 0.0, -MARGIN, -MARGIN])

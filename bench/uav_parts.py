@@ -77,10 +77,10 @@ def parts(uavs: int) -> dict[str, Any]:
 def paper_parts() -> dict[str, Any]:
     """A paper-setting UAV's policy work (configs/paper.toml, 10 steps into an episode): the
     shipped ``models/paper-hamrl-plain`` actor on one row, and beside it the local values an actor
-    with ``train.value_source = "local"`` adds (``sim.local_values``; left out where the
+    with ``train.value_source = "local"`` adds (``sim.values.local_values``; left out where the
     checkout lacks it), and with ``"reports"`` (every other group's member valued too)."""
     from configs.run import load_config
-    from learner.np_actor import NumpyActor
+    from learner.runtime.actor import NumpyActor
     from sim.env import BatchEnv
     from sim.policies import make_policy
 
@@ -99,7 +99,7 @@ def paper_parts() -> dict[str, Any]:
         "paper actor act, one row": lambda: actor.act(row, mask, msgs, avail),
     }
     try:
-        from sim.local_values import LocalValues
+        from sim.values.local_values import LocalValues
     except ImportError:
         return out
     local = LocalValues(cfg.env, cfg.risk, clip=100.0, series=env.series)
@@ -107,7 +107,7 @@ def paper_parts() -> dict[str, Any]:
     out["paper local values, one row"] = lambda: local.rows(row[None], ids, mask[None])
     if not hasattr(local, "reports"):  # checkouts before value_source = "reports"
         return out
-    from sim.local_values import exact_reports
+    from sim.values.local_values import exact_reports
 
     rep = LocalValues(cfg.env, cfg.risk, clip=100.0, series=env.series, reports=True)
     fields, has = exact_reports(obs.flat, obs.leader, rep.layout)

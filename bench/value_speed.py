@@ -1,6 +1,6 @@
 """The queue DP's speed, where the value inputs and the planner spend their time.
 
-``sim.queue_dp.queue_values`` runs under every DP rule (``dp_local``, ``dp_reports``, the
+``sim.values.queue_dp.queue_values`` runs under every DP rule (``dp_local``, ``dp_reports``, the
 planner) and under the value inputs of ``train.value_features``. Since 24 Dec it updates only the
 states a schedule can reach (by step t at most t executions, no more than the longest queue
 holds), execution-first so that each step's slices are contiguous. The baseline measured in the
@@ -31,18 +31,18 @@ from typing import Any
 
 import numpy as np
 
-import sim.local_values
-import sim.planner_reward
-import sim.value_sends
+import sim.policies.planner_reward
+import sim.values.local_values
+import sim.values.value_sends
 from configs.run import load_config
 from learner.train import make_algorithm
 from sim.equations import agent_reward, execution_cost, execution_work, overload
 from sim.evaluate import run_episodes
 from sim.policies import make_policy
-from sim.queue_dp import QueueValues, queue_values
+from sim.values.queue_dp import QueueValues, queue_values
 
 OUT = Path("results") / "bench"
-USERS = (sim.local_values, sim.planner_reward, sim.value_sends)
+USERS = (sim.values.local_values, sim.policies.planner_reward, sim.values.value_sends)
 RECIPE = [
     "train.hidden=64", "train.value_features=true", "train.value_source=reports",
     "train.report_message=true", "budget.d_msg=23", "train.value_gain=16",

@@ -106,7 +106,9 @@ class RiskConfig:
     source: str = doc(
         "synthetic | mooloolaba | ndbc | constant (the series behind v_t).", "synthetic"
     )
-    path: str = doc("Data file for mooloolaba/ndbc; empty = $HAMRL_DATA_DIR or ../shared/data.", "")
+    path: str = doc(
+        "Data file for mooloolaba/ndbc; empty = $HAMRL_DATA_DIR, else the package's sim/data.", ""
+    )
     stride: int = doc("Samples of the series per environment step (6 = 3 h of 30-min data).", 6)
     group_lag: int = doc("Group m sees v_t at a lag of m * group_lag steps (0 = one series).", 0)
     constant: float = doc("Risk value when source = constant (tests).", 0.3)

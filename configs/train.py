@@ -108,7 +108,8 @@ class TrainConfig:
     )
     value_features: bool = doc(
         "PPO hybrids (an extension, off in the paper's setting): the actor reads the value of"
-        " every action in reward units (sim.value_sends.ValueSends.features: the DP's gain from"
+        " every action in reward units (sim.values.value_sends.ValueSends.features: the DP's gain"
+        " from"
         " executing now, the net value of each send on the receivers' reports) and adds"
         " slope_type x value to its logit, the four slopes learnt from 0; the value net reads"
         " the execute and best-send values too. No teacher: RL from scratch on these inputs."
@@ -119,9 +120,9 @@ class TrainConfig:
     )
     value_source: str = doc(
         'With value_features: where the actions\' values come from. "rule":'
-        " the dp_sends_all rule (sim.value_sends), on the sender's whole queue and every"
+        " the dp_sends_all rule (sim.values.value_sends), on the sender's whole queue and every"
         " member's report, other groups' members included (more than the paper's observation"
-        ' holds; hamrl eval only). "local": sim.local_values, from each agent\'s own'
+        ' holds; hamrl eval only). "local": sim.values.local_values, from each agent\'s own'
         " observation row alone (its K smallest tasks and the rest as equal shares, its"
         " region's forecast, its mates' reports; another group's member has no value: -clip,"
         " as every action without one), so the swarm's UAV processes compute them too."
@@ -149,7 +150,7 @@ class TrainConfig:
     )
     value_log: bool = doc(
         "With value_features: the clipped values are read on a log scale,"
-        " sign(v) log(1 + |v|) (sim.value_sends.encode_value). Monotone, so the values' rule"
+        " sign(v) log(1 + |v|) (sim.values.value_sends.encode_value). Monotone, so the values' rule"
         " is still an argmax with a bias (log(1 + margin)) on the sends; with a wide"
         " value_clip the large sends stay apart without their logits growing linearly.",
         False,
@@ -157,7 +158,7 @@ class TrainConfig:
     value_init: float = doc(
         "PPO hybrids with value_features: the slopes' start, in logits per reward unit (0: learnt"
         " from 0, the first policy the plain one). Above 0 the first policy is the values' rule"
-        " (sim.value_sends, dp_sends_all) softened: every slope starts at value_init and the"
+        " (sim.values.value_sends, dp_sends_all) softened: every slope starts at value_init and the"
         " send types' biases at -value_init x the rule's margin + log(the paper shape's legal"
         " count), so RL starts from the rule (residual RL; an extension) and no teacher is cloned.",
         0.0,
@@ -212,7 +213,8 @@ class TrainConfig:
     bc_soft: float = doc(
         "PPO hybrids: temperature (reward units) of soft cloning targets (warm start, DAgger"
         " and bc_keep) from the teacher's values of its choices, for bc_policy = dp_sends |"
-        " dp_sends_all (sim.value_sends.ValueSends.targets): near-ties share the mass; 0 = the"
+        " dp_sends_all (sim.values.value_sends.ValueSends.targets): near-ties share the mass; 0 ="
+        " the"
         " teacher's own actions.",
         0.0,
     )

@@ -7,15 +7,15 @@ from typing import Any
 
 import numpy as np
 
-from learner import np_flat
-from learner.np_actor import FORMAT
+from learner.runtime import flat as np_flat
+from learner.runtime.actor import FORMAT
 
 
 def value_meta(
     gain: float, clip: float, log: bool, local: bool, neutral: bool, reports: bool = False
 ) -> dict[str, np.ndarray]:
     """The ``meta.value_*`` fields of an actor that reads the actions' values (hybrid or flat;
-    ``learner.np_actor.value_settings`` reads them back)."""
+    ``learner.runtime.actor.value_settings`` reads them back)."""
     return {
         "meta.value_gain": np.asarray(float(gain)),
         "meta.value_clip": np.asarray(float(clip)),
@@ -75,7 +75,8 @@ def flat_actor_arrays(
     relative: dict[str, np.ndarray] | None = None,
     values: Any = None,
 ) -> dict[str, np.ndarray]:
-    """``meta.*`` and ``p.<parameter>`` arrays of a flat MLP actor (``learner.np_flat``): MAPPO's
+    """``meta.*`` and ``p.<parameter>`` arrays of a flat MLP actor (``learner.runtime.flat``):
+    MAPPO's
     actor or MAAC's policy network ``net`` (an ``nn.Sequential``), sizes from the algorithm's
     training env; ``type_prior``: MAAC's prior is added to the logits; ``relative``: MAPPO's
     index tables ``unit_of_action [N, N+1]`` and ``obs_index [N, D]``; ``values``: the value
@@ -112,7 +113,7 @@ def export_actor(algorithm: Any, path: str | Path) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     with p.open("wb") as f:
         np.savez(f, **arrays)
-    from learner.np_policy import load_actor
+    from learner.runtime.policy import load_actor
 
     load_actor(p)  # fail here, not in a UAV process or ``hamrl eval``, if it does not load back
     return p

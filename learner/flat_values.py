@@ -5,10 +5,10 @@ action's logit gains ``value_gain * slope[type] * f_a``, ``f_a`` the action's va
 units as the values' rule gives it (``sim.policies.value_rule``), the four slopes (standby,
 execute, intra-, inter-group) learnt from 0, so the first policy is the plain one. MAPPO and MAAC
 send no messages, so their values come from the agent's own observation row
-(``train.value_source = "local"`` or ``"local_neutral"``, ``sim.local_values``) or from the
+(``train.value_source = "local"`` or ``"local_neutral"``, ``sim.values.local_values``) or from the
 ``dp_sends_all`` rule (``"rule"``, ``hamrl eval`` only); ``"reports"`` needs the leaders'
 messages and is refused for them by the config. The same arithmetic runs in numpy in
-``learner.np_flat.FlatActor``.
+``learner.runtime.flat.FlatActor``.
 """
 
 from __future__ import annotations
@@ -20,14 +20,14 @@ import torch
 from torch import nn
 
 from configs.train import TrainConfig
-from learner.np_flat import action_types
-from sim.value_sends import FEATURE_CLIP, encode_value
+from learner.runtime.flat import action_types
+from sim.values.value_sends import FEATURE_CLIP, encode_value
 
 if TYPE_CHECKING:
     from sim.env import BatchEnv
     from sim.obs import Observation
 
-N_TYPES = 4  # standby, execute, intra-group, inter-group (``learner.np_flat.action_types``)
+N_TYPES = 4  # standby, execute, intra-group, inter-group (``learner.runtime.flat.action_types``)
 
 
 class FlatValues(nn.Module):

@@ -1,7 +1,8 @@
 """HAMRL, HAMA and the HAMRL ablations: one MADDPG-style discrete actor-critic trainer (Eqs. 19-20).
 
 Per batched environment step every agent acts with a hard Gumbel-softmax sample of its masked
-logits; leaders' messages go through the inter-group budget (``learner.message_budget``), and the
+logits; leaders' messages go through the inter-group budget (``learner.runtime.message_budget``),
+and the
 transition stores what was delivered, so that training rebuilds the very messages the agents saw:
 fresh ones (recomputed with gradient, quantised with a straight-through estimator) where the budget
 delivered them, the stale held ones otherwise. Updates: the TD loss of Eq. 19 on ``Q(o_i, a_i,
@@ -28,15 +29,15 @@ from configs.bus import BudgetConfig
 from configs.run import RunConfig
 from learner.base import Algorithm
 from learner.group_critic import GroupCritic, action_features
-from learner.message_budget import MessageChannel
 from learner.networks import ILLEGAL_LOGIT, HybridActor, NetSpec
 from learner.policy_ops import set_threads, train_seeds
 from learner.replay_buffer import ReplayBuffer
+from learner.runtime.message_budget import MessageChannel
 from sim.env import BatchEnv
-from sim.local_values import LocalRule
 from sim.obs import Observation, ObsLayout
 from sim.policies import value_rule
-from sim.value_sends import ValueSends
+from sim.values.local_values import LocalRule
+from sim.values.value_sends import ValueSends
 
 # variant -> (temporal, leader_attention, inter-group messages, quantised and budgeted, V^m)
 VARIANTS: dict[str, dict[str, bool]] = {
@@ -86,7 +87,7 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
 
 def variant_budget(cfg: RunConfig, variant: str) -> BudgetConfig:
     """HAMA's messages are raw and always delivered; nomsg delivers none."""
-    from learner.np_policy import variant_budget_config
+    from learner.runtime.policy import variant_budget_config
 
     v = VARIANTS[variant]
     return variant_budget_config(cfg.budget, v["budgeted"], v["messages"], cfg.train.hidden)
@@ -211,8 +212,8 @@ class HybridBase(Algorithm):
         avail: torch.Tensor | None = None,
     ) -> torch.Tensor | None:
         """``[B, N, N+1]`` the actions' values an actor with ``train.value_features`` reads
-        (``sim.value_sends.ValueSends.features`` of the ``dp_sends_all`` rule, or with
-        ``train.value_source = "local"`` ``sim.local_values``'; with ``"reports"`` from the
+        (``sim.values.value_sends.ValueSends.features`` of the ``dp_sends_all`` rule, or with
+        ``train.value_source = "local"`` ``sim.values.local_values``'; with ``"reports"`` from the
         messages ``msgs`` [B, M, d] as received, ``avail`` [B, M]); None without."""
         rule = self._value_rule
         if rule is None:

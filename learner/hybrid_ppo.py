@@ -45,7 +45,7 @@ from learner.policy_ops import (
     iter_minibatches,
     train_seeds,
 )
-from sim.value_sends import encode_value
+from sim.values.value_sends import encode_value
 
 GRAD_CLIP = 1.0
 SNAP_KEYS = ("held", "avail", "age", "delivered", "bits")

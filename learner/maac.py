@@ -68,7 +68,6 @@ from learner.flat_values import flat_values
 from learner.maac_nets import AttentionCritic, DiscretePolicy
 from learner.maac_replay import JointReplay, NextObs, Step, n_step_targets
 from learner.mappo import relative_orders
-from learner.np_flat import action_types
 from learner.policy_ops import (
     agent_rewards,
     credit_mix,
@@ -80,6 +79,7 @@ from learner.policy_ops import (
     soft_update,
     train_seeds,
 )
+from learner.runtime.flat import action_types
 from sim.env import BatchEnv
 from sim.obs import Observation
 
@@ -466,7 +466,7 @@ class Maac(Algorithm):
     # ----------------------------------------------------------------------------- export
     def export_actor(self) -> dict[str, np.ndarray]:
         """The policy network (not the target; its average with ``maac.eval_ema``) as plain
-        arrays (``learner.np_flat``)."""
+        arrays (``learner.runtime.flat``)."""
         from learner.export import flat_actor_arrays
 
         tables = {"unit_of_action": self._unit.numpy(), "obs_index": self._obs_index.numpy()}

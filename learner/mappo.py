@@ -324,7 +324,7 @@ class Mappo(Algorithm):
 
     # ----------------------------------------------------------------------------- export
     def export_actor(self) -> dict[str, np.ndarray]:
-        """The actor and its agent-relative index tables as plain arrays (``learner.np_flat``)."""
+        """The actor and its agent-relative index tables as plain arrays (``runtime.flat``)."""
         from learner.export import flat_actor_arrays
 
         tables = {"unit_of_action": self._unit.numpy(), "obs_index": self._obs_index.numpy()}

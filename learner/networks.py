@@ -25,7 +25,7 @@ Actor, per agent i (e_i is Eq. 13, the rest of the naming follows the paper):
   type-balanced prior ``-log(#legal actions of the type) + b_type`` (types standby / execute /
   intra / inter, ``type_prior``); with ``value_features`` (an extension) plus ``value_gain
   slope_type . f_a``, ``f_a`` the action's value in reward units (``p["vfeat"]``,
-  ``sim.value_sends.ValueSends.features``) and the four slopes learnt from 0 (``value_init``:
+  ``sim.values.value_sends.ValueSends.features``) and the four slopes learnt from 0 (``value_init``:
   started at the values' rule, ``_start_at_rule``); illegal actions get -1e10.
 
 Computed factorised (same values as the formulas, far fewer flops): a score ``(W_q a) . (W_k b)``
@@ -84,9 +84,9 @@ class NetSpec:
     value_features: bool = False
     value_gain: float = 4.0  # value_features: logit += value_gain * slope_type * value
     value_init: float = 0.0  # value_features: the slopes' start, logits per reward unit
-    value_clip: float = 10.0  # value_features: the values' clip (sim.value_sends.encode_value)
+    value_clip: float = 10.0  # value_features: the values' clip (value_sends.encode_value)
     value_log: bool = False  # value_features: the values on a log scale
-    value_local: bool = False  # value_features: from each agent's row (sim.local_values)
+    value_local: bool = False  # value_features: from each agent's row (sim.values.local_values)
     value_neutral: bool = False  # value_local: another group's member reads 0, not -clip
     value_reports: bool = False  # value_local: another group's member from its leader's report
 
@@ -393,7 +393,7 @@ class HybridActor(nn.Module):
         rule's margin plus the log of the paper shape's legal count (undoing the type prior's
         ``-log count`` there), so the first argmax is the ``dp_sends_all`` rule's action
         wherever the network's own logits are small (``train.value_init``)."""
-        from sim.value_sends import MARGIN, encode_value
+        from sim.values.value_sends import MARGIN, encode_value
 
         spec = self.spec
         self.value_slope.fill_(k / spec.value_gain)
@@ -417,7 +417,7 @@ class HybridActor(nn.Module):
 
     def value_logits(self, p: dict[str, torch.Tensor], kind: torch.Tensor) -> torch.Tensor:
         """``value_gain * slope[kind] * f_a [..., N, N+1]`` of the actions' values ``f``
-        (``p["vfeat"]``, ``sim.value_sends.ValueSends.features``; ``train.value_features``),
+        (``p["vfeat"]``, ``sim.values.value_sends.ValueSends.features``; ``train.value_features``),
         ``kind`` the actions' types (``action_types``)."""
         if "vfeat" not in p:
             raise ValueError("this actor reads the actions' values: pass parts['vfeat']")

@@ -10,7 +10,7 @@ a small MLP of the pair to every target logit:
 
 with the receiver's numbers from the sender's mate rows in its own group and from the reports
 closing the leaders' messages elsewhere (so it needs ``train.report_message``). The numpy actor
-(``learner.np_actor``) computes the same (``pair_inputs`` below has a numpy twin there).
+(``learner.runtime.actor``) computes the same (``pair_inputs`` below has a numpy twin there).
 """
 
 from __future__ import annotations

@@ -181,7 +181,8 @@ RECIPES: dict[str, Recipe] = {
         "configs/paper.toml",
         _values_recipe(3300, "train.value_source=local"),
         "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value computed"
-        " from its own observation row alone (train.value_source=local, sim.local_values: the"
+        " from its own observation row alone (train.value_source=local, sim.values.local_values:"
+        " the"
         " DP on its K smallest tasks and the rest as equal shares, its region's forecast, its"
         " mates' reports; other groups through the leaders' learnt messages), the"
         " paper-hamrl-values recipe otherwise, 55 min wall: a labelled extension (engineered"
@@ -195,7 +196,8 @@ RECIPES: dict[str, Recipe] = {
         ),  # fmt: skip
         "HAMRL from scratch (PPO, no teacher) whose actor also reads each action's value computed"
         " from its own observation row and the leaders' messages as received"
-        " (train.value_source=reports, sim.local_values: paper-hamrl-local's values, and every"
+        " (train.value_source=reports, sim.values.local_values: paper-hamrl-local's values, and"
+        " every"
         " other group's member valued on the report its leader's message closes with,"
         " train.report_message, budget.d_msg=23), the paper-hamrl-values recipe otherwise, the"
         " learning rate falling linearly to a tenth over 330k env steps (train.lr_end=0.1; 93"
@@ -284,10 +286,10 @@ def evaluate_folder(
     """Mean reward and completion of the shipped actor and every reference on the same seeds
     (the references named in ``skip`` and the bound left out)."""
     from configs.run import load_config
-    from learner.np_policy import CONFIG_FILE, NumpyPolicy, load_shipped
-    from sim.bound import bound_episodes
+    from learner.runtime.policy import CONFIG_FILE, NumpyPolicy, load_shipped
     from sim.evaluate import run_episodes
     from sim.policies import make_policy
+    from sim.policies.bound import bound_episodes
 
     shipped = load_shipped(folder)
     cfg = load_config(folder / CONFIG_FILE)
@@ -324,7 +326,7 @@ def build(
     its ``metrics.csv``; ``commit`` names the code that trained it).
     """
     from configs.run import load_config
-    from learner.np_policy import ACTOR_FILE, CONFIG_FILE, TRAIN_FILE
+    from learner.runtime.policy import ACTOR_FILE, CONFIG_FILE, TRAIN_FILE
     from learner.train import BEST_ACTOR, BEST_INFO, train
 
     recipe = recipe or RECIPES[name]
@@ -410,7 +412,7 @@ def redecode(folder: Path, recipe: Recipe) -> dict[str, dict[str, float]]:
     """Write ``recipe``'s decoding into the shipped ``folder`` and re-evaluate it on the test
     seeds; its train.json keeps the training record and the references already in its table
     (deterministic, on the same episodes), and gets the actor's new row and any missing one."""
-    from learner.np_policy import ACTOR_FILE, TRAIN_FILE
+    from learner.runtime.policy import ACTOR_FILE, TRAIN_FILE
 
     set_decoding(folder / ACTOR_FILE, recipe)
     record = json.loads((folder / TRAIN_FILE).read_text(encoding="utf-8"))

@@ -37,7 +37,7 @@ def budget_scalars(algorithm: Any) -> dict[str, float]:
     """The inter-group message budget as the algorithm trains under it (bytes), if it has one.
 
     ``budget/inter_bytes_per_step``: the configured refill of one leader's bucket per step;
-    from the training channel (``learner.message_budget.MessageChannel``) of the last step:
+    from the training channel (``learner.runtime.message_budget.MessageChannel``) of the last step:
     ``tokens_bytes`` left in the buckets, ``message_bytes`` a message costs at its bits,
     ``sent_bytes`` spent per group and step, ``delivered_fraction`` of the groups that sent.
     """

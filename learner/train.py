@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 from configs.run import RunConfig
 from configs.schema import dump_toml
 from learner.checkpoint import CheckpointError, config_of, load_checkpoint, save_checkpoint
-from learner.np_policy import BEST_ACTOR_FILE
+from learner.runtime.policy import BEST_ACTOR_FILE
 
 if TYPE_CHECKING:
     from learner.base import Algorithm

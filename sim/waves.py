@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import lzma
 import os
 from datetime import datetime, timedelta
 from pathlib import Path
@@ -22,12 +23,20 @@ MOOLOOLABA_STEP = timedelta(minutes=30)
 NDBC_STEP = timedelta(hours=1)
 
 
+PACKAGE_DATA = Path(__file__).resolve().parent / "data"  # the series, xz-compressed, SOURCES.md
+
+
 def data_dir() -> Path:
-    """``$HAMRL_DATA_DIR`` if set, else ``../shared/data`` relative to the repository root."""
+    """``$HAMRL_DATA_DIR`` if set, else the package's own ``sim/data`` (shipped with the code)."""
     env = os.environ.get("HAMRL_DATA_DIR")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+    return Path(env) if env else PACKAGE_DATA
+
+
+def _in_folder(folder: Path, name: str) -> Path:
+    """``folder/name``, or its compressed copy ``folder/name.xz`` where only that exists."""
+    plain = folder / name
+    packed = folder / f"{name}.xz"
+    return packed if not plain.exists() and packed.exists() else plain
 
 
 def resolve(source: str, path: str = "") -> Path:
@@ -36,8 +45,8 @@ def resolve(source: str, path: str = "") -> Path:
         raise RiskDataError(f"unknown risk source {source!r}: allowed {', '.join(FILES)}")
     if path:
         p = Path(path)
-        return p / FILES[source] if p.is_dir() else p
-    return data_dir() / FILES[source]
+        return _in_folder(p, FILES[source]) if p.is_dir() else p
+    return _in_folder(data_dir(), FILES[source])
 
 
 def load_hs(source: str, path: str = "") -> np.ndarray:
@@ -69,7 +78,15 @@ def _read_lines(file: Path) -> list[str]:
     if size > MAX_BYTES:
         raise RiskDataError(f"{file}: line 0: file is {size} bytes, over the {MAX_BYTES} limit")
     try:
+        if file.suffix == ".xz":
+            with lzma.open(file, "rb") as f:
+                raw = f.read(MAX_BYTES + 1)
+            if len(raw) > MAX_BYTES:
+                raise RiskDataError(f"{file}: line 0: unpacks to over the {MAX_BYTES} byte limit")
+            return raw.decode("utf-8-sig").splitlines()
         return file.read_text(encoding="utf-8-sig").splitlines()
+    except lzma.LZMAError as exc:
+        raise RiskDataError(f"{file}: line 0: not a readable .xz file ({exc})") from None
     except UnicodeDecodeError as exc:
         raise RiskDataError(f"{file}: line 0: not UTF-8 text ({exc.reason})") from None
 

@@ -205,7 +205,7 @@ def actor_reference(actor: Any) -> Callable[[BatchEnv, Observation], np.ndarray]
     state: dict[str, Any] = {}
     values = None
     if actor.value_features:  # train.value_source = "local": each UAV's values from its row
-        from sim.local_values import LocalRule
+        from sim.values.local_values import LocalRule
 
         assert actor.value_local, "the swarm computes the local values only"
         values = LocalRule(actor.value_clip, actor.value_log, actor.value_neutral,

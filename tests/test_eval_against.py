@@ -55,7 +55,7 @@ def test_eval_against_an_unknown_policy_is_a_one_line_error(capsys) -> None:
 def test_eval_type_first_overrides_the_shipped_decoding(capsys) -> None:
     """``--type-first 0`` is the argmax of the numpy actor, whatever its file says; another
     temperature decodes differently; a negative one is a one-line error."""
-    from learner.np_policy import NumpyPolicy, load_shipped
+    from learner.runtime.policy import NumpyPolicy, load_shipped
 
     def reward(t: str) -> float:
         rc = hamrl(["eval", "--checkpoint", "models/paper-hamrl-plain", "--episodes", "2", "--seed",

@@ -58,7 +58,7 @@ def test_no_zenoh_below_the_bus(package: str) -> None:
 
 def test_a_uav_process_never_imports_torch() -> None:
     code = (
-        "import sys, agents.uav, agents.cli.proc, learner.np_actor, learner.np_policy; "
+        "import sys, agents.uav, agents.cli.proc, learner.runtime.actor, learner.runtime.policy; "
         "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))"
     )
     out = subprocess.run(
@@ -129,3 +129,40 @@ def test_one_budget_and_one_endpoint() -> None:
                     endpoints.add(f"{where}:{node.name}")
     assert owners == {"refill": {"bus/budget.py"}, "choose_bits": {"bus/budget.py"}}, owners
     assert endpoints == {"bus/node.py:Node", "bus/pubsub.py:Publisher"}, endpoints
+
+
+def dotted_imports(path: Path) -> set[str]:
+    """Full dotted names of every absolute import in a module, lazy ones included."""
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+    return out
+
+
+def test_the_uav_runtime_is_numpy_configs_bus_and_the_values() -> None:
+    """``learner/runtime`` is what a UAV process imports: numpy, configs, the bus's budget
+    arithmetic, the simulator's observation layout and values, and itself; never torch or the
+    rest of ``learner``. (``policy.py`` may reach the value rule lazily, for ``hamrl eval``.)"""
+    allowed = ("configs", "bus", "sim.env", "sim.obs", "sim.values", "learner.runtime")
+    wrong = {}
+    for p in modules("learner/runtime"):
+        names = {n for n in dotted_imports(p) if n.split(".")[0] in PROJECT or n == "torch"}
+        bad = {n for n in names if not n.startswith(allowed)} - {"sim.policies"}
+        if bad:
+            wrong[str(p.relative_to(ROOT))] = sorted(bad)
+    assert not wrong, wrong
+
+
+def test_the_values_never_import_the_policies() -> None:
+    """``sim/values`` is what a UAV can compute itself: it must not lean on the planner or the
+    reference policies (``sim/policies``), which read the whole state."""
+    wrong = {
+        str(p.relative_to(ROOT)): sorted(
+            n for n in dotted_imports(p) if n.startswith("sim.policies")
+        )
+        for p in modules("sim/values")
+    }
+    assert not {k: v for k, v in wrong.items() if v}, wrong

@@ -9,7 +9,7 @@ from bus.quant import payload_bytes
 from configs.bus import BudgetConfig
 from configs.run import load_config, replace
 from learner.hamrl import HybridAC, split_obs
-from learner.message_budget import MSG_OVERHEAD_BYTES, MessageChannel
+from learner.runtime.message_budget import MSG_OVERHEAD_BYTES, MessageChannel
 
 
 def _bytes(d: int, bits: int) -> int:

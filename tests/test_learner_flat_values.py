@@ -16,9 +16,9 @@ from learner.base import Algorithm
 from learner.export import export_actor
 from learner.maac import Maac
 from learner.mappo import Mappo
-from learner.np_flat import FlatActor
-from learner.np_policy import NumpyPolicy, load_actor
 from learner.policy_ops import masked_logits
+from learner.runtime.flat import FlatActor
+from learner.runtime.policy import NumpyPolicy, load_actor
 from sim.env import BatchEnv
 from sim.policies import value_rule
 
@@ -133,7 +133,7 @@ def test_a_flat_actor_without_values_is_unchanged(tmp_path: Path) -> None:
 def test_shipped_flat_value_actors_read_the_values_and_beat_their_plain_rivals(name: str) -> None:
     """The shipped MAPPO / MAAC that read their own rows' values: numpy alone, the values change
     the argmax, and on two test episodes they are ahead of the plain actor and of NNTM."""
-    from learner.np_policy import load_shipped
+    from learner.runtime.policy import load_shipped
     from sim.evaluate import run_episodes
     from sim.policies import make_policy
 

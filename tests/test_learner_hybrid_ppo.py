@@ -13,7 +13,7 @@ from configs.errors import ConfigError
 from configs.run import load_config, replace
 from learner.hamrl import split_obs
 from learner.hybrid_ppo import HybridPPO, RunningNorm, make_hamrl
-from learner.np_actor import NumpyActor
+from learner.runtime.actor import NumpyActor
 
 CFG = replace(load_config("configs/ci.toml"), train={"n_envs": 2, "ppo_minibatch": 8})
 

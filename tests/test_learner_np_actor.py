@@ -13,7 +13,7 @@ from bus.quant import roundtrip
 from configs.run import load_config, replace
 from learner.export import export_actor
 from learner.hamrl import VARIANTS, HybridAC, gather_leaders, split_obs
-from learner.np_actor import NumpyActor, quantise_roundtrip, type_first_decode
+from learner.runtime.actor import NumpyActor, quantise_roundtrip, type_first_decode
 from sim.obs import ObsLayout
 
 CFG = replace(load_config("configs/ci.toml"), train={"n_envs": 4, "warmup_steps": 0})
@@ -33,19 +33,19 @@ def test_np_actor_imports_only_numpy() -> None:
 
 def test_np_actor_layout_is_sim_obs_layout() -> None:
     """The observation columns np_actor restates (it imports only numpy) are those of sim.obs."""
-    from learner import np_actor
+    from learner.runtime import actor as np_actor
     from sim import obs
 
     assert (np_actor.OWN_FIELDS, np_actor.MATE_FIELDS, np_actor.GROUP_FIELDS) == (
         obs.OWN_FIELDS,
         obs.MATE_FIELDS,
         obs.GROUP_FIELDS,
-    ), "learner/np_actor.py restates the part widths of sim/obs.py: make them agree"
+    ), "learner/runtime/actor.py restates the part widths of sim/obs.py: make them agree"
     assert (np_actor.MATE_IS_SELF, np_actor.GROUP_COST, np_actor.GROUP_IS_OWN) == (
         obs.MateField.IS_SELF,
         obs.GroupField.COST,
         obs.GroupField.IS_OWN,
-    ), "learner/np_actor.py restates the columns of sim/obs.py: make them agree"
+    ), "learner/runtime/actor.py restates the columns of sim/obs.py: make them agree"
     from learner import networks, pair_score
 
     restated = (np_actor.REPORT_FIELDS, np_actor.MATE_ALIVE, np_actor.MATE_INTRA_COST)
@@ -55,7 +55,9 @@ def test_np_actor_layout_is_sim_obs_layout() -> None:
         int(obs.MateField.INTRA_COST),
     )
     assert tuple(int(f) for f in pair_score.PAIR_FIELDS) == wanted[0]
-    assert restated == wanted, "learner/np_actor.py restates learner/networks.py's report columns"
+    assert restated == wanted, (
+        "learner/runtime/actor.py restates learner/networks.py's report columns"
+    )
 
 
 def test_numpy_quantiser_equals_bus_quant() -> None:

@@ -22,10 +22,10 @@ from learner.export import export_actor
 from learner.hybrid_ppo import HybridPPO
 from learner.maac import Maac
 from learner.mappo import Mappo
-from learner.np_actor import NumpyActor, type_first_decode
-from learner.np_flat import FlatActor, action_types
-from learner.np_policy import NumpyPolicy, load_actor
 from learner.policy_ops import masked_logits
+from learner.runtime.actor import NumpyActor, type_first_decode
+from learner.runtime.flat import FlatActor, action_types
+from learner.runtime.policy import NumpyPolicy, load_actor
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
 
@@ -64,8 +64,8 @@ def test_np_flat_imports_only_numpy() -> None:
             names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:
             names.add(node.module)
-    # learner.np_actor imports only numpy (tests/test_learner_np_actor.py)
-    assert names <= {"__future__", "pathlib", "numpy", "learner.np_actor"}, names
+    # learner.runtime.actor imports only numpy (tests/test_learner_np_actor.py)
+    assert names <= {"__future__", "pathlib", "numpy", "learner.runtime.actor"}, names
 
 
 @pytest.mark.parametrize("name", ALGOS)

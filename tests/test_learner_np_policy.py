@@ -11,8 +11,8 @@ from configs.errors import ConfigError
 from configs.run import load_config, replace
 from learner.export import export_actor
 from learner.hybrid_ppo import HybridPPO
-from learner.np_actor import NumpyActor
-from learner.np_policy import NumpyPolicy
+from learner.runtime.actor import NumpyActor
+from learner.runtime.policy import NumpyPolicy
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from agents.cli import main as hamrl
-from learner.np_actor import NumpyActor
+from learner.runtime.actor import NumpyActor
 from learner.ship import Recipe, build
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from configs.run import load_config
-from learner.np_policy import NumpyPolicy, load_shipped
+from learner.runtime.policy import NumpyPolicy, load_shipped
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
 

@@ -14,12 +14,12 @@ from learner.export import export_actor
 from learner.flat_values import value_inputs
 from learner.hamrl import split_obs
 from learner.hybrid_ppo import HybridPPO
-from learner.np_actor import NumpyActor
-from learner.np_policy import NumpyPolicy
+from learner.runtime.actor import NumpyActor
+from learner.runtime.policy import NumpyPolicy
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
 from sim.policies import make_policy, value_rule
-from sim.value_sends import FEATURE_CLIP, MARGIN, encode_value
+from sim.values.value_sends import FEATURE_CLIP, MARGIN, encode_value
 
 CFG = replace(
     load_config("configs/ci.toml"),
@@ -165,7 +165,7 @@ def test_value_features_reach_the_logits_and_numpy_matches_torch(
     assert actor.value_reports == (source == "reports")
     if log:  # the actor read the values on the log scale
         assert float(vfeat.abs().max()) <= np.log1p(100.0) + 1e-5
-    if source.startswith("local"):  # each agent's values from its own row (sim.local_values)
+    if source.startswith("local"):  # each agent's values from its own row (sim.values.local_values)
         other = vfeat.numpy()[..., 1:][:, env.group_of[:, None] != env.group_of]
         assert np.all(other == (0.0 if source == "local_neutral" else -clip))
     if source == "reports":  # another group's member valued on its leader's report
@@ -230,7 +230,7 @@ def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
 
 def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:
     """``models/paper-hamrl-values`` (numpy, values from the simulator) on 2 paper episodes."""
-    from learner.np_policy import load_shipped
+    from learner.runtime.policy import load_shipped
 
     shipped = load_shipped("models/paper-hamrl-values")
     assert shipped.actor.value_features and shipped.actor.value_gain == 16.0
@@ -245,7 +245,7 @@ def test_shipped_local_actor_runs_in_a_uav_and_beats_horizon_dp() -> None:
     """``models/paper-hamrl-local``: the swarm's UAV policy takes it, its values from the row
     alone, and on 2 paper episodes it beats NNTM and the local rule ``horizon_dp``."""
     from agents.actor_adapter import ActorAdapter
-    from learner.np_policy import load_shipped
+    from learner.runtime.policy import load_shipped
 
     folder = "models/paper-hamrl-local"
     shipped = load_shipped(folder)
@@ -285,7 +285,7 @@ def test_value_init_starts_at_the_rule(log: bool) -> None:
 def test_eval_of_a_run_folder_reads_its_selected_actor(tmp_path: Path) -> None:
     """``hamrl eval --checkpoint RUN`` loads the run's ``best_actor.npz`` (validation-selected),
     a named ``.npz`` that file, a model folder its ``actor.npz``."""
-    from learner.np_policy import load_shipped
+    from learner.runtime.policy import load_shipped
 
     algo = HybridPPO(CFG, "hamrl")
     (tmp_path / "config.toml").write_text(
@@ -325,7 +325,7 @@ def test_shipped_report_values_actor_runs_in_a_uav_and_beats_dp_local(folder: st
     of 23 values) and refuses it under 8; on 2 paper episodes it beats NNTM and ``horizon_dp``
     on each, and ``dp_local`` (the same values without other groups' members) on their mean."""
     from agents.actor_adapter import ActorAdapter
-    from learner.np_policy import load_shipped
+    from learner.runtime.policy import load_shipped
 
     shipped = load_shipped(folder)
     assert shipped.actor.value_reports and shipped.actor.reports and shipped.actor.value_local

@@ -9,12 +9,12 @@ import pytest
 
 from configs.env import EnvConfig, RiskConfig
 from configs.run import load_config
-from sim.bound import bound_episodes, tight_upper_bound, upper_bound
-from sim.bound_lp import lp_bound
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
 from sim.obs import Observation, execute_actions
 from sim.policies import POLICIES, make_policy
+from sim.policies.bound import bound_episodes, tight_upper_bound, upper_bound
+from sim.policies.bound_lp import lp_bound
 
 CI = load_config("configs/ci.toml", [])
 DEMO = load_config("configs/demo.toml", [])

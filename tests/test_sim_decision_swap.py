@@ -1,4 +1,4 @@
-"""``sim.decision_swap`` and ``hamrl eval --gap-to``: a policy with one kind of its
+"""``sim.policies.decision_swap`` and ``hamrl eval --gap-to``: a policy with one kind of its
 disagreements with a teacher swapped for the teacher's actions."""
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ import pytest
 
 from agents.cli import main as hamrl
 from configs.env import EnvConfig, RiskConfig
-from sim.decision_swap import KINDS, SwapPolicy, disagreements
 from sim.errors import SimError
 from sim.evaluate import run_episodes
 from sim.policies import make_policy
+from sim.policies.decision_swap import KINDS, SwapPolicy, disagreements
 
 SMALL = EnvConfig(n_uavs=9, n_groups=3, n_tasks=90, horizon=15)
 

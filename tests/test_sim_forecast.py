@@ -9,8 +9,8 @@ from configs.env import EnvConfig, RiskConfig
 from sim.env import BatchEnv
 from sim.errors import SimError
 from sim.evaluate import run_episodes
-from sim.forecast import RiskForecast
-from sim.planner_reward import RewardPlanner
+from sim.policies.planner_reward import RewardPlanner
+from sim.values.forecast import RiskForecast
 
 SMALL = EnvConfig(n_uavs=9, n_groups=3, n_tasks=90, horizon=15)
 
@@ -117,8 +117,8 @@ def test_causal_planner_is_legal_and_below_the_full_information_one() -> None:
 
 
 def test_horizon_dp_is_local_and_times_its_executions() -> None:
-    from sim.local_dp import HorizonDP
     from sim.policies import nntm_horizon, nntm_horizon_targets
+    from sim.policies.local_dp import HorizonDP
 
     a, b = fresh(), fresh()
     assert a.state is not None and b.state is not None
@@ -139,7 +139,7 @@ def test_forecast_fit_on_another_series() -> None:
     """risk.forecast_fit: the forecast is fitted on the named source's series, not the episodes'
     own; naming the own source changes nothing; anything else is a one-line ConfigError."""
     from configs.errors import ConfigError
-    from sim.forecast import ForecastCache
+    from sim.values.forecast import ForecastCache
 
     own = fresh()
     same = BatchEnv(SMALL, RiskConfig(forecast_fit="synthetic"), batch=2)

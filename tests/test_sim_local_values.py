@@ -1,4 +1,4 @@
-"""``sim.local_values``: the ``dp_sends`` values from an agent's own observation row."""
+"""``sim.values.local_values``: the ``dp_sends`` values from an agent's own observation row."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from configs.run import load_config
 from learner.quant_ste import quantise_values
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
-from sim.local_values import LocalValues, exact_reports
 from sim.policies import make_policy, value_rule
+from sim.values.local_values import LocalValues, exact_reports
 
 CFG = load_config("configs/ci.toml")
 PAPER = load_config("configs/paper.toml")
@@ -148,7 +148,7 @@ def test_report_values_need_the_report_message() -> None:
 
 
 def test_receiver_keys_are_equal_exactly_where_the_rows_are() -> None:
-    from sim.local_values import _key
+    from sim.values.local_values import _key
 
     rows = np.array([[0, 3, 7], [0, 3, 7], [1, 0, 7], [0, 3, 8]])
     for cols in ([rows[:, 0], rows[:, 1], rows[:, 2]],

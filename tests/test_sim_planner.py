@@ -7,9 +7,9 @@ import pytest
 
 from configs.env import EnvConfig, RiskConfig
 from sim.evaluate import run_episodes
-from sim.planner import Planner
-from sim.planner_reward import RewardPlanner
-from sim.queue_dp import execution_works, queue_values
+from sim.policies.planner import Planner
+from sim.policies.planner_reward import RewardPlanner
+from sim.values.queue_dp import execution_works, queue_values
 from tests.test_sim_bound import two_uavs
 
 SMALL = EnvConfig(n_uavs=9, n_groups=3, n_tasks=90, horizon=15)

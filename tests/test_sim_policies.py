@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from configs.env import EnvConfig, RiskConfig
-from sim.bound import bound_episodes, completion_bound, upper_bound
 from sim.env import BatchEnv
 from sim.errors import SimError
 from sim.evaluate import format_table, run_episodes, summarise
@@ -18,6 +17,7 @@ from sim.policies import (
     nntm_groups,
     nntm_horizon_targets,
 )
+from sim.policies.bound import bound_episodes, completion_bound, upper_bound
 
 PAPER = EnvConfig()
 SMALL = EnvConfig(n_uavs=8, n_groups=2, n_tasks=40, horizon=15)

@@ -11,9 +11,9 @@ import pytest
 from configs.env import EnvConfig, RiskConfig
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
-from sim.planner_reward import dp_execute
 from sim.policies import group_offers, horizon_room, make_policy
-from sim.value_sends import ValueSends
+from sim.policies.planner_reward import dp_execute
+from sim.values.value_sends import ValueSends
 
 SMALL = EnvConfig(n_uavs=9, n_groups=3, n_tasks=90, horizon=15)
 

@@ -11,20 +11,34 @@ import pytest
 from configs.env import RiskConfig
 from sim.errors import RiskDataError
 from sim.risk import normalise, risk_series, series_stats, synthetic_hs
-from sim.waves import FILES, data_dir, load_hs
+from sim.waves import FILES, PACKAGE_DATA, load_hs, resolve
 
-DATA = data_dir()
-needs_data = pytest.mark.skipif(
-    not (DATA / FILES["mooloolaba"]).is_file(),
-    reason=f"real wave data not found in {DATA} (set HAMRL_DATA_DIR)",
-)
+# the unpacked files' sha256, as sim/data/SOURCES.md records them
+SHA256 = {
+    "mooloolaba": "d6506577bd75f26c499f52f88235a66e99eacc225d87581a39e6f3794d6b91a3",
+    "ndbc": "457f14bd36fb581472081344901929c1924f8e46a477ce9044a0b03a07dcfd4a",
+}
+
+
+@pytest.mark.parametrize("source", sorted(FILES))
+def test_the_package_carries_the_series(source: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A clone with nothing beside it reads the series from ``sim/data`` (xz-compressed)."""
+    import hashlib
+    import lzma
+
+    monkeypatch.delenv("HAMRL_DATA_DIR", raising=False)
+    file = resolve(source)
+    assert file.parent == PACKAGE_DATA and file.name == FILES[source] + ".xz", file
+    assert file.is_file(), f"{file} missing: the repository must carry its own copy"
+    with lzma.open(file) as f:
+        assert hashlib.sha256(f.read()).hexdigest() == SHA256[source]
+    assert (PACKAGE_DATA / "SOURCES.md").read_text().count(FILES[source]) >= 1
 
 
 def slot(t: datetime, start: datetime = datetime(2017, 1, 1, 1, 0)) -> int:
     return int((t - start) / timedelta(minutes=30))
 
 
-@needs_data
 def test_mooloolaba_real_file() -> None:
     hs = load_hs("mooloolaba")
     assert hs.shape == (43_726,) and np.isfinite(hs).all() and (hs > 0).all()
@@ -39,14 +53,12 @@ def test_mooloolaba_real_file() -> None:
     assert hs[-1] == 1.926  # 30/06/2019 23:30
 
 
-@needs_data
 def test_ndbc_real_file() -> None:
     hs = load_hs("ndbc")
     assert hs.shape == (366 * 24,) and np.isfinite(hs).all()
     assert hs[0] == 0.2845 and hs[3] == 0.3023
 
 
-@needs_data
 def test_synthetic_matches_real_statistics() -> None:
     real = series_stats(risk_series(RiskConfig(source="mooloolaba")))
     synth = series_stats(risk_series(RiskConfig(source="synthetic")))

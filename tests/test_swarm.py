@@ -25,7 +25,7 @@ from agents.launch import STOP_GRACE_S
 from agents.local_policy import as_policy, nntm_local
 from bus import keys, messages
 from configs.run import load_config
-from learner.np_actor import NumpyActor
+from learner.runtime.actor import NumpyActor
 from sim.env import METRIC_NAMES
 from sim.evaluate import run_episodes
 from sim.obs import OwnField

@@ -78,7 +78,7 @@ def _shipped_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
     from configs.errors import ConfigError
     from configs.run import RunConfig
     from configs.schema import apply_overrides, from_mapping, read_toml
-    from learner.np_policy import CONFIG_FILE, NumpyPolicy, load_shipped
+    from learner.runtime.policy import CONFIG_FILE, NumpyPolicy, load_shipped
 
     shipped = load_shipped(args.checkpoint)
     if args.type_first is not None:
@@ -211,11 +211,11 @@ def _against(cfg: Any, args: argparse.Namespace, df: Any, against: list[str], na
 def _gap(cfg: Any, args: argparse.Namespace, df: Any, policy: Any, name: str
          ) -> dict[str, dict[str, float]]:  # fmt: skip
     """``--gap-to``: the checkpoint with each kind of its disagreements swapped for the
-    teacher's actions (``sim.decision_swap``), paired against its own run."""
+    teacher's actions (``sim.policies.decision_swap``), paired against its own run."""
     from agents.comparison import paired
-    from sim.decision_swap import KINDS, SwapPolicy
     from sim.evaluate import run_episodes
     from sim.policies import make_policy
+    from sim.policies.decision_swap import KINDS, SwapPolicy
 
     out = {}
     for kind in KINDS:

@@ -40,9 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main_eval(cfg: RunConfig, args: argparse.Namespace) -> int:
-    from sim.bound import bound_episodes
     from sim.evaluate import flat_summary, format_table, summarise
     from sim.policies import make_policy
+    from sim.policies.bound import bound_episodes
 
     make_policy(args.policy)  # unknown names fail before any work
     df = evaluate(cfg, args.policy, args.episodes, args.seed, args.batch, not args.no_progress,

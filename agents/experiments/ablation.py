@@ -8,7 +8,7 @@ from typing import Any
 
 from bus.quant import payload_bytes
 from configs.run import RunConfig, replace
-from learner.message_budget import MSG_OVERHEAD_BYTES
+from learner.runtime.message_budget import MSG_OVERHEAD_BYTES
 
 
 def message_bytes(cfg: RunConfig, bits: int) -> int:

@@ -108,9 +108,9 @@ def references(
     cfg: RunConfig, episodes: int, seed: int = TEST_SEED, names: Sequence[str] = REFERENCES
 ) -> dict[str, dict[str, float]]:
     """Means of the reference policies and the LP bound on the seeds ``seed ..`` (paired)."""
-    from sim.bound import bound_episodes
     from sim.evaluate import run_episodes
     from sim.policies import make_policy
+    from sim.policies.bound import bound_episodes
 
     out: dict[str, dict[str, float]] = {}
     for name in (n for n in names if n != "bound"):
@@ -128,7 +128,7 @@ def references(
 
 def actor_figures(cfg: RunConfig, folder: Path, episodes: int, seed: int) -> dict[str, float]:
     """A shipped actor (``models/<name>``) at this config, messages under ``cfg.budget``."""
-    from learner.np_policy import NumpyPolicy, load_shipped
+    from learner.runtime.policy import NumpyPolicy, load_shipped
     from sim.evaluate import run_episodes
 
     policy = NumpyPolicy(load_shipped(folder).actor, cfg.budget)

@@ -14,8 +14,8 @@ from sim.evaluate import Policy
 from sim.obs import Observation, execute_actions
 
 if TYPE_CHECKING:
-    from sim.local_values import LocalRule
-    from sim.value_sends import ValueSends
+    from sim.values.local_values import LocalRule
+    from sim.values.value_sends import ValueSends
 
 
 def standby(env: BatchEnv, obs: Observation) -> np.ndarray:
@@ -180,25 +180,25 @@ class RandomLegal:
 
 
 def _planner(seed: int) -> Policy:
-    from sim.planner_reward import RewardPlanner
+    from sim.policies.planner_reward import RewardPlanner
 
     return RewardPlanner()
 
 
 def _planner_causal(seed: int) -> Policy:
-    from sim.planner_reward import RewardPlanner
+    from sim.policies.planner_reward import RewardPlanner
 
     return RewardPlanner(causal=True)
 
 
 def _horizon_dp(seed: int) -> Policy:
-    from sim.local_dp import HorizonDP
+    from sim.policies.local_dp import HorizonDP
 
     return HorizonDP(nntm_horizon_targets)
 
 
 def _dp_sends(seed: int) -> Policy:
-    from sim.value_sends import ValueSends
+    from sim.values.value_sends import ValueSends
 
     return ValueSends(group_offers, horizon_room)
 
@@ -212,12 +212,12 @@ def value_rule(
 ) -> ValueSends | LocalRule:
     """The ``dp_sends_all`` rule, whose ``ValueSends.features`` an actor trained with
     ``train.value_features`` reads, encoded with ``clip`` (default ``FEATURE_CLIP``) and
-    ``log`` (``sim.value_sends.encode_value``; ``train.value_clip`` / ``train.value_log``);
-    ``local``: the ``dp_local`` rule instead (``sim.local_values``, ``train.value_source``;
+    ``log`` (``sim.values.value_sends.encode_value``; ``train.value_clip`` / ``train.value_log``);
+    ``local``: the ``dp_local`` rule instead (``sim.values.local_values``, ``train.value_source``;
     ``neutral``: another group's member valued 0, ``"local_neutral"``; ``reports``: valued on
     its leader's report, ``"reports"``, the ``dp_reports`` rule)."""
-    from sim.local_values import LocalRule
-    from sim.value_sends import FEATURE_CLIP, SHIFT, ValueSends
+    from sim.values.local_values import LocalRule
+    from sim.values.value_sends import FEATURE_CLIP, SHIFT, ValueSends
 
     c = FEATURE_CLIP if clip is None else clip
     if local or reports:
@@ -230,19 +230,19 @@ def _dp_sends_all(seed: int) -> Policy:
 
 
 def _dp_local(seed: int) -> Policy:
-    from sim.local_values import LocalRule
+    from sim.values.local_values import LocalRule
 
     return LocalRule()
 
 
 def _dp_reports(seed: int) -> Policy:
-    from sim.local_values import LocalRule
+    from sim.values.local_values import LocalRule
 
     return LocalRule(reports=True)
 
 
 def _planner_greedy(seed: int) -> Policy:
-    from sim.planner import Planner
+    from sim.policies.planner import Planner
 
     return Planner()
 

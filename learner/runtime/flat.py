@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from learner.np_actor import type_first_decode, value_settings  # numpy-only too
+from learner.runtime.actor import type_first_decode, value_settings  # numpy-only too
 
 FORMAT = 2  # not the hybrid actor's 1, so a hybrid reader refuses these files in one line
 ALGOS = ("mappo", "maac")
@@ -177,7 +177,7 @@ class FlatActor:
         vfeat: np.ndarray | None = None,
     ) -> np.ndarray:
         """Greedy legal actions ``[...]`` (0 standby, j + 1 execute/migrate to UAV j); with
-        ``type_first > 0`` the type-first decoding of ``learner.np_actor.NumpyActor.act``."""
+        ``type_first > 0`` the type-first decoding of ``learner.runtime.actor.NumpyActor.act``."""
         logits = self.logits(obs, action_mask, agent, vfeat)
         if self.type_first <= 0:
             return np.argmax(logits, axis=-1)

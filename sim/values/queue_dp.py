@@ -13,11 +13,14 @@ floats: ``bench/value_speed.py``).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from sim.equations import execution_cost, execution_work, overload
+from sim.equations import execution_cost, execution_work, overload, queue_loads
+
+if TYPE_CHECKING:
+    from sim.env import BatchEnv
 
 
 class QueueValues(NamedTuple):
@@ -99,3 +102,38 @@ def queue_values(
             np.maximum(value[:n], take, out=value[:n])
         value_from[t] = value[0]
     return QueueValues(np.ascontiguousarray(value_from.T), execute_gain > 0, execute_gain)
+
+
+def queue_table(
+    row: np.ndarray, work: np.ndarray, rows: int, width: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """[rows, width] ascending workloads of each row's queue (0 padded) and [rows] total loads."""
+    order = np.lexsort((work, row))
+    row, wk = row[order], work[order]
+    rank = np.arange(len(row)) - np.searchsorted(row, row, side="left")
+    out = np.zeros((rows, width))
+    keep = rank < width
+    out[row[keep], rank[keep]] = wk[keep]
+    return out, queue_loads(row, wk, rows)
+
+
+def uav_risk(env: BatchEnv, window: np.ndarray, steps: int) -> np.ndarray:
+    """[B * N, steps] the risk of each UAV's region at the next ``steps`` steps from now, read
+    from ``window`` [B, M, L + T]; ``inf`` past step T (no execution there pays)."""
+    st = env.state
+    assert st is not None
+    B, N = env.B, env.N
+    t0 = np.minimum(st.t, env.T - 1)
+    cols = env.L - 1 + t0[:, None] + np.arange(steps)[None, :]  # [B, S]
+    cols = np.minimum(cols, env.L - 1 + env.T - 1)
+    gr = window[np.arange(B)[:, None, None], env.group_of[None, :, None], cols[:, None, :]]
+    left = (env.T - t0)[:, None, None] > np.arange(steps)[None, None, :]
+    return np.where(left, gr, np.inf).reshape(B * N, steps)
+
+
+def add_task(q: np.ndarray, extra: np.ndarray, width: int) -> np.ndarray:
+    """[V, width] each ascending queue ``q`` [V, Q] (0 padded) with one more task of workload
+    ``extra`` [V], still ascending and 0 padded, cut to ``width``."""
+    merged = np.concatenate([np.where(q > 0, q, np.inf), extra[:, None]], axis=1)
+    merged = np.sort(merged, axis=1)[:, :width]
+    return np.where(np.isfinite(merged), merged, 0.0)

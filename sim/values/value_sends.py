@@ -4,8 +4,9 @@ A message rule (local information plus what a leader could announce), built to t
 planner's way of choosing migrations, by the exact gain in the two queues' DP values, carries over
 to what an agent knows (docs/model.md, "Reference policies"):
 
-- every UAV values its own queue by the single-UAV DP (``sim.queue_dp``) on its region's risk
-  forecast (``sim.forecast``), and the loss of sending its head now: the queue without the head,
+- every UAV values its own queue by the single-UAV DP (``sim.values.queue_dp``) on its region's risk
+  forecast (``sim.values.forecast``), and the loss of sending its head now: the queue without the
+  head,
   one step later, against the queue as it is;
 - it values a receiver's gain from that head on the receiver's reported speed, load and queue
   length (the queue taken as that many equal tasks): a group mate from the mates' reports,
@@ -20,7 +21,7 @@ The senders do not see each other's choices, so several may send to one receiver
 every member of another group is a candidate receiver, valued on its report (each leader
 announces its members' speed, load and queue length, not only its offer), and the forecast is
 cautious, raised by ``SHIFT`` of its error's standard deviation at each horizon
-(``sim.forecast.RiskForecast``).
+(``sim.values.forecast.RiskForecast``).
 """
 
 from __future__ import annotations
@@ -30,10 +31,9 @@ from collections.abc import Callable
 import numpy as np
 
 from sim.env import BatchEnv
-from sim.forecast import ForecastCache
 from sim.obs import Observation
-from sim.planner_reward import add_task, queue_table, uav_risk
-from sim.queue_dp import queue_values
+from sim.values.forecast import ForecastCache
+from sim.values.queue_dp import add_task, queue_table, queue_values, uav_risk
 
 MARGIN = 0.75
 """Least net gain a send must bring (chosen among 0 / 0.25 / 0.5 / 0.75 / 1 / 2 on the validation

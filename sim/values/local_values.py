@@ -1,6 +1,7 @@
 """``dp_local``: the ``dp_sends`` values computed from an agent's own observation row alone.
 
-``sim.value_sends.ValueSends`` (``dp_sends_all``, what ``train.value_features`` reads by default)
+``sim.values.value_sends.ValueSends`` (``dp_sends_all``, what ``train.value_features`` reads by
+default)
 values every action from the sender's exact queue and every member's report, including the
 members of other groups, which the paper's observation does not carry (a leader sends a learnt,
 compressed message). ``LocalValues`` computes the same advantages from the flat observation row
@@ -9,7 +10,8 @@ assembles from its mates' reports (``agents.actor_adapter``):
 
 - the sender's own queue: the K smallest remaining workloads the row shows, exactly; the rest of
   its queue (queue length - K tasks) as equal shares of the load the K do not account for;
-- its region's risk: the cautious causal forecast (``sim.forecast.RiskForecast``, shift ``SHIFT``)
+- its region's risk: the cautious causal forecast (``sim.values.forecast.RiskForecast``, shift
+  ``SHIFT``)
   from the row's last L values;
 - receivers: its group mates only, valued on their reported speed, load and queue length (the
   queue taken as that many equal tasks, as ``ValueSends`` does), at the row's intra-group cost;
@@ -36,7 +38,6 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from configs.env import EnvConfig, RiskConfig
-from sim.forecast import RiskForecast, fit_series
 from sim.obs import (
     GroupField,
     MateField,
@@ -46,9 +47,9 @@ from sim.obs import (
     member_table,
     static_parts,
 )
-from sim.planner_reward import add_task
-from sim.queue_dp import queue_values
-from sim.value_sends import FEATURE_CLIP, MARGIN, SHIFT, advantages, rule_actions
+from sim.values.forecast import RiskForecast, fit_series
+from sim.values.queue_dp import add_task, queue_values
+from sim.values.value_sends import FEATURE_CLIP, MARGIN, SHIFT, advantages, rule_actions
 
 if TYPE_CHECKING:
     from sim.env import BatchEnv

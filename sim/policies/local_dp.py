@@ -6,8 +6,9 @@ A local rule (no leader, no message, nothing beyond the agent's reach):
   head to the group mate with the most spare capacity, if that mate has room for it (its own
   speed, load and step, its mates' speed and load: their reports in the swarm).
 - **Executions** where the best single-UAV schedule of its own queue executes now
-  (``sim.queue_dp``, the planner's DP), on the risk its region will have as forecast from the
-  last L values it observed (``sim.forecast.RiskForecast``). It waits through a high risk when
+  (``sim.values.queue_dp``, the planner's DP), on the risk its region will have as forecast from the
+  last L values it observed (``sim.values.forecast.RiskForecast``). It waits through a high risk
+  when
   calmer steps are expected and its queue still fits in them; otherwise it executes, and it
   stands by where no execution of its queue will pay.
 
@@ -24,9 +25,9 @@ from collections.abc import Callable
 import numpy as np
 
 from sim.env import BatchEnv
-from sim.forecast import ForecastCache
 from sim.obs import Observation
-from sim.planner_reward import dp_execute
+from sim.policies.planner_reward import dp_execute
+from sim.values.forecast import ForecastCache
 
 
 class HorizonDP:

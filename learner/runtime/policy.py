@@ -1,11 +1,12 @@
 """A shipped actor (``actor.npz``) as a batched simulator policy, numpy only: no torch imported.
 
 The leaders' messages go through the same inter-group budget the trainer and the swarm use
-(``learner.message_budget.MessageChannel``): each step the channel decides which leaders send (and
+(``learner.runtime.message_budget.MessageChannel``): each step the channel decides which leaders
+send (and
 at how many bits), the leaders' messages are computed from their own observation rows, and the
 agents act greedily on what was delivered (stale messages keep their age). This is what
 ``hamrl eval --checkpoint models/<name>`` runs, and it equals the torch actor's argmax
-(``tests/test_learner_np_policy.py``). A MAPPO or MAAC actor (``learner.np_flat.FlatActor``,
+(``tests/test_learner_np_policy.py``). A MAPPO or MAAC actor (``learner.runtime.flat.FlatActor``,
 chosen by the file's ``meta.algo``) sends no messages and acts on its own observation alone
 (``tests/test_learner_np_flat.py``).
 """
@@ -21,16 +22,16 @@ import numpy as np
 
 from configs.bus import BudgetConfig
 from configs.errors import ConfigError
-from learner.message_budget import MessageChannel, received
-from learner.np_actor import NumpyActor
-from learner.np_flat import ALGOS as FLAT_ALGOS
-from learner.np_flat import FlatActor, algo_of
+from learner.runtime.actor import NumpyActor
+from learner.runtime.flat import ALGOS as FLAT_ALGOS
+from learner.runtime.flat import FlatActor, algo_of
+from learner.runtime.message_budget import MessageChannel, received
 
 if TYPE_CHECKING:
     from sim.env import BatchEnv
-    from sim.local_values import LocalRule
     from sim.obs import Observation
-    from sim.value_sends import ValueSends
+    from sim.values.local_values import LocalRule
+    from sim.values.value_sends import ValueSends
 
 ACTOR_FILE = "actor.npz"
 BEST_ACTOR_FILE = "best_actor.npz"  # a run folder's validation-selected actor (learner.train)

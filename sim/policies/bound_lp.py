@@ -20,7 +20,7 @@ One linear programme per episode (``scipy.optimize.linprog``, HiGHS) over every 
 
 Every real policy maps to a feasible point of this LP with at least its reward (its executions
 and migrations, at their real costs, which are at least the LP's), so the LP optimum bounds it.
-The fluid bound (``sim.bound.upper_bound``) drops every constraint but the capacity slots.
+The fluid bound (``sim.policies.bound.upper_bound``) drops every constraint but the capacity slots.
 """
 
 from __future__ import annotations
@@ -143,7 +143,7 @@ def lp_bound(env: BatchEnv, time_limit_s: float = 60.0) -> np.ndarray:
     """[B] the LP upper bound on the team reward of each episode as just reset.
 
     NaN for an episode whose LP did not reach optimality within ``time_limit_s`` (an unfinished
-    LP bounds nothing); ``sim.bound.tight_upper_bound`` then falls back to the fluid bound.
+    LP bounds nothing); ``sim.policies.bound.tight_upper_bound`` then falls back to the fluid bound.
     """
     if env.state is None:
         raise SimError("lp_bound() before reset(): call env.reset(seed) first")

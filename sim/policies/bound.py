@@ -8,7 +8,8 @@ fractional knapsack of the best positive slots until the total workload is used 
 sum, so it bounds every policy. Completion: a task needs its whole workload executed, so at most
 the k smallest tasks whose sum fits the total capacity ``T * sum_i s_i`` can be completed.
 
-``tight_upper_bound`` is the tightest bound computed here: the LP of ``sim.bound_lp`` (which also
+``tight_upper_bound`` is the tightest bound computed here: the LP of ``sim.policies.bound_lp``
+(which also
 pays migrations, the overload factor and the work each UAV holds), the fluid bound where the LP
 did not finish within its time limit.
 """
@@ -58,7 +59,7 @@ def completion_bound(env: BatchEnv) -> np.ndarray:
 
 def tight_upper_bound(env: BatchEnv, time_limit_s: float = 60.0) -> tuple[np.ndarray, np.ndarray]:
     """[B] the tightest reward bound (LP, else fluid) and [B] whether the LP gave it."""
-    from sim.bound_lp import lp_bound
+    from sim.policies.bound_lp import lp_bound
 
     fluid = upper_bound(env)
     lp = lp_bound(env, time_limit_s)

@@ -266,7 +266,8 @@ class NumpyActor:
         ``messages [..., M, d]`` as received from each group's leader (the own group's row is
         ignored), ``avail [..., M]`` whether one was ever received this episode, ``ages [..., M]``
         steps since the one held was delivered (0 = fresh; default all fresh); ``vfeat
-        [..., N+1]`` the actions' values (``sim.value_sends.ValueSends.features``), needed by an
+        [..., N+1]`` the actions' values (``sim.values.value_sends.ValueSends.features``), needed
+        by an
         actor trained with ``train.value_features`` (``value_features``).
         """
         p = self.split(obs)

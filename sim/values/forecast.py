@@ -1,6 +1,7 @@
 """Causal risk forecasts: the best linear prediction of v_{t+k} from the last L values.
 
-The centralised planner (``sim.planner_reward``) sees the whole future risk series. To measure
+The centralised planner (``sim.policies.planner_reward``) sees the whole future risk series. To
+measure
 how much of its lead over the local learners is foresight and how much is central information,
 ``planner_causal`` runs the same planner on a risk window whose future is replaced by a forecast
 made from what the agents themselves observe: the last ``L = env.risk_history`` values of their

@@ -3,7 +3,7 @@
 Full information (every queue, the whole future risk window in ``env.state``); it maximises the
 team reward of Eq. 11, the one the learners maximise. Every ``replan_every`` steps, per episode:
 
-1. **Value of a queue.** ``sim.queue_dp`` gives the exact best single-UAV reward of any queue
+1. **Value of a queue.** ``sim.values.queue_dp`` gives the exact best single-UAV reward of any queue
    from any step (executions in head order, at the calmest steps that pay, overload included).
 2. **Migrations, greedily by exact marginal value.** A sender hands over its heads one per step
    from now (the head is its smallest task, so its sends come first and it keeps the larger
@@ -15,7 +15,7 @@ team reward of Eq. 11, the one the learners maximise. Every ``replan_every`` ste
 3. **Executions.** Every step, a UAV with planned sends sends; every other UAV executes exactly
    where the DP over its queue (plus the tasks still on their way to it) executes now.
 
-Its distance to the LP bound (``sim.bound_lp``) is the measure of what this greedy leaves.
+Its distance to the LP bound (``sim.policies.bound_lp``) is the measure of what this greedy leaves.
 """
 
 from __future__ import annotations
@@ -25,51 +25,16 @@ import time
 import numpy as np
 
 from sim.env import BatchEnv
-from sim.equations import queue_loads
-from sim.forecast import ForecastCache
 from sim.obs import Observation
-from sim.queue_dp import queue_values
-
-
-def queue_table(
-    row: np.ndarray, work: np.ndarray, rows: int, width: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """[rows, width] ascending workloads of each row's queue (0 padded) and [rows] total loads."""
-    order = np.lexsort((work, row))
-    row, wk = row[order], work[order]
-    rank = np.arange(len(row)) - np.searchsorted(row, row, side="left")
-    out = np.zeros((rows, width))
-    keep = rank < width
-    out[row[keep], rank[keep]] = wk[keep]
-    return out, queue_loads(row, wk, rows)
-
-
-def uav_risk(env: BatchEnv, window: np.ndarray, steps: int) -> np.ndarray:
-    """[B * N, steps] the risk of each UAV's region at the next ``steps`` steps from now, read
-    from ``window`` [B, M, L + T]; ``inf`` past step T (no execution there pays)."""
-    st = env.state
-    assert st is not None
-    B, N = env.B, env.N
-    t0 = np.minimum(st.t, env.T - 1)
-    cols = env.L - 1 + t0[:, None] + np.arange(steps)[None, :]  # [B, S]
-    cols = np.minimum(cols, env.L - 1 + env.T - 1)
-    gr = window[np.arange(B)[:, None, None], env.group_of[None, :, None], cols[:, None, :]]
-    left = (env.T - t0)[:, None, None] > np.arange(steps)[None, None, :]
-    return np.where(left, gr, np.inf).reshape(B * N, steps)
-
-
-def add_task(q: np.ndarray, extra: np.ndarray, width: int) -> np.ndarray:
-    """[V, width] each ascending queue ``q`` [V, Q] (0 padded) with one more task of workload
-    ``extra`` [V], still ascending and 0 padded, cut to ``width``."""
-    merged = np.concatenate([np.where(q > 0, q, np.inf), extra[:, None]], axis=1)
-    merged = np.sort(merged, axis=1)[:, :width]
-    return np.where(np.isfinite(merged), merged, 0.0)
+from sim.values.forecast import ForecastCache
+from sim.values.queue_dp import add_task, queue_table, queue_values, uav_risk  # noqa: F401 (re-exported)
 
 
 def dp_execute(env: BatchEnv, obs: Observation, window: np.ndarray,
                extra_rows: np.ndarray | None = None,
                extra_work: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
-    """[B, N] where executing now is on the best single-UAV schedule (``sim.queue_dp``) of each
+    """[B, N] where executing now is on the best single-UAV schedule (``sim.values.queue_dp``) of
+    each
     UAV's queue, plus ``extra_work`` on its way to flat UAV ``extra_rows`` (b * N + i), on the
     risk ``window`` [B, M, L + T] (the true one, or a forecast); legal executions only."""
     st = env.state
@@ -96,7 +61,7 @@ class RewardPlanner:
     ``replan_every``: steps between re-plans of the migrations; ``time_limit_s``: wall time of
     one episode's plan; ``min_gain``: smallest reward gain a migration must bring; ``causal``:
     plan without foresight (``planner_causal``): the risk after the current step is the forecast
-    ``sim.forecast.RiskForecast`` makes from each region's last L values, re-made every step.
+    ``sim.values.forecast.RiskForecast`` makes from each region's last L values, re-made every step.
     """
 
     def __init__(

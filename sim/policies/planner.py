@@ -1,7 +1,8 @@
 """The completion-first greedy planner (`planner_greedy`): assignment re-balancing, risk-timed runs.
 
 It sees every queue and the whole future risk window (``env.state``) but it ranks completion
-first, not the reward (``planner``, ``sim.planner_reward``, maximises the reward). Each step:
+first, not the reward (``planner``, ``sim.policies.planner_reward``, maximises the reward). Each
+step:
 
 1. **Steps needed.** UAV i needs ``n_i = sum_k ceil(h_k / s_i)`` execution steps to finish its
    queue (one head per step, so a small head wastes capacity); it has ``T - t`` steps left.
