@@ -76,7 +76,7 @@ def parts(uavs: int) -> dict[str, Any]:
 
 def paper_parts() -> dict[str, Any]:
     """A paper-setting UAV's policy work (configs/paper.toml, 10 steps into an episode): the
-    shipped ``models/paper-hamrl-plain`` actor on one row, and beside it the local values an actor
+    shipped ``models/paper-hamrl`` actor on one row, and beside it the local values an actor
     with ``train.value_source = "local"`` adds (``sim.values.local_values``; left out where the
     checkout lacks it), and with ``"reports"`` (every other group's member valued too)."""
     from configs.run import load_config
@@ -92,7 +92,7 @@ def paper_parts() -> dict[str, Any]:
         obs, *_ = env.step(rule(env, obs))
     uav = 7
     row, mask = obs.flat[0, uav].astype(np.float32), obs.action_mask[0, uav]
-    actor = NumpyActor.load(ROOT / "models" / "paper-hamrl-plain" / "actor.npz")
+    actor = NumpyActor.load(ROOT / "models" / "paper-hamrl" / "actor.npz")
     msgs = np.zeros((cfg.env.n_groups, actor.msg_dim), np.float32)
     avail = np.ones(cfg.env.n_groups, bool)
     out: dict[str, Any] = {

@@ -11,7 +11,7 @@ of 23 Dec). Workloads at the paper setting, each with the baseline then the curr
   ``train.value_source = "reports"`` feeds the actor), env steps/s; the rewards must be equal;
 - ``planner``: the full-information planner on ``--planner-episodes`` episodes;
 - ``train``: one training iteration (20 episodes of rollout, then the PPO updates) of the
-  ``paper-hamrl-report-values`` recipe, env steps/s.
+  ``paper-hamrl-values`` recipe, env steps/s.
 
 Prints a table and one JSON line; CSV in results/bench/value_speed.csv.
 

@@ -145,7 +145,8 @@ class TrainConfig:
         "With value_features: the actions' values are clipped to +-value_clip"
         " reward units before the actor reads them (an action without a value reads"
         " -value_clip). At 10 (the default) 6% of the sending agents have a best send above"
-        " the clip, which ties their large sends; models/paper-hamrl-values reads them at 100.",
+        " the clip, which ties their large sends; the shipped value-reading actors read them at"
+        " 100.",
         10.0,
     )
     value_log: bool = doc(

@@ -58,19 +58,19 @@ def test_eval_type_first_overrides_the_shipped_decoding(capsys) -> None:
     from learner.runtime.policy import NumpyPolicy, load_shipped
 
     def reward(t: str) -> float:
-        rc = hamrl(["eval", "--checkpoint", "models/paper-hamrl-plain", "--episodes", "2", "--seed",
+        rc = hamrl(["eval", "--checkpoint", "models/paper-hamrl", "--episodes", "2", "--seed",
                     "1000000", "--type-first", t, "--json", "--no-progress"])  # fmt: skip
         assert rc == 0
         return float(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["reward"])
 
-    shipped = load_shipped("models/paper-hamrl-plain")
+    shipped = load_shipped("models/paper-hamrl")
     shipped.actor.type_first = 0.0
-    cfg = load_config("models/paper-hamrl-plain/config.toml")
+    cfg = load_config("models/paper-hamrl/config.toml")
     plain = run_episodes(cfg.env, cfg.risk, NumpyPolicy(shipped.actor, cfg.budget), 2, 1000000)
     assert reward("0") == pytest.approx(plain["reward"].mean())
     assert reward("2.5") != pytest.approx(plain["reward"].mean())
     with pytest.raises(SystemExit) as stop:
-        hamrl(["eval", "--checkpoint", "models/paper-hamrl-plain", "--type-first", "-1"])
+        hamrl(["eval", "--checkpoint", "models/paper-hamrl", "--type-first", "-1"])
     assert stop.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "--type-first -1.0 is not allowed" in err[-1]

@@ -127,30 +127,3 @@ def test_a_flat_actor_without_values_is_unchanged(tmp_path: Path) -> None:
     assert isinstance(actor, FlatActor) and not actor.value_features
     with np.load(tmp_path / "a.npz") as data:
         assert not any(k.startswith("meta.value") or k == "p.value_slope" for k in data.files)
-
-
-@pytest.mark.parametrize("name", ["paper-mappo-local", "paper-maac-local"])
-def test_shipped_flat_value_actors_read_the_values_and_beat_their_plain_rivals(name: str) -> None:
-    """The shipped MAPPO / MAAC that read their own rows' values: numpy alone, the values change
-    the argmax, and on two test episodes they are ahead of the plain actor and of NNTM."""
-    from learner.runtime.policy import load_shipped
-    from sim.evaluate import run_episodes
-    from sim.policies import make_policy
-
-    shipped = load_shipped(Path("models") / name)
-    actor = shipped.actor
-    assert isinstance(actor, FlatActor) and actor.value_features and actor.value_local
-    assert np.abs(actor.p["value_slope"]).max() > 0
-    cfg = load_config(Path("models") / name / "config.toml")
-    plain = load_shipped(Path("models") / name.removesuffix("-local")).actor
-
-    def reward(policy: object) -> float:
-        return float(run_episodes(cfg.env, cfg.risk, policy, 2, 2000000)["reward"].mean())
-
-    ours = reward(NumpyPolicy(actor, cfg.budget))
-    env = BatchEnv(cfg.env, cfg.risk, batch=1, auto_reset=False)
-    obs = env.reset([2000000])
-    vfeat = value_rule(actor.value_clip, actor.value_log, local=True).features(env, obs)
-    blind = actor.act(obs.flat, obs.action_mask, vfeat=np.zeros_like(vfeat))
-    assert (actor.act(obs.flat, obs.action_mask, vfeat=vfeat) != blind).any()
-    assert ours > reward(NumpyPolicy(plain, cfg.budget)) and ours > reward(make_policy("nntm"))

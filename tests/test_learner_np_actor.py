@@ -21,7 +21,7 @@ TOL = 1e-5
 
 
 def test_np_actor_imports_only_numpy() -> None:
-    src = Path(__file__).resolve().parent.parent / "learner" / "np_actor.py"
+    src = Path(__file__).resolve().parent.parent / "learner" / "runtime" / "actor.py"
     names = set()
     for node in ast.walk(ast.parse(src.read_text())):
         if isinstance(node, ast.Import):

@@ -59,7 +59,7 @@ def torch_logits(algo: Algorithm, flat: np.ndarray, mask: np.ndarray) -> np.ndar
 
 def test_np_flat_imports_only_numpy() -> None:
     names = set()
-    for node in ast.walk(ast.parse((ROOT / "learner" / "np_flat.py").read_text())):
+    for node in ast.walk(ast.parse((ROOT / "learner" / "runtime" / "flat.py").read_text())):
         if isinstance(node, ast.Import):
             names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:

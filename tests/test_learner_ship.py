@@ -22,7 +22,9 @@ def test_build_writes_a_model_folder_that_hamrl_eval_runs(tmp_path: Path, capsys
     folder = tmp_path / "models" / "ci-hamrl"
     assert {p.name for p in folder.iterdir()} == {"actor.npz", "config.toml", "train.json"}
     saved = json.loads((folder / "train.json").read_text())
-    assert saved["command"] == "python -m learner.ship --only ci-hamrl"
+    assert (
+        saved["command"] == f"python -m learner.ship --only ci-hamrl --models {tmp_path / 'models'}"
+    )
     assert saved["algo"] == "hamrl" and saved["update"] == "ppo"
     assert saved["env_steps"] >= 400 and saved["wall_s"] > 0 and len(saved["commit"]) >= 7
     assert saved["selected"]["env_steps"] in (200, 400) or saved["selected"]["env_steps"] > 0
@@ -39,3 +41,26 @@ def test_build_writes_a_model_folder_that_hamrl_eval_runs(tmp_path: Path, capsys
     assert rc == 0
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert abs(figures["reward"] - table["hamrl"]["reward"]) < 1e-6
+
+
+def test_models_ships_exactly_the_shipped_recipes() -> None:
+    """``models/`` holds one folder per ``learner.recipes.SHIPPED`` name, each under 2 MiB,
+    whose ``train.json`` names it and carries its recipe's command and overrides; every other
+    recipe is research, buildable only into another folder."""
+    from learner.recipes import RECIPES, RESEARCH, SHIPPED
+    from learner.ship import MODELS
+    from learner.ship import main as ship
+
+    assert sorted(p.name for p in MODELS.iterdir() if p.is_dir()) == sorted(SHIPPED)
+    assert len(SHIPPED) <= 6 and set(SHIPPED) | set(RESEARCH) == set(RECIPES)
+    for name in SHIPPED:
+        record = json.loads((MODELS / name / "train.json").read_text())
+        assert (
+            record["name"] == name and record["command"] == f"python -m learner.ship --only {name}"
+        )
+        assert tuple(record["overrides"]) == RECIPES[name].overrides, name
+        assert (MODELS / name / "actor.npz").stat().st_size < 2 * 1024 * 1024
+    import pytest
+
+    with pytest.raises(SystemExit):
+        ship(["--only", RESEARCH[0]])  # a research recipe is never written into models/

@@ -1,9 +1,9 @@
 """``meta.skip_full``: a shipped actor sends no task to a UAV whose queue, as it knows it, is full.
 
 Episode 5,000,002 of the paper setting starts UAV 45 with 104 tasks (``Q_max`` = 64): every send
-to it fails (the task stays, the cost is paid). The report-values ``models/paper-hamrl`` reads
-that UAV's load (17x ``H_cap``, far outside what it was trained on) as a receiver and sends to it
-all episode long.
+to it fails (the task stays, the cost is paid). The report-values ``models/paper-hamrl-values``
+reads that UAV's load (17x ``H_cap``, far outside what it was trained on) as a receiver and sends
+to it all episode long.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from learner.runtime.policy import NumpyPolicy, load_shipped
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
 
-FOLDER = "models/paper-hamrl"
+FOLDER = "models/paper-hamrl-values"
 SEED, FULL_UAV = 5_000_002, 45
 
 
@@ -81,7 +81,7 @@ def test_eval_skip_full_overrides_the_file_and_is_refused_for_a_flat_actor(capsy
     file says on); MAAC's actor has no reports to read: a one-line error."""
     from agents.cli import main as hamrl
 
-    assert load_shipped(FOLDER).actor.skip_full, "the shipped paper-hamrl skips full queues"
+    assert load_shipped(FOLDER).actor.skip_full, "the shipped paper-hamrl-values skips full queues"
     rewards = {}
     for flag in ("off", "on"):
         rc = hamrl(["eval", "--checkpoint", FOLDER, "--episodes", "1", "--seed", str(SEED),

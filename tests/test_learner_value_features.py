@@ -228,36 +228,6 @@ def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
         ActorAdapter(replace(local, budget={"d_msg": 17}), str(here))
 
 
-def test_shipped_value_actor_reads_values_and_beats_nntm() -> None:
-    """``models/paper-hamrl-values`` (numpy, values from the simulator) on 2 paper episodes."""
-    from learner.runtime.policy import load_shipped
-
-    shipped = load_shipped("models/paper-hamrl-values")
-    assert shipped.actor.value_features and shipped.actor.value_gain == 16.0
-    assert shipped.actor.value_clip == 100.0 and not shipped.actor.value_log
-    cfg = load_config("models/paper-hamrl-values/config.toml")
-    mine = run_episodes(cfg.env, cfg.risk, NumpyPolicy(shipped.actor, cfg.budget), 2, 2_000_000)
-    nntm = run_episodes(cfg.env, cfg.risk, make_policy("nntm", 0), 2, 2_000_000)
-    assert np.all(mine["reward"].to_numpy() > nntm["reward"].to_numpy())
-
-
-def test_shipped_local_actor_runs_in_a_uav_and_beats_horizon_dp() -> None:
-    """``models/paper-hamrl-local``: the swarm's UAV policy takes it, its values from the row
-    alone, and on 2 paper episodes it beats NNTM and the local rule ``horizon_dp``."""
-    from agents.actor_adapter import ActorAdapter
-    from learner.runtime.policy import load_shipped
-
-    folder = "models/paper-hamrl-local"
-    shipped = load_shipped(folder)
-    assert shipped.actor.value_local and not shipped.actor.value_neutral
-    cfg = load_config(f"{folder}/config.toml")
-    assert ActorAdapter(cfg, f"{folder}/actor.npz").values is not None
-    mine = run_episodes(cfg.env, cfg.risk, NumpyPolicy(shipped.actor, cfg.budget), 2, 2_000_000)
-    for name in ("nntm", "horizon_dp"):
-        ref = run_episodes(cfg.env, cfg.risk, make_policy(name, 0), 2, 2_000_000)
-        assert np.all(mine["reward"].to_numpy() > ref["reward"].to_numpy()), name
-
-
 @pytest.mark.parametrize("log", [False, True])
 def test_value_init_starts_at_the_rule(log: bool) -> None:
     """``train.value_init``: the first actor's argmax is the ``dp_sends_all`` rule's action
@@ -318,10 +288,9 @@ def test_value_warmup_fits_the_critic_alone() -> None:
         load_config("configs/ci.toml", ["train.value_warmup=-1"])
 
 
-@pytest.mark.parametrize("folder", ["models/paper-hamrl", "models/paper-hamrl-report-values"])
+@pytest.mark.parametrize("folder", ["models/paper-hamrl-values"])
 def test_shipped_report_values_actor_runs_in_a_uav_and_beats_dp_local(folder: str) -> None:
-    """The report-values actors (``models/paper-hamrl``, 30 min, and the 93-minute
-    ``models/paper-hamrl-report-values``): the UAV policy takes each under its config (messages
+    """The shipped report-values HAMRL: the UAV policy takes it under its config (messages
     of 23 values) and refuses it under 8; on 2 paper episodes it beats NNTM and ``horizon_dp``
     on each, and ``dp_local`` (the same values without other groups' members) on their mean."""
     from agents.actor_adapter import ActorAdapter

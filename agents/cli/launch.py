@@ -88,10 +88,17 @@ def main(argv: Sequence[str]) -> int:
     args.overrides = over
     cfg = config_from_args(args)
     policy = args.policy or "actor"
-    out = Path(args.out or f"runs/{cfg.bus.run}-{time.strftime('%Y%m%d-%H%M%S')}")
-    from agents.run_swarm import resolve_checkpoint, run_swarm, summary_line
+    from agents.run_swarm import adopt_actor_settings, resolve_checkpoint, run_swarm, summary_line
 
     weights, init = resolve_checkpoint(args.checkpoint)
+    if policy == "actor":
+        explicit = [o.split("=", 1)[0].strip() for o in over]
+        cfg, adopted = adopt_actor_settings(cfg, args.checkpoint, explicit)
+        if adopted:
+            said = ", ".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}"
+                             for k, v in adopted.items())  # fmt: skip
+            print(f"hamrl launch: from the actor's config.toml: {said}", file=sys.stderr)
+    out = Path(args.out or f"runs/{cfg.bus.run}-{time.strftime('%Y%m%d-%H%M%S')}")
     summary = run_swarm(
         cfg,
         out,
