@@ -178,10 +178,12 @@ class Launcher:
     def _children(self) -> None:
         cfgp = self.config_path
         if self.record:
-            from replay.process import recorder_command
+            from replay.process import behaviour_of, recorder_command
 
             ready = self.run_dir / ".recorder-ready"
-            argv = recorder_command(self.recording, config=cfgp, ready_file=ready)
+            said = behaviour_of(self.policy, self.weights)
+            tell = [a for k, v in said.items() for a in ("--behaviour", f"{k}={v}")]
+            argv = recorder_command(self.recording, config=cfgp, ready_file=ready, extra=tell)
             self.children["recorder"] = Child("recorder", argv, restartable=False)
         extra = ["--policy", self.policy] + (["--weights", self.weights] if self.weights else [])
         for i in range(self.cfg.env.n_uavs):

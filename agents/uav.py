@@ -18,6 +18,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from agents.behaviour import EpsilonGreedy
 from agents.local_policy import LOCAL_POLICIES, LocalPolicy
 from agents.runtime import settle_gc
 from agents.swarm_core import RowCodec
@@ -117,6 +118,7 @@ class Uav:
         self.episode = -1
         self.steps_taken = 0
         self.weights_version = -1
+        self.explorer = EpsilonGreedy(cfg.swarm.epsilon, [cfg.swarm.seed, uav, 0x5EED])
         key = hmac_key_from_env(cfg.bus.hmac_key_env)  # set: only weights signed with it load
         self.guard = WeightsGuard(key) if key is not None else None
         self.stop = False
@@ -233,9 +235,12 @@ class Uav:
         action = self.policy.act(row, self.uav, self.msgs, ages, obs.mask)
         if not (0 <= action < obs.mask.size and obs.mask[action]):
             action = 0
-        self.node.publish(
-            self.act_key, messages.Act(uav=self.uav, episode=ep, t=t, action=int(action))
-        )
+        choice = self.explorer.choose(int(action), obs.mask)
+        act = messages.Act(
+            uav=self.uav, episode=ep, t=t, action=choice.action, logp=choice.logp,
+            explore=choice.explore, version=max(self.weights_version, 0),
+        )  # fmt: skip
+        self.node.publish(self.act_key, act)
         for old in [k for k in self.reports if k < (ep, t - 1)]:
             del self.reports[old]
         for old in [k for k in self.msg_seen if k < (ep, t - 1)]:

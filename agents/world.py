@@ -44,7 +44,7 @@ class World:
         self.present: set[int] = set()  # UAV processes whose token is there
         self.learner_present = False
         self.lost_in_episode: set[int] = set()
-        self.acts: dict[int, int] = {}
+        self.acts: dict[int, messages.Act] = {}
         self.msgs: dict[int, tuple[int, np.ndarray]] = {}  # group -> (t sent, values)
         self.episode = 0
         self.t = 0
@@ -78,7 +78,7 @@ class World:
         msg = self.node.decode(key, payload)
         if isinstance(msg, messages.Act):
             if msg.episode == self.episode and msg.t == self.t:
-                self.acts[msg.uav] = msg.action
+                self.acts[msg.uav] = msg
             else:
                 self.counters["late_actions"] += 1
         elif isinstance(msg, messages.GroupMsg) and msg.episode == self.episode and msg.n > 0:
@@ -166,8 +166,12 @@ class World:
                     self.handle(*item)
                     expected &= self.present
                 actions = np.zeros((1, self.N), dtype=np.int64)
-                for uav, a in self.acts.items():
-                    actions[0, uav] = a
+                logp = np.zeros(self.N, np.float32)
+                explore = np.zeros(self.N, np.bool_)
+                version = np.full(self.N, messages.NOT_RECORDED, np.int64)  # standby, not chosen
+                for uav, act in self.acts.items():
+                    actions[0, uav] = act.action
+                    logp[uav], explore[uav], version[uav] = act.logp, act.explore, act.version
                 missing = expected - set(self.acts)
                 missed_ep += len(missing)
                 self.counters["missed_actions"] += len(missing)
@@ -203,6 +207,11 @@ class World:
                         msg=delivered,
                         msg_age=ages,
                         metrics=metrics,
+                        rewards=info["reward_agent"][0].astype(np.float32),
+                        handoff=info["handoff"][0].astype(np.float32),
+                        logp=logp,
+                        explore=explore,
+                        version=version,
                     ),
                 )
                 if done[0]:

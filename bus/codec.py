@@ -21,6 +21,7 @@ import numpy as np
 from bus import keys
 from bus.errors import DecodeError, EncodeError, KeyExprError
 from bus.messages import (
+    ADDED_IN_2,
     KINDS,
     MAX_STR,
     MESSAGE_TYPES,
@@ -33,7 +34,8 @@ from bus.messages import (
     validate,
 )
 
-VERSION = 1
+VERSION = 2
+READS = (1, 2)  # schema versions decoded: 1 reads the fields 2 added as messages.ADDED_IN_2
 
 # Size limit of a payload per kind, in bytes (defensive: what a receiver accepts at most).
 MAX_BYTES: dict[str, int] = {
@@ -215,8 +217,9 @@ def decode(
     data = _unpack(payload if type(payload) is bytes else bytes(payload), key)
     if type(data) is not dict:
         raise DecodeError(key, f"payload is a {type(data).__name__}, expected a map")
-    if data.get("v") != VERSION:
-        raise DecodeError(key, f"schema version {data.get('v')!r} is not allowed: expected 1")
+    v = data.get("v")
+    if type(v) is not int or v not in READS:
+        raise DecodeError(key, f"schema version {v!r} is not allowed: expected 1 or 2")
     got = data.get("kind")
     if type(got) is not str or (plan := _PLANS.get(got)) is None:
         raise DecodeError(key, f"kind {got!r} is not allowed: expected one of {', '.join(KINDS)}")
@@ -225,6 +228,11 @@ def decode(
     if size > (max_bytes or MAX_BYTES[got]):
         raise DecodeError(key, f"payload of {size} bytes exceeds the {got} limit {MAX_BYTES[got]}")
     fields_plan = plan[1]
+    defaults = ADDED_IN_2.get(got, {}) if v == 1 else {}
+    if defaults:
+        if any(name in data for name in defaults):
+            raise DecodeError(key, f"{got} fields of schema 2 in a schema 1 message")
+        data.update(dict.fromkeys(defaults))  # placeholders: the defaults go in below
     if len(data) != _N_FIELDS[got]:
         spec = SCHEMA[got]
         names = set(data) - set(_HEADER) - {n for n, _ in spec}
@@ -242,6 +250,9 @@ def decode(
             "ts": ts if type(ts) is int else check_int(ts, "ts"),
         }
         for name, _, unpack, is_int in fields_plan:
+            if name in defaults:
+                fields[name] = defaults[name]
+                continue
             value = data[name]
             # msgpack ints are always in the 64-bit range
             fields[name] = value if is_int and type(value) is int else unpack(value, name)
@@ -271,7 +282,7 @@ def _check_key_fields(
 # decode_header's fast path: the canonical prefix every encoder here writes (a map whose first
 # entries are "v": 1, "kind", "seq", "sender", "ts" in that order). Anything else goes through a
 # bounded msgpack Unpacker, so both paths accept and reject exactly the same payloads.
-_V1 = b"\xa1v\x01\xa4kind"
+_V, _KIND = b"\xa1v", b"\xa4kind"
 _K_SEQ, _K_SENDER, _K_TS = b"\xa3seq", b"\xa6sender", b"\xa2ts"
 _INT_FORMATS = {
     0xCC: (1, ">B"),
@@ -320,7 +331,8 @@ def _fast_header(p: bytes) -> Header | None:
             i = 3
         else:
             return None
-        if p[i : i + 8] != _V1:
+        version = p[i + 2]
+        if p[i : i + 2] != _V or version not in READS or p[i + 3 : i + 8] != _KIND:
             return None
         kind, i = _fast_str(p, i + 8)
         if kind not in SCHEMA or p[i : i + 4] != _K_SEQ:
@@ -332,7 +344,7 @@ def _fast_header(p: bytes) -> Header | None:
         if len(sender) > MAX_STR or p[i : i + 3] != _K_TS:
             return None
         ts, i = _fast_int(p, i + 3)
-        return Header(VERSION, kind, seq, sender, ts)
+        return Header(version, kind, seq, sender, ts)
     except (IndexError, KeyError, ValueError, struct.error):  # UnicodeDecodeError: a ValueError
         return None
 
@@ -366,12 +378,12 @@ def _slow_header(payload: bytes | bytearray | memoryview, key: str | None) -> He
     except Exception as exc:  # malformed input raises several msgpack types
         raise DecodeError(key, f"not a msgpack map ({type(exc).__name__}: {exc})") from None
     try:
-        if head.get("v") != VERSION:
-            raise FieldError(f"schema version {head.get('v')!r} is not allowed: expected 1")
+        if type(head.get("v")) is not int or head["v"] not in READS:
+            raise FieldError(f"schema version {head.get('v')!r} is not allowed: expected 1 or 2")
         if not isinstance(head.get("kind"), str) or head["kind"] not in SCHEMA:
             raise FieldError(f"kind {head.get('kind')!r} is not allowed")
         return Header(
-            VERSION,
+            head["v"],
             head["kind"],
             check_int(head.get("seq"), "seq"),
             check_str(head.get("sender"), "sender"),

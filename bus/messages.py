@@ -19,6 +19,11 @@ import numpy as np
 from bus import quant
 
 MAX_NDIM = 8
+_EMPTY_F4 = np.zeros(0, np.float32)
+_EMPTY_B1 = np.zeros(0, np.bool_)
+_EMPTY_I8 = np.zeros(0, np.int64)
+for _a in (_EMPTY_F4, _EMPTY_B1, _EMPTY_I8):
+    _a.setflags(write=False)
 MAX_STR = 256
 MAX_DICT = 4096
 # Only numeric dtypes travel (little-endian, or byte-order free); never object or string arrays.
@@ -100,15 +105,26 @@ class GroupMsg(Message):
         return quant.dequantise(codes, self.lo, self.hi, self.bits)
 
 
+NOT_RECORDED = -1
+"""``version`` of an action no behaviour chose with a known probability: a log of schema 1
+(which carries no probabilities), or the world's standby for an act missing at the deadline."""
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
 class Act(Message):
-    """UAV -> world: its action ``0..N`` for step ``t``."""
+    """UAV -> world: its action ``0..N`` for step ``t``, with what off-policy learning needs:
+    the behaviour's log-probability of it, whether it was an exploration draw, and the version
+    of the weights that chose it (0 for a rule or the starting weights; ``NOT_RECORDED``: unknown,
+    and then ``logp`` means nothing)."""
 
     kind: ClassVar[str] = "act"
     uav: int
     episode: int
     t: int
     action: int
+    logp: float = 0.0
+    explore: bool = False
+    version: int = NOT_RECORDED
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
@@ -128,6 +144,12 @@ class Step(Message):
     msg: np.ndarray  # float32 [M, d_msg] as delivered ([0, 0] when none)
     msg_age: np.ndarray  # int [M]
     metrics: dict[str, float] = dataclasses.field(default_factory=dict)
+    # schema 2; a schema-1 record reads these as empty arrays [0] ("not recorded")
+    rewards: np.ndarray = dataclasses.field(default_factory=lambda: _EMPTY_F4)  # f32 [N], own part
+    handoff: np.ndarray = dataclasses.field(default_factory=lambda: _EMPTY_F4)  # f32 [N], credit
+    logp: np.ndarray = dataclasses.field(default_factory=lambda: _EMPTY_F4)  # f32 [N], behaviour's
+    explore: np.ndarray = dataclasses.field(default_factory=lambda: _EMPTY_B1)  # bool [N]
+    version: np.ndarray = dataclasses.field(default_factory=lambda: _EMPTY_I8)  # int [N]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
@@ -427,7 +449,15 @@ SCHEMA: dict[str, list[tuple[str, tuple[Check, Check]]]] = {
         ("hi", _FLOAT),
         ("codes", _BYTES),
     ],
-    "act": [("uav", _INT), ("episode", _INT), ("t", _INT), ("action", _INT)],
+    "act": [
+        ("uav", _INT),
+        ("episode", _INT),
+        ("t", _INT),
+        ("action", _INT),
+        ("logp", _FLOAT),
+        ("explore", _BOOL),
+        ("version", _INT),
+    ],
     "step": [
         ("run", _STR),
         ("episode", _INT),
@@ -441,11 +471,29 @@ SCHEMA: dict[str, list[tuple[str, tuple[Check, Check]]]] = {
         ("msg", _arr("f4", 2)),
         ("msg_age", _arr("int", 1)),
         ("metrics", _METRICS),
+        ("rewards", _arr("f4", 1)),
+        ("handoff", _arr("f4", 1)),
+        ("logp", _arr("f4", 1)),
+        ("explore", _arr("b1", 1)),
+        ("version", _arr("int", 1)),
     ],
     "weights": [("version", _INT), ("arrays", _ARRAYS), ("hmac", _BYTES)],
     "ctl": [("command", _STR), ("args", _PLAIN)],
     "stats": [("process", _STR), ("per_key", _COUNTS)],
 }
+
+
+ADDED_IN_2: dict[str, dict[str, Any]] = {
+    "act": {"logp": 0.0, "explore": False, "version": NOT_RECORDED},
+    "step": {
+        "rewards": _EMPTY_F4,
+        "handoff": _EMPTY_F4,
+        "logp": _EMPTY_F4,
+        "explore": _EMPTY_B1,
+        "version": _EMPTY_I8,
+    },
+}
+"""The fields schema 2 added, per kind, with the values a schema-1 message reads as."""
 
 
 def validate(kind: str, m: Mapping[str, Any]) -> None:
@@ -467,6 +515,9 @@ def validate(kind: str, m: Mapping[str, Any]) -> None:
                 f"obs, mask and action must share N: shapes {list(m['obs'].shape)}, "
                 f"{list(m['mask'].shape)}, {list(m['action'].shape)}"
             )
+        for name in ADDED_IN_2["step"]:
+            if m[name].shape[0] not in (0, n):
+                raise FieldError(f"{name} has {m[name].shape[0]} values: expected N={n} (or 0)")
         if m["msg"].shape[0] != m["msg_age"].shape[0] and m["msg"].size:
             raise FieldError(
                 f"msg {list(m['msg'].shape)} and msg_age {list(m['msg_age'].shape)} must share M"

@@ -52,6 +52,12 @@ class SwarmConfig:
         " (off-policy updates from the world's step records, MADDPG-style).",
         "simulator",
     )
+    epsilon: float = doc(
+        "Exploration for data collection: each UAV takes a uniformly random legal action with"
+        " this probability instead of its policy's (recorded in each act with the behaviour's"
+        " probability of it; 0 = the policy's own actions).",
+        0.0,
+    )
     online_iters: int = doc(
         "online = simulator: PPO iterations (of train.n_envs episodes) per swarm episode.", 2
     )
@@ -78,6 +84,7 @@ class SwarmConfig:
         require(self.max_restarts >= 0, "swarm.max_restarts", self.max_restarts, ">= 0")
         require(self.online in ("simulator", "log"), "swarm.online", self.online, "simulator | log")
         require(self.online_iters >= 0, "swarm.online_iters", self.online_iters, ">= 0")
+        require(0.0 <= self.epsilon <= 1.0, "swarm.epsilon", self.epsilon, "0 .. 1")
         require(self.gate_episodes >= 0, "swarm.gate_episodes", self.gate_episodes, ">= 0")
         for name in self.references:
             require(name in POLICY_NAMES, "swarm.references", name, " | ".join(POLICY_NAMES))

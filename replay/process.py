@@ -27,6 +27,9 @@ log = logging.getLogger(__name__)
 
 CONFIG_META = "hamrl.config"
 VERSIONS_META = "hamrl.versions"
+BEHAVIOUR_META = "hamrl.behaviour"
+"""What chose the recorded actions: ``policy`` (actor or a rule's name), for an actor its
+``weights`` file and their ``sha256``, and ``epsilon`` (``swarm.epsilon``)."""
 
 
 def versions() -> dict[str, str]:
@@ -40,10 +43,27 @@ def versions() -> dict[str, str]:
     return out
 
 
-def run_metadata(cfg: RunConfig) -> dict[str, dict[str, str]]:
-    """MCAP metadata of a run: the resolved config (JSON per section) and the versions."""
+def run_metadata(
+    cfg: RunConfig, behaviour: dict[str, str] | None = None
+) -> dict[str, dict[str, str]]:
+    """MCAP metadata of a run: the resolved config (JSON per section), the versions and, where
+    given, the behaviour (``BEHAVIOUR_META``)."""
     sections = {name: json.dumps(value, sort_keys=True) for name, value in to_dict(cfg).items()}
-    return {CONFIG_META: sections, VERSIONS_META: versions()}
+    meta = {CONFIG_META: sections, VERSIONS_META: versions()}
+    if behaviour:
+        meta[BEHAVIOUR_META] = {"epsilon": str(cfg.swarm.epsilon), **behaviour}
+    return meta
+
+
+def behaviour_of(policy: str, weights: str | None) -> dict[str, str]:
+    """``BEHAVIOUR_META`` of a swarm whose UAVs run ``policy`` (with ``weights``, an actor)."""
+    import hashlib
+
+    out = {"policy": policy}
+    if weights:
+        out["weights"] = str(weights)
+        out["sha256"] = hashlib.sha256(Path(weights).read_bytes()).hexdigest()
+    return out
 
 
 def run_recorder(
@@ -54,6 +74,7 @@ def run_recorder(
     duration_s: float = 0.0,
     ready_file: str | Path | None = None,
     stop: threading.Event | None = None,
+    behaviour: dict[str, str] | None = None,
 ) -> RecorderCounts:
     """Record until SIGINT/SIGTERM, ``stop`` or ``duration_s`` (0 = no limit); return the counts.
 
@@ -73,7 +94,12 @@ def run_recorder(
                 keys.alive(run, "recorder", str(os.getpid()))
             )
             recorder = Recorder(
-                session, output, run=run, cfg=cfg.record, topics=topics, metadata=run_metadata(cfg)
+                session,
+                output,
+                run=run,
+                cfg=cfg.record,
+                topics=topics,
+                metadata=run_metadata(cfg, behaviour),
             )
             recorder.start()
             if ready_file is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 
 import msgpack
@@ -166,10 +167,10 @@ def test_round_trip_every_kind(message: messages.Message) -> None:
     for name in messages.SCHEMA[message.kind]:
         assert codec._equal_value(getattr(back, name[0]), getattr(message, name[0])), name[0]
     head = codec.decode_header(payload)
-    assert head == codec.Header(1, message.kind, 9, "tester", 123)
+    assert head == codec.Header(2, message.kind, 9, "tester", 123)
     # an external session decodes it with plain msgpack: no ext types, arrays as maps
     plain = msgpack.unpackb(payload, raw=False)
-    assert plain["v"] == 1 and plain["kind"] == message.kind and plain["seq"] == 9
+    assert plain["v"] == 2 and plain["kind"] == message.kind and plain["seq"] == 9
 
 
 def test_group_msg_values_survive_quantisation() -> None:
@@ -197,7 +198,9 @@ def _map(**over: object) -> bytes:
         (msgpack.packb([1, 2]), "expected a map"),
         (msgpack.packb({1: 2}), "not msgpack"),  # strict_map_key
         (msgpack.packb(msgpack.ExtType(5, b"x")), "ext type"),
-        (_map(v=2), "schema version"),
+        (_map(v=3), "schema version"),
+        (_map(v=True), "schema version"),
+        (_map(v=1), "schema 2 in a schema 1"),  # a schema-1 act carries no logp
         (_map(kind="bogus"), "kind"),
         (_map(kind="obs"), "kind 'obs' on a 'act' key"),
         (_map(action=1.5), "action must be an integer"),
@@ -409,3 +412,49 @@ def test_finiteness_check_survives_overflow(values: list[float]) -> None:
     a = np.asarray(values, np.float32)
     with np.errstate(over="ignore"):  # a . a overflows for the huge finite values
         assert messages._finite(a) == bool(np.isfinite(a).all())
+
+
+def _schema_1(message: messages.Message) -> bytes:
+    """``message`` as a recorder of schema 1 wrote it: ``v`` 1, without the fields 2 added."""
+    plain = msgpack.unpackb(codec.encode(message), raw=False)
+    plain["v"] = 1
+    for name in messages.ADDED_IN_2.get(message.kind, {}):
+        del plain[name]
+    return msgpack.packb(plain, use_bin_type=True)
+
+
+@pytest.mark.parametrize("message", sample_messages(), ids=lambda m: m.kind)
+def test_a_schema_1_message_still_reads_with_the_documented_defaults(
+    message: messages.Message,
+) -> None:
+    payload = _schema_1(message)
+    back = codec.decode(payload, key=key_of(message))
+    assert type(back) is type(message) and codec.decode_header(payload).v == 1
+    added = messages.ADDED_IN_2.get(message.kind, {})
+    for name, _ in messages.SCHEMA[message.kind]:
+        want = added[name] if name in added else getattr(message, name)
+        assert codec._equal_value(getattr(back, name), want), name
+    if message.kind == "act":
+        assert back.version == messages.NOT_RECORDED  # type: ignore[attr-defined]
+
+
+def test_schema_2_act_and_step_carry_what_learning_needs() -> None:
+    act = messages.Act(uav=1, episode=0, t=3, action=2, logp=-0.25, explore=True, version=7)
+    back = codec.decode(codec.encode(act), key=keys.act(RUN, 1))
+    assert (back.logp, back.explore, back.version) == (-0.25, True, 7)  # type: ignore[attr-defined]
+    n = 3
+    step = messages.Step(
+        run=RUN, episode=0, seed=1, t=0, obs=np.zeros((n, 4), np.float32),
+        mask=np.ones((n, n + 1), bool), action=np.zeros(n, np.int64), reward=1.5, done=False,
+        msg=np.zeros((0, 0), np.float32), msg_age=np.zeros(0, np.int64),
+        rewards=np.array([1.0, 0.25, 0.25], np.float32),
+        handoff=np.array([0.5, -0.5, 0], np.float32),
+        logp=np.array([0.0, -1.0, -2.0], np.float32), explore=np.array([False, True, False]),
+        version=np.array([4, 4, -1]),
+    )  # fmt: skip
+    got = codec.decode(codec.encode(step), key=keys.step(RUN))
+    for name in messages.ADDED_IN_2["step"]:
+        np.testing.assert_array_equal(getattr(got, name), getattr(step, name))
+    short = dataclasses.replace(step, rewards=np.zeros(2, np.float32))
+    with pytest.raises(EncodeError, match="rewards has 2 values: expected N=3"):
+        codec.encode(short)

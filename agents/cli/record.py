@@ -71,6 +71,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="write this file once subscribed (for launchers and tests)",
     )
     p.add_argument("--json", action="store_true", help="print the final counts as JSON")
+    p.add_argument(
+        "--behaviour",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="what chooses the recorded actions, written as the hamrl.behaviour metadata"
+        " (policy=NAME, weights=FILE, sha256=HEX; repeatable; hamrl launch passes them)",
+    )
     add_config_args(p)
     add_bus_args(p)
     return p
@@ -99,8 +107,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.overrides.append(f"record.{field}={text}")
     cfg = config_from_args(args)
     topics = TopicFilter.from_args(args.topics, args.regex, args.exclude)
+    behaviour = {}
+    for item in args.behaviour:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            print(f"hamrl record: error: --behaviour {item!r}: expected KEY=VALUE", file=sys.stderr)
+            return 2
+        behaviour[key] = value
     counts = run_recorder(
-        cfg, args.output, topics=topics, duration_s=args.duration, ready_file=args.ready_file
+        cfg,
+        args.output,
+        topics=topics,
+        duration_s=args.duration,
+        ready_file=args.ready_file,
+        behaviour=behaviour,
     )
     if args.json:
         print(json.dumps({"output": args.output, **dataclasses.asdict(counts)}))
