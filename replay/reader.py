@@ -1,39 +1,56 @@
-"""Defensive MCAP reader: messages in file order from complete, truncated or damaged files.
+"""Defensive MCAP reader: every intact message of a complete, cut or damaged file, in file order.
 
-The ``mcap`` package's readers assume a well-formed file; a recorder killed mid-chunk leaves one
-that is not. This reader walks the records itself with a bound on every length it reads, yields
-every message it can prove intact (chunks are CRC-checked), and on the first damaged or missing
-byte stops and says where and why in ``McapLog.damage``. Only ``ReplayError`` escapes it.
+The ``mcap`` package's readers assume a well-formed file; a killed recorder or a bad disk leaves
+one that is not. This reader walks the records itself with a bound on every length it reads and
+yields every message it can prove intact (chunks are CRC-checked and parsed whole). A damaged
+record costs that record: it is skipped by its length where the length is plausible (the next
+record is valid), otherwise the reader resynchronises on the next valid record (a chunk must
+decompress and match its CRC); where the summary is intact, its chunk index locates every
+record directly and says what each lost chunk held. ``McapLog.damages`` lists what could not be
+read and ``McapLog.loss`` adds it up. Only ``ReplayError`` escapes.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import struct
-import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-import lz4.frame
-import zstandard
-
+from replay.damage import Damage, DamageKind, Loss
 from replay.errors import ReplayError
+from replay.records import (
+    KNOWN_OPCODES,
+    MAGIC,
+    MAX_RECORD_BYTES,
+    MESSAGE_HEAD,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_HEADER,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    OP_METADATA,
+    OP_SCHEMA,
+    OP_STATISTICS,
+    RECORD_HEAD,
+    ChannelInfo,
+    Cursor,
+    Malformed,
+    SchemaInfo,
+    channel,
+    chunk_records,
+    message_index,
+    metadata,
+    plausible_at,
+    scan_for_record,
+    schema,
+)
+from replay.summary import Summary, read_tail
 
-MAGIC = b"\x89MCAP0\r\n"
-MAX_RECORD_BYTES = 1024 * 1024 * 1024
-"""Largest record (and uncompressed chunk) accepted from a file; larger ones count as damage."""
-DECOMPRESS_PIECE_BYTES = 1024 * 1024
-"""Decompressed output grows by at most this much at a time, whatever a frame header claims."""
-ZSTD_MIN_WINDOW_BYTES = 8 * 1024 * 1024
-ZSTD_MAX_WINDOW_BYTES = 128 * 1024 * 1024
-"""A zstd frame may ask for a window of max(8 MiB, its chunk size) and never more than this."""
-
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL = 0x01, 0x02, 0x03, 0x04
-OP_MESSAGE, OP_CHUNK, OP_STATISTICS, OP_METADATA, OP_DATA_END = 0x05, 0x06, 0x0B, 0x0C, 0x0F
-_RECORD_HEAD = struct.Struct("<BQ")
-_MESSAGE_HEAD = struct.Struct("<HIQQ")
+__all__ = ["MAGIC", "OP_CHUNK", "ChannelInfo", "Damage", "McapLog", "RecordedMessage", "SchemaInfo"]
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -49,160 +66,12 @@ class RecordedMessage:
     message_encoding: str
 
 
-@dataclasses.dataclass(frozen=True, slots=True)
-class ChannelInfo:
-    """An MCAP channel: one bus key."""
-
-    id: int
-    topic: str
-    message_encoding: str
-    schema_id: int
-    metadata: dict[str, str]
-
-
-@dataclasses.dataclass(frozen=True, slots=True)
-class SchemaInfo:
-    """An MCAP schema record."""
-
-    id: int
-    name: str
-    encoding: str
-    data: bytes
-
-
-@dataclasses.dataclass(frozen=True, slots=True)
-class Damage:
-    """Where and why reading stopped before the end of a well-formed file."""
-
-    offset: int
-    reason: str
-    data_complete: bool
-    """True when every data record was read and only the summary or footer is missing."""
-
-
-class _Malformed(Exception):
-    """A record's body does not parse; turned into ``Damage`` by the scanner."""
-
-
-class _Cursor:
-    """Bounds-checked little-endian reads over one record body."""
-
-    __slots__ = ("buf", "pos")
-
-    def __init__(self, buf: bytes | memoryview) -> None:
-        self.buf = memoryview(buf)
-        self.pos = 0
-
-    def take(self, n: int) -> memoryview:
-        end = self.pos + n
-        if n < 0 or end > len(self.buf):
-            raise _Malformed(f"field of {n} bytes runs past the record end")
-        out = self.buf[self.pos : end]
-        self.pos = end
-        return out
-
-    def u16(self) -> int:
-        return int.from_bytes(self.take(2), "little")
-
-    def u32(self) -> int:
-        return int.from_bytes(self.take(4), "little")
-
-    def u64(self) -> int:
-        return int.from_bytes(self.take(8), "little")
-
-    def string(self) -> str:
-        try:
-            return str(self.take(self.u32()), "utf-8")
-        except UnicodeDecodeError as exc:
-            raise _Malformed(f"string is not UTF-8: {exc}") from None
-
-    def string_map(self) -> dict[str, str]:
-        end = self.u32() + self.pos
-        if end > len(self.buf):
-            raise _Malformed("string map runs past the record end")
-        out: dict[str, str] = {}
-        while self.pos < end:
-            key = self.string()
-            out[key] = self.string()
-        if self.pos != end:
-            raise _Malformed("string map length does not match its entries")
-        return out
-
-
-def _bounded(read: Callable[[int], bytes], size: int, compression: str) -> bytes:
-    """Decompressed bytes in pieces until ``size`` + 1 at most: nothing is allocated on a claim."""
-    pieces: list[bytes] = []
-    got = 0
-    while got <= size:
-        piece = read(min(DECOMPRESS_PIECE_BYTES, size + 1 - got))
-        if not piece:
-            break
-        pieces.append(piece)
-        got += len(piece)
-    if got > size:
-        raise _Malformed(
-            f"{compression} chunk decompresses to more than the {size} bytes it claims"
-        )
-    return b"".join(pieces)
-
-
-def _zstd(data: memoryview, size: int) -> bytes:
-    try:
-        claimed = zstandard.frame_content_size(data)
-        if claimed >= 0 and claimed != size:
-            raise _Malformed(f"zstd frame claims {claimed} bytes, its chunk header says {size}")
-        # a window larger than the chunk is legal (streaming writers) but bounded all the same
-        window = max(ZSTD_MIN_WINDOW_BYTES, 1 << max(size - 1, 1).bit_length())
-        decompressor = zstandard.ZstdDecompressor(
-            max_window_size=min(window, ZSTD_MAX_WINDOW_BYTES)
-        )
-        with decompressor.stream_reader(data, read_across_frames=True) as reader:
-            return _bounded(reader.read, size, "zstd")
-    except zstandard.ZstdError as exc:
-        raise _Malformed(f"zstd chunk does not decompress: {exc}") from None
-
-
-def _lz4(data: memoryview, size: int) -> bytes:
-    decompressor = lz4.frame.LZ4FrameDecompressor()
-    source = [bytes(data)]
-
-    def read(n: int) -> bytes:
-        if decompressor.eof:
-            return b""
-        # the first call feeds the whole frame, later ones drain what max_length held back
-        piece = decompressor.decompress(source.pop() if source else b"", max_length=n)
-        return bytes(piece)
-
-    try:
-        out = _bounded(read, size, "lz4")
-    except RuntimeError as exc:
-        raise _Malformed(f"lz4 chunk does not decompress: {exc}") from None
-    if not decompressor.eof:
-        raise _Malformed(f"lz4 frame ends early ({len(out)} of {size} bytes)")
-    if decompressor.unused_data:
-        raise _Malformed(f"{len(decompressor.unused_data)} bytes follow the chunk's lz4 frame")
-    return out
-
-
-def _decompress(compression: str, data: memoryview, size: int) -> bytes:
-    if size > MAX_RECORD_BYTES:
-        raise _Malformed(f"chunk claims {size} uncompressed bytes, limit {MAX_RECORD_BYTES}")
-    match compression:
-        case "":
-            return bytes(data)
-        case "zstd":
-            return _zstd(data, size)
-        case "lz4":
-            return _lz4(data, size)
-        case _:
-            raise _Malformed(f"unknown chunk compression {compression!r}; allowed: zstd, lz4, ''")
-
-
 class McapLog:
-    """One MCAP file, read front to back; ``damage`` tells what stopped the read, if anything.
+    """One MCAP file, read front to back; ``damages`` tells what could not be read, if anything.
 
     ``messages()`` yields in file order (the recorder writes in receive order). Channels, schemas
-    and metadata are filled in as the scan meets them; ``scan()`` reads everything once.
+    and metadata are filled in as the read meets them (channels and schemas first from an intact
+    summary); ``scan()`` reads everything once.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -216,20 +85,56 @@ class McapLog:
         self.schemas: dict[int, SchemaInfo] = {}
         self.metadata: list[tuple[str, dict[str, str]]] = []
         self.statistics_message_count: int | None = None
-        self.damage: Damage | None = None
+        self.damages: list[Damage] = []
+        self.summary: Summary | None = None
+        """The summary when it is intact (it then locates every chunk)."""
+        self.summary_problem: str | None = None
         self.data_end_seen = False
         self.footer_seen = False
         self.bytes_read = 0
+        """How far the read has come (for progress)."""
         self.chunks = 0
+        """Chunks read intact."""
+        self.messages_read = 0
+        """Messages read intact (every topic, whatever ``messages()`` was asked to yield)."""
+        self.undeclared: dict[int, int] = {}
+        """Messages in intact chunks on channels no intact record declared, per channel id."""
         self.on_progress: Callable[[int], None] | None = None
         self.scanned = False
-        """True once a read has reached the end (or the damage) of the file."""
+        """True once a read has reached the end of the file."""
+        self._read_chunks: set[int] = set()
+        self._starts: frozenset[int] = frozenset()
+        self._owner: Damage | None = None
+        self._owner_counts_chunk = False
+        self._pending: dict[int, int] = {}
 
     # -- public ------------------------------------------------------------------------------
     @property
+    def damage(self) -> Damage | None:
+        """The first span that could not be read, or None for a complete, well-formed file."""
+        return self.damages[0] if self.damages else None
+
+    @property
     def truncated(self) -> bool:
         """True when the file is not a complete, well-formed MCAP file."""
-        return self.damage is not None
+        return bool(self.damages)
+
+    @property
+    def loss(self) -> Loss:
+        """What the last read could not deliver (read the file first: ``scan()``)."""
+        return Loss(
+            spans=tuple(self.damages),
+            messages_read=self.messages_read,
+            messages_in_file=self.summary.message_count if self.summary else None,
+            exact=self.summary is not None,
+            undeclared=sum(self.undeclared.values()),
+            topic=self.topic_of,
+        )
+
+    def topic_of(self, channel_id: int) -> str:
+        """The topic of a channel, or ``channel N`` for one whose declaration was lost."""
+        info = self.channels.get(channel_id)
+        return info.topic if info is not None else f"channel {channel_id}"
 
     def metadata_dict(self, name: str) -> dict[str, str] | None:
         """The last metadata record called ``name``, or None (reads the file if not yet read)."""
@@ -243,7 +148,9 @@ class McapLog:
         self._reset()
         try:
             with open(self.path, "rb") as stream:
-                yield from self._scan(stream, topics)
+                if self._magic(stream):
+                    yield from self._walk(stream, topics)
+                    self._account()
             self.scanned = True
         except OSError as exc:
             raise ReplayError(f"cannot read MCAP file {str(self.path)!r}: {exc}") from None
@@ -252,172 +159,330 @@ class McapLog:
         """Read the whole file once (channels, metadata, damage); return the message count."""
         return sum(1 for _ in self.messages())
 
-    # -- scanning ----------------------------------------------------------------------------
+    # -- the walk ----------------------------------------------------------------------------
     def _reset(self) -> None:
         self.channels.clear()
         self.schemas.clear()
         self.metadata.clear()
-        self.damage = None
+        self.damages = []
+        self.undeclared = {}
+        self.summary = self.summary_problem = None
         self.data_end_seen = self.footer_seen = False
-        self.bytes_read = self.chunks = 0
+        self.bytes_read = self.chunks = self.messages_read = 0
+        self._read_chunks, self._starts = set(), frozenset()
+        self._owner, self._owner_counts_chunk, self._pending = None, False, {}
 
-    def _fail(self, offset: int, reason: str) -> None:
-        self.damage = Damage(offset=offset, reason=reason, data_complete=self.data_end_seen)
-
-    def _scan(
-        self, stream: BinaryIO, topics: Callable[[str], bool] | None
-    ) -> Iterator[RecordedMessage]:
+    def _magic(self, stream: BinaryIO) -> bool:
         magic = stream.read(len(MAGIC))
         if not magic:
-            self._fail(0, "file is empty")
-            return
+            self._end_early(0, "file is empty")
+            return False
         if magic != MAGIC[: len(magic)]:
             raise ReplayError(
                 f"{str(self.path)!r} is not an MCAP file: it starts with {magic[:8]!r}, "
                 f"expected {MAGIC!r}"
             )
         if len(magic) < len(MAGIC):
-            self._fail(len(magic), "file ends inside the leading magic")
-            return
-        offset = len(MAGIC)
-        self.bytes_read = offset
-        wanted: dict[int, bool] = {}
-        while True:
-            head = stream.read(_RECORD_HEAD.size)
-            if not head:
-                self._fail(offset, "file ends before the footer (no summary)")
-                return
-            if len(head) < _RECORD_HEAD.size:
-                self._fail(offset, f"file ends inside a record header ({len(head)} of 9 bytes)")
-                return
-            opcode, length = _RECORD_HEAD.unpack(head)
-            if length > MAX_RECORD_BYTES:
-                self._fail(
-                    offset, f"record 0x{opcode:02x} claims {length} bytes, limit {MAX_RECORD_BYTES}"
-                )
-                return
-            if offset + 9 + length > self.size:
-                self._fail(
-                    offset,
-                    f"file ends inside record 0x{opcode:02x} (needs {length} bytes, "
-                    f"{self.size - offset - 9} left)",
-                )
-                return
-            try:
-                body = stream.read(length)
-            except MemoryError:
-                self._fail(
-                    offset, f"record 0x{opcode:02x} of {length} bytes does not fit in memory"
-                )
-                return
-            if len(body) < length:
-                self._fail(offset, f"file ends inside record 0x{opcode:02x}")
-                return
-            try:
-                if opcode == OP_CHUNK:
-                    yield from self._chunk(body, topics, wanted)
-                    self.chunks += 1
-                elif opcode == OP_MESSAGE:
-                    message = self._message(_Cursor(body), topics, wanted)
-                    if message is not None:
-                        yield message
-                elif opcode == OP_FOOTER:
-                    tail = stream.read(len(MAGIC))
-                    if tail != MAGIC:
-                        self._fail(offset + 9 + length, "file ends without the trailing magic")
-                        return
-                    self.footer_seen = True
-                    self.bytes_read = offset + 9 + length + len(MAGIC)
-                    return
-                else:
-                    self._other(opcode, _Cursor(body))
-            except _Malformed as exc:
-                self._fail(offset, f"record 0x{opcode:02x} at offset {offset} is damaged: {exc}")
-                return
-            except MemoryError:
-                # a claim no bound caught still ends the read as damage, never as a MemoryError
-                self._fail(
-                    offset, f"record 0x{opcode:02x} at offset {offset} does not fit in memory"
-                )
-                return
-            offset += 9 + length
-            self.bytes_read = offset
-            if self.on_progress is not None:
-                self.on_progress(offset)
+            self._end_early(len(magic), "file ends inside the leading magic")
+            return False
+        tail = read_tail(stream, self.size)
+        self.summary, self.summary_problem = tail.summary, tail.problem
+        if tail.summary is not None:
+            self.channels.update(tail.summary.channels)
+            self.schemas.update(tail.summary.schemas)
+            self.statistics_message_count = tail.summary.message_count
+            self._starts = frozenset(tail.summary.record_starts)
+        return True
 
-    def _other(self, opcode: int, cur: _Cursor) -> None:
+    def _walk(
+        self, stream: BinaryIO, topics: Callable[[str], bool] | None
+    ) -> Iterator[RecordedMessage]:
+        summary = self.summary
+        limit = summary.data_end if summary is not None else self.size
+        wanted: dict[int, bool] = {}
+        pos = len(MAGIC)
+        while pos < limit:
+            stream.seek(pos)
+            head = stream.read(RECORD_HEAD.size)
+            if len(head) < RECORD_HEAD.size:
+                self._end_early(pos, f"file ends inside a record header ({len(head)} of 9 bytes)")
+                return
+            opcode, length = RECORD_HEAD.unpack(head)
+            end = pos + RECORD_HEAD.size + length
+            problem = self._implausible(pos, opcode, length, end, limit)
+            if problem is None:
+                out: list[RecordedMessage] = []
+                try:
+                    out = self._record(pos, opcode, stream.read(length), topics, wanted)
+                    if opcode == OP_FOOTER and not self._footer_ends_file(stream, end):
+                        problem = f"a footer at offset {pos} does not end the file"
+                except Malformed as exc:
+                    problem = f"record 0x{opcode:02x} at offset {pos} is damaged: {exc}"
+                except MemoryError:
+                    # a claim no bound caught still ends as damage, never as a MemoryError
+                    problem = f"record 0x{opcode:02x} at offset {pos} does not fit in memory"
+                if problem is None:
+                    yield from out
+                    if opcode == OP_FOOTER:
+                        self.footer_seen, self.bytes_read = True, self.size
+                        return
+                    pos = self._advance(end)
+                    continue
+                resume = end if self._plausible(stream, end, limit) else None
+                resume = resume if resume is not None else self._resync(stream, pos, limit)
+            else:
+                resume = self._resync(stream, pos, limit)
+            assert problem is not None
+            if resume is None:
+                self._end_early(pos, problem)
+                return
+            self._damaged(pos, resume, problem, opcode == OP_CHUNK and resume <= end)
+            pos = self._advance(resume)
+        if summary is None:
+            self._end_early(pos, "file ends before the footer (no summary)")
+        else:
+            self.footer_seen, self.bytes_read = True, self.size
+
+    def _advance(self, pos: int) -> int:
+        self.bytes_read = pos
+        if self.on_progress is not None:
+            self.on_progress(pos)
+        return pos
+
+    def _implausible(self, pos: int, opcode: int, length: int, end: int, limit: int) -> str | None:
+        """Why the record header at ``pos`` cannot be right, or None."""
+        if opcode not in KNOWN_OPCODES and opcode < 0x80:
+            return f"no record has opcode 0x{opcode:02x} (at offset {pos})"
+        if length > MAX_RECORD_BYTES:
+            return f"record 0x{opcode:02x} claims {length} bytes, limit {MAX_RECORD_BYTES}"
+        summary = self.summary
+        if end > limit:
+            where = "the data section" if summary is not None else "the file"
+            return (
+                f"file ends inside record 0x{opcode:02x} (needs {length} bytes, "
+                f"{limit - pos - RECORD_HEAD.size} left in {where})"
+            )
+        if summary is None:
+            return None
+        entry = summary.chunk_at(pos)
+        if entry is not None and (opcode != OP_CHUNK or entry.length != end - pos):
+            return (
+                f"the chunk index has a chunk of {entry.length} bytes at offset {pos}, the file "
+                f"a record 0x{opcode:02x} of {end - pos}"
+            )
+        following = summary.next_start(pos)
+        if following is not None and following < end:
+            return (
+                f"record 0x{opcode:02x} at offset {pos} of {end - pos} bytes runs over the "
+                f"record the summary places at byte {following}"
+            )
+        return None
+
+    def _plausible(self, stream: BinaryIO, offset: int, limit: int) -> bool:
+        """Whether reading may go on at ``offset`` after a damaged record ends there."""
+        if offset == limit:
+            return True
+        if self.summary is not None:
+            return offset in self._starts
+        return plausible_at(stream, offset, limit, self.size)
+
+    def _resync(self, stream: BinaryIO, pos: int, limit: int) -> int | None:
+        """The first valid record after the damaged one at ``pos`` (None: nothing follows)."""
+        if self.summary is not None:
+            following = self.summary.next_start(pos)
+            return following if following is not None else limit
+        return scan_for_record(stream, pos + 1, limit, self.size)
+
+    def _footer_ends_file(self, stream: BinaryIO, end: int) -> bool:
+        stream.seek(end)
+        return end + len(MAGIC) == self.size and stream.read(len(MAGIC)) == MAGIC
+
+    # -- damage ------------------------------------------------------------------------------
+    def _damaged(self, pos: int, resume: int, reason: str, was_chunk: bool) -> None:
+        kind = DamageKind.NO_SUMMARY if self.data_end_seen else DamageKind.DAMAGED
+        last = self.damages[-1] if self.damages else None
+        if last is not None and last.end == pos and last.kind is kind:
+            last.end = resume  # a resynchronisation that landed on more damage: one span
+            span = last
+        else:
+            span = Damage(offset=pos, end=resume, reason=reason, kind=kind)
+            self.damages.append(span)
+        self._owner = span
+        # without an index, a skipped chunk counts here and the message indexes that follow it
+        # say what it held; after a resynchronisation past it they mean one more chunk lost
+        self._owner_counts_chunk = not was_chunk
+        if was_chunk:
+            self._pending = {}
+            if self.summary is None:
+                span.chunks += 1
+
+    def _end_early(self, pos: int, reason: str) -> None:
+        if self.summary is not None:
+            kind = DamageKind.DAMAGED  # the summary and footer are intact: not a cut
+        else:
+            kind = DamageKind.NO_SUMMARY if self.data_end_seen else DamageKind.CUT
+        self.damages.append(Damage(offset=pos, end=self.size, reason=reason, kind=kind))
+
+    def _account(self) -> None:
+        """Lost chunks from the index; a summary the footer points to but which is unusable."""
+        summary = self.summary
+        if summary is None:
+            if self.summary_problem and not any(d.data_complete for d in self.damages):
+                at = self.size
+                self.damages.append(
+                    Damage(
+                        offset=at, end=at, reason=self.summary_problem, kind=DamageKind.NO_SUMMARY
+                    )
+                )
+            return
+        spans = sorted(self.damages, key=lambda d: d.offset)
+        for entry in summary.chunks:
+            if entry.start in self._read_chunks:
+                continue
+            span = next((d for d in spans if d.offset <= entry.start < d.end), None)
+            if span is None:
+                span = Damage(
+                    offset=entry.start,
+                    end=entry.start + entry.length,
+                    reason=f"the chunk at offset {entry.start} was not read",
+                    kind=DamageKind.DAMAGED,
+                )
+                self.damages.append(span)
+                spans = sorted(self.damages, key=lambda d: d.offset)
+            span.chunks += 1
+            for cid, count in entry.counts.items():
+                span.lose(cid, count, entry.start_ns, entry.end_ns)
+        self.damages.sort(key=lambda d: d.offset)
+
+    # -- records -----------------------------------------------------------------------------
+    def _record(
+        self,
+        pos: int,
+        opcode: int,
+        body: bytes,
+        topics: Callable[[str], bool] | None,
+        wanted: dict[int, bool],
+    ) -> list[RecordedMessage]:
+        if opcode == OP_MESSAGE_INDEX:
+            self._message_index(pos, body)
+            return []
+        self._owner, self._pending = None, {}
+        out: list[RecordedMessage] = []
+        if opcode == OP_CHUNK:
+            out, self._pending = self._chunk(body, topics, wanted)
+            self.chunks += 1
+            self._read_chunks.add(pos)
+        elif opcode == OP_MESSAGE:
+            message = self._message(Cursor(body), topics, wanted)
+            if message is not None:
+                out.append(message)
+        elif opcode == OP_FOOTER:
+            if len(body) != 20:
+                raise Malformed(f"footer of {len(body)} bytes, expected 20")
+        else:
+            self._other(opcode, Cursor(body))
+        return out
+
+    def _message_index(self, pos: int, body: bytes) -> None:
+        index = message_index(body)
+        cid, count = index.channel_id, len(index.log_times)
+        if self._pending.get(cid) == count:
+            del self._pending[cid]  # the index of the intact chunk before it
+            return
+        if self.summary is not None:
+            return  # the summary counts lost chunks itself
+        owner = self._owner
+        if owner is None:  # the index of a chunk this read never met
+            owner = Damage(
+                offset=pos,
+                end=pos,
+                reason=f"message index at offset {pos} follows no intact chunk",
+                kind=DamageKind.DAMAGED,
+            )
+            self.damages.append(owner)
+            self._owner, self._owner_counts_chunk = owner, True
+        if self._owner_counts_chunk:
+            owner.chunks += 1
+            self._owner_counts_chunk = False
+        if index.log_times:
+            times = index.log_times
+            owner.lose(index.channel_id, len(times), min(times), max(times))
+
+    def _other(self, opcode: int, cur: Cursor) -> None:
         if opcode == OP_HEADER:
             self.profile, self.library = cur.string(), cur.string()
         elif opcode == OP_SCHEMA:
-            self._schema(cur)
+            found = schema(cur)
+            self.schemas[found.id] = found
         elif opcode == OP_CHANNEL:
-            self._channel(cur)
+            info = channel(cur)
+            self.channels[info.id] = info
         elif opcode == OP_METADATA:
-            name = cur.string()
-            self.metadata.append((name, cur.string_map()))
+            self.metadata.append(metadata(cur.buf))
         elif opcode == OP_DATA_END:
+            if len(cur.buf) != 4:
+                raise Malformed(f"data end of {len(cur.buf)} bytes, expected 4")
             self.data_end_seen = True
-        elif opcode == OP_STATISTICS:
+        elif opcode == OP_STATISTICS and self.summary is None:
             self.statistics_message_count = cur.u64()
-        # indexes and summary offsets are rebuilt by whoever needs them; unknown opcodes skip
-
-    def _schema(self, cur: _Cursor) -> None:
-        sid = cur.u16()
-        name, encoding = cur.string(), cur.string()
-        data = bytes(cur.take(cur.u32()))
-        self.schemas[sid] = SchemaInfo(id=sid, name=name, encoding=encoding, data=data)
-
-    def _channel(self, cur: _Cursor) -> None:
-        cid = cur.u16()
-        schema_id = cur.u16()
-        topic, encoding = cur.string(), cur.string()
-        meta = cur.string_map()
-        self.channels[cid] = ChannelInfo(cid, topic, encoding, schema_id, meta)
+        # indexes and summary offsets are rebuilt by whoever needs them; private records skip
 
     def _message(
-        self, cur: _Cursor, topics: Callable[[str], bool] | None, wanted: dict[int, bool]
+        self, cur: Cursor, topics: Callable[[str], bool] | None, wanted: dict[int, bool]
     ) -> RecordedMessage | None:
-        cid, seq, log_time, publish_time = _MESSAGE_HEAD.unpack(cur.take(_MESSAGE_HEAD.size))
-        channel = self.channels.get(cid)
-        if channel is None:
-            raise _Malformed(f"message on channel {cid}, which no channel record declared")
+        cid, seq, log_time, publish_time = MESSAGE_HEAD.unpack(cur.take(MESSAGE_HEAD.size))
+        channel_info = self.channels.get(cid)
+        data = cur.take(cur.left)
+        if channel_info is None:
+            # its channel record was in a lost chunk: the message cannot be named
+            self.undeclared[cid] = self.undeclared.get(cid, 0) + 1
+            return None
+        self.messages_read += 1
         keep = wanted.get(cid)
         if keep is None:
-            keep = wanted[cid] = topics is None or bool(topics(channel.topic))
-        data = cur.take(len(cur.buf) - cur.pos)
+            keep = wanted[cid] = topics is None or bool(topics(channel_info.topic))
         if not keep:
             return None
         return RecordedMessage(
-            channel.topic, cid, seq, log_time, publish_time, bytes(data), channel.message_encoding
+            channel_info.topic,
+            cid,
+            seq,
+            log_time,
+            publish_time,
+            bytes(data),
+            channel_info.message_encoding,
         )
 
     def _chunk(
         self, body: bytes, topics: Callable[[str], bool] | None, wanted: dict[int, bool]
-    ) -> Iterator[RecordedMessage]:
-        cur = _Cursor(body)
-        cur.take(16)  # message start and end times: recomputed from the messages
-        size, crc = cur.u64(), cur.u32()
-        compression = cur.string()
-        data = _decompress(compression, cur.take(cur.u64()), size)
-        if len(data) != size:
-            raise _Malformed(f"chunk holds {len(data)} bytes, its header says {size}")
-        if crc and zlib.crc32(data) != crc:
-            raise _Malformed("chunk CRC does not match its contents")
-        inner = _Cursor(data)
+    ) -> tuple[list[RecordedMessage], dict[int, int]]:
+        """The chunk's messages and its message count per channel."""
+        data = chunk_records(body)
+        inner = Cursor(data)
         # parse the whole chunk before yielding, so a damaged chunk yields nothing
         out: list[RecordedMessage] = []
-        while inner.pos < len(data):
-            opcode, length = _RECORD_HEAD.unpack(inner.take(9))
-            rec = _Cursor(inner.take(length))
-            if opcode == OP_MESSAGE:
-                message = self._message(rec, topics, wanted)
-                if message is not None:
-                    out.append(message)
-            elif opcode == OP_CHANNEL:
-                self._channel(rec)
-            elif opcode == OP_SCHEMA:
-                self._schema(rec)
-        yield from out
+        counts: dict[int, int] = {}
+        read_before, undeclared_before = self.messages_read, dict(self.undeclared)
+        try:
+            while inner.left:
+                opcode, length = RECORD_HEAD.unpack(inner.take(RECORD_HEAD.size))
+                rec = Cursor(inner.take(length))
+                if opcode == OP_MESSAGE:
+                    cid = int.from_bytes(rec.buf[:2], "little")
+                    counts[cid] = counts.get(cid, 0) + 1
+                    message = self._message(rec, topics, wanted)
+                    if message is not None:
+                        out.append(message)
+                elif opcode == OP_CHANNEL:
+                    info = channel(rec)
+                    self.channels[info.id] = info
+                elif opcode == OP_SCHEMA:
+                    found = schema(rec)
+                    self.schemas[found.id] = found
+        except Malformed:
+            self.messages_read, self.undeclared = read_before, undeclared_before
+            raise
+        return out, counts
 
 
 def open_log(path: str | Path) -> McapLog:
