@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
+
+from replay.summary import ChunkEntry
 
 
 class DamageKind(enum.StrEnum):
@@ -102,6 +104,7 @@ class Loss:
     """True when the lost counts come from an intact chunk index (else they are a lower bound)."""
     undeclared: int
     """Messages in intact chunks on channels whose declaration was in a lost chunk."""
+
     topic: Callable[[int], str] = dataclasses.field(repr=False, compare=False)
 
     @property
@@ -174,7 +177,7 @@ class Loss:
         """What the damage inside the file cost, in one sentence (None when there is none)."""
         damaged = self.damaged
         if not damaged:
-            return None
+            return None if not self.undeclared else self._undeclared_line()
         where = ", ".join(f"{d.bytes} B at byte {d.offset}" for d in damaged[:3])
         if len(damaged) > 3:
             where += f", +{len(damaged) - 3} more"
@@ -194,8 +197,111 @@ class Loss:
                 f"to +{(last - origin_ns) / 1e9:.3f} s"
             )
         chunks = sum(d.chunks for d in damaged)
+        undeclared = f"; {self._undeclared_line()}" if self.undeclared else ""
         return (
             f"{spans}: lost {chunks} chunk{'s' if chunks != 1 else ''}, {count} on "
-            f"{len(topics)} topic{'s' if len(topics) != 1 else ''}{times}; "
+            f"{len(topics)} topic{'s' if len(topics) != 1 else ''}{times}{undeclared}; "
             "every other record was read"
         )
+
+    def _undeclared_line(self) -> str:
+        return (
+            f"{self.undeclared} messages of intact chunks lost with them: their channels were "
+            "declared only in a lost chunk"
+        )
+
+
+class Ledger:
+    """The damage a read has met, and which lost chunk the message indexes it meets describe.
+
+    Without an intact summary, a lost chunk's Message Index records (which follow it outside the
+    chunk) still say how many messages of which channel it held, and when; an intact chunk's own
+    indexes match the counts it was read with and say nothing. With the summary, ``account``
+    takes every lost chunk's counts from the chunk index instead.
+    """
+
+    def __init__(self, *, indexed: bool) -> None:
+        self.spans: list[Damage] = []
+        self.indexed = indexed
+        self.read_chunks: set[int] = set()
+        """Offsets of the chunks read intact."""
+        self.undeclared: dict[int, int] = {}
+        """Messages in intact chunks on channels no intact record declared, per channel id."""
+        self._owner: Damage | None = None
+        self._owner_counts_chunk = False
+        self._pending: dict[int, int] = {}
+
+    def chunk_read(self, offset: int, counts: dict[int, int]) -> None:
+        """An intact chunk at ``offset`` with ``counts`` messages per channel."""
+        self.read_chunks.add(offset)
+        self._owner, self._pending = None, dict(counts)
+
+    def other_record(self) -> None:
+        """Any record but a chunk or a message index ends a chunk's run of message indexes."""
+        self._owner, self._pending = None, {}
+
+    def damaged(
+        self, offset: int, resume: int, reason: str, kind: DamageKind, *, was_chunk: bool
+    ) -> None:
+        """Bytes ``offset`` to ``resume`` unreadable; ``was_chunk``: one chunk skipped whole."""
+        last = self.spans[-1] if self.spans else None
+        if last is not None and last.end == offset and last.kind is kind:
+            last.end = resume  # a resynchronisation that landed on more damage: one span
+            span = last
+        else:
+            span = Damage(offset=offset, end=resume, reason=reason, kind=kind)
+            self.spans.append(span)
+        self._owner = span
+        # a chunk skipped whole counts here and the indexes after it say what it held; after a
+        # resynchronisation past it, the next run of indexes means one more chunk lost
+        self._owner_counts_chunk = not was_chunk
+        if was_chunk:
+            self._pending = {}
+            if not self.indexed:
+                span.chunks += 1
+
+    def ended_early(self, offset: int, size: int, reason: str, kind: DamageKind) -> None:
+        """Nothing readable from ``offset`` to the end of the file (``size``)."""
+        self.spans.append(Damage(offset=offset, end=size, reason=reason, kind=kind))
+
+    def message_index(self, offset: int, channel_id: int, log_times: list[int]) -> None:
+        """A Message Index record at ``offset``."""
+        if self._pending.get(channel_id) == len(log_times):
+            del self._pending[channel_id]  # the index of the intact chunk before it
+            return
+        if self.indexed:
+            return  # the chunk index counts lost chunks
+        owner = self._owner
+        if owner is None:  # the index of a chunk this read never met
+            owner = Damage(
+                offset=offset,
+                end=offset,
+                reason=f"message index at offset {offset} follows no intact chunk",
+                kind=DamageKind.DAMAGED,
+            )
+            self.spans.append(owner)
+            self._owner, self._owner_counts_chunk = owner, True
+        if self._owner_counts_chunk:
+            owner.chunks += 1
+            self._owner_counts_chunk = False
+        if log_times:
+            owner.lose(channel_id, len(log_times), min(log_times), max(log_times))
+
+    def account(self, chunks: Sequence[ChunkEntry]) -> None:
+        """Every indexed chunk not read intact is lost, with the counts its index gives."""
+        for entry in chunks:
+            if entry.start in self.read_chunks:
+                continue
+            span = next((d for d in self.spans if d.offset <= entry.start < d.end), None)
+            if span is None:
+                span = Damage(
+                    offset=entry.start,
+                    end=entry.start + entry.length,
+                    reason=f"the chunk at offset {entry.start} was not read",
+                    kind=DamageKind.DAMAGED,
+                )
+                self.spans.append(span)
+            span.chunks += 1
+            for cid, count in entry.counts.items():
+                span.lose(cid, count, entry.start_ns, entry.end_ns)
+        self.spans.sort(key=lambda d: d.offset)

@@ -117,18 +117,13 @@ def summarise(path: str | Path, *, bin_s: float = 1.0, progress: bool = False) -
     final = log.metadata_dict(RECORDER_META)
     recorder = _recorder_counts(final, last_stats)
     messages = sum(t["count"] for t in topics.values())
+    loss = log.loss
+    cut = loss.cut
     report: dict[str, Any] = {
         "file": str(log.path),
         "bytes": log.size,
         "complete": not log.truncated,
-        "damage": None
-        if log.damage is None
-        else {
-            "offset": log.damage.offset,
-            "reason": log.damage.reason,
-            "data_complete": log.damage.data_complete,
-            "unread_bytes": log.size - log.bytes_read,
-        },
+        "damage": None if log.damage is None else _first_damage(log),
         "library": log.library,
         "profile": log.profile,
         "start_ns": first,
@@ -145,9 +140,11 @@ def summarise(path: str | Path, *, bin_s: float = 1.0, progress: bool = False) -
         "undecodable_steps": bad_steps,
         "sequence_gaps": sum(t["sequence_gaps"] for t in topics.values()),
         "recorder": recorder,
-        "loss": _loss(log, recorder, messages),
+        "loss": _loss(log, recorder, messages, first),
         "metadata": {name: data for name, data in log.metadata if name != RECORDER_META},
     }
+    if cut is not None:
+        report["damage"]["cut_at"] = cut.offset
     return report
 
 
@@ -171,39 +168,79 @@ def _recorder_counts(
     return None
 
 
-def _loss(log: McapLog, recorder: dict[str, Any] | None, messages: int) -> dict[str, Any]:
-    """What is known to be lost, and how: queue drops, a cut tail, sequence gaps upstream."""
+def _first_damage(log: McapLog) -> dict[str, Any]:
+    """The first unreadable span (``damage`` of ``--json``; ``loss.spans`` lists them all)."""
+    first = log.damage
+    assert first is not None
+    return {
+        "kind": str(first.kind),
+        "offset": first.offset,
+        "reason": first.reason,
+        "data_complete": first.data_complete,
+        "unread_bytes": sum(d.bytes for d in log.damages),
+    }
+
+
+def _loss(
+    log: McapLog, recorder: dict[str, Any] | None, messages: int, origin_ns: int | None
+) -> dict[str, Any]:
+    """What is known to be lost, and how: queue drops, damaged spans, a cut tail, gaps upstream.
+
+    ``middle`` says what damage inside the file cost (reading went on after it); ``tail`` says
+    how the file ends. ``messages`` counts bus messages read (the recorder's stats excluded).
+    """
     dropped = int(recorder.get("dropped", 0)) if recorder else 0
     unwritten = int(recorder.get("unwritten", 0)) if recorder else 0
+    loss = log.loss
     out: dict[str, Any] = {"dropped_by_recorder": dropped, "unwritten_by_recorder": unwritten}
-    if unwritten and log.damage is None:
+    out.update(loss.as_dict())
+    lost_times = [start for start, _ in loss.time_ranges()]
+    origin = min([t for t in (origin_ns, *lost_times) if t is not None], default=None)
+    out["middle"] = loss.middle_line(origin) or "none"
+    middle_bus = loss.undeclared + sum(
+        count
+        for d in loss.damaged
+        for cid, count in d.channels.items()
+        if log.topic_of(cid) != STATS_TOPIC
+    )
+    cut, missing = loss.cut, loss.no_summary
+    if unwritten and cut is None:
         out["tail"] = (
             f"{unwritten} message(s) received when a write failed (disk full or file size "
             "limit) and everything after them are lost; the file ends at its last flush"
         )
-    elif log.damage is None:
-        out["tail"] = "none: the file is complete"
-    elif log.damage.data_complete:
-        out["tail"] = "none: all data was read, only the summary or footer is missing"
+    elif cut is None and missing is None:
+        out["tail"] = "none: the file ends with its summary and footer"
+    elif cut is None:
+        assert missing is not None
+        out["tail"] = (
+            f"none: all data was read, only the summary or footer is missing ({missing.reason})"
+        )
     else:
         written = int(recorder.get("written", 0)) if recorder else None
         received = int(recorder.get("received", 0)) if recorder else None
         out["messages_written_at_last_flush"] = written
         out["messages_received_at_last_flush"] = received
+        here = "here" if not middle_bus else "here or counted in the damaged spans"
         if recorder is None:
-            out["tail"] = "unknown: the file ends early and holds no recorder counts"
-        elif written is not None and messages >= written:
+            out["tail"] = (
+                f"cut at byte {cut.offset}: the file ends early and holds no recorder counts; "
+                "what followed is lost"
+            )
+        elif written is not None and messages + middle_bus >= written:
             interval = log.metadata_dict("hamrl.recording") or {}
             bound = interval.get("flush_interval_s", "?")
             out["tail"] = (
-                "every message written up to the last flush is here; what arrived after it "
-                f"is lost (at most flush_interval_s={bound} s of traffic plus the queue)"
+                f"cut at byte {cut.offset}: every message written up to the last flush is "
+                f"{here}; what arrived after it is lost (at most flush_interval_s={bound} s of "
+                "traffic plus the queue)"
             )
         else:
             out["tail"] = (
-                f"{written - messages} message(s) written before the last flush are missing"
+                f"cut at byte {cut.offset}: {written - messages - middle_bus} message(s) written "
+                "before the last flush are missing"
                 if written is not None
-                else "unknown"
+                else f"cut at byte {cut.offset}: unknown"
             )
     return out
 
@@ -216,6 +253,23 @@ def _fmt_bytes(n: float) -> str:
     return f"{n:.1f} GiB"
 
 
+def _state_lines(report: dict[str, Any]) -> list[str]:
+    """What a damaged, cut or summary-less file lost, a line each (damage inside it first)."""
+    loss, lines = report["loss"], []
+    if loss["damaged_spans"]:
+        lines.append(f"state:       DAMAGED in the middle: {loss['middle']}")
+    cut = next((s for s in loss["spans"] if s["kind"] == "cut"), None)
+    if cut is not None:
+        lines.append(f"state:       CUT at byte {cut['offset']}: {cut['reason']}")
+        lines.append(
+            f"             read everything before it; {cut['bytes']} bytes after it unreadable"
+        )
+    missing = next((s for s in loss["spans"] if s["kind"] == "no summary"), None)
+    if missing is not None and cut is None:
+        lines.append(f"state:       no summary: {missing['reason']}; every data record was read")
+    return lines
+
+
 def render(report: dict[str, Any]) -> str:
     """The human-readable ``replay info`` text of a ``summarise`` report."""
     lines = [f"file:        {report['file']} ({_fmt_bytes(report['bytes'])})"]
@@ -224,9 +278,7 @@ def render(report: dict[str, Any]) -> str:
     elif report["complete"]:
         lines.append("state:       complete (summary and footer present)")
     else:
-        dmg = report["damage"]
-        lines.append(f"state:       TRUNCATED at byte {dmg['offset']}: {dmg['reason']}")
-        lines.append(f"             read what precedes it; {dmg['unread_bytes']} bytes unreadable")
+        lines.extend(_state_lines(report))
     lines.append(
         f"duration:    {report['duration_s']:.3f} s   messages: {report['messages']}   "
         f"chunks: {report['chunks']}"
@@ -243,6 +295,14 @@ def render(report: dict[str, Any]) -> str:
         f"{loss['unwritten_by_recorder']}; tail: {loss['tail']}; "
         f"sequence gaps {report['sequence_gaps']}"
     )
+    if loss["chunks_lost"] or loss["messages_lost"]:
+        of = f" of {loss['messages_in_file']}" if loss["messages_in_file"] is not None else ""
+        how = "from the chunk index" if loss["messages_lost_exact"] else "a lower bound"
+        lines.append(
+            f"lost:        {loss['chunks_lost']} chunk(s), {loss['messages_lost']}{of} messages "
+            f"({how}) on {len(loss['topics_lost'])} topic(s); "
+            f"{loss['messages_on_undeclared_channels']} on channels declared in a lost chunk"
+        )
     width = max((len(t) for t in report["topics"]), default=5)
     lines.append("")
     lines.append(

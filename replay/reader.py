@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-from replay.damage import Damage, DamageKind, Loss
+from replay.damage import Damage, DamageKind, Ledger, Loss
 from replay.errors import ReplayError
 from replay.records import (
     KNOWN_OPCODES,
@@ -85,7 +85,7 @@ class McapLog:
         self.schemas: dict[int, SchemaInfo] = {}
         self.metadata: list[tuple[str, dict[str, str]]] = []
         self.statistics_message_count: int | None = None
-        self.damages: list[Damage] = []
+        self.ledger = Ledger(indexed=False)
         self.summary: Summary | None = None
         """The summary when it is intact (it then locates every chunk)."""
         self.summary_problem: str | None = None
@@ -97,18 +97,17 @@ class McapLog:
         """Chunks read intact."""
         self.messages_read = 0
         """Messages read intact (every topic, whatever ``messages()`` was asked to yield)."""
-        self.undeclared: dict[int, int] = {}
-        """Messages in intact chunks on channels no intact record declared, per channel id."""
         self.on_progress: Callable[[int], None] | None = None
         self.scanned = False
         """True once a read has reached the end of the file."""
-        self._read_chunks: set[int] = set()
         self._starts: frozenset[int] = frozenset()
-        self._owner: Damage | None = None
-        self._owner_counts_chunk = False
-        self._pending: dict[int, int] = {}
 
     # -- public ------------------------------------------------------------------------------
+    @property
+    def damages(self) -> list[Damage]:
+        """Every span the last read could not read, in file order."""
+        return self.ledger.spans
+
     @property
     def damage(self) -> Damage | None:
         """The first span that could not be read, or None for a complete, well-formed file."""
@@ -127,7 +126,7 @@ class McapLog:
             messages_read=self.messages_read,
             messages_in_file=self.summary.message_count if self.summary else None,
             exact=self.summary is not None,
-            undeclared=sum(self.undeclared.values()),
+            undeclared=sum(self.ledger.undeclared.values()),
             topic=self.topic_of,
         )
 
@@ -164,13 +163,11 @@ class McapLog:
         self.channels.clear()
         self.schemas.clear()
         self.metadata.clear()
-        self.damages = []
-        self.undeclared = {}
+        self.ledger = Ledger(indexed=False)
         self.summary = self.summary_problem = None
         self.data_end_seen = self.footer_seen = False
         self.bytes_read = self.chunks = self.messages_read = 0
-        self._read_chunks, self._starts = set(), frozenset()
-        self._owner, self._owner_counts_chunk, self._pending = None, False, {}
+        self._starts = frozenset()
 
     def _magic(self, stream: BinaryIO) -> bool:
         magic = stream.read(len(MAGIC))
@@ -192,6 +189,7 @@ class McapLog:
             self.schemas.update(tail.summary.schemas)
             self.statistics_message_count = tail.summary.message_count
             self._starts = frozenset(tail.summary.record_starts)
+            self.ledger.indexed = True
         return True
 
     def _walk(
@@ -300,59 +298,23 @@ class McapLog:
     # -- damage ------------------------------------------------------------------------------
     def _damaged(self, pos: int, resume: int, reason: str, was_chunk: bool) -> None:
         kind = DamageKind.NO_SUMMARY if self.data_end_seen else DamageKind.DAMAGED
-        last = self.damages[-1] if self.damages else None
-        if last is not None and last.end == pos and last.kind is kind:
-            last.end = resume  # a resynchronisation that landed on more damage: one span
-            span = last
-        else:
-            span = Damage(offset=pos, end=resume, reason=reason, kind=kind)
-            self.damages.append(span)
-        self._owner = span
-        # without an index, a skipped chunk counts here and the message indexes that follow it
-        # say what it held; after a resynchronisation past it they mean one more chunk lost
-        self._owner_counts_chunk = not was_chunk
-        if was_chunk:
-            self._pending = {}
-            if self.summary is None:
-                span.chunks += 1
+        self.ledger.damaged(pos, resume, reason, kind, was_chunk=was_chunk)
 
     def _end_early(self, pos: int, reason: str) -> None:
         if self.summary is not None:
             kind = DamageKind.DAMAGED  # the summary and footer are intact: not a cut
         else:
             kind = DamageKind.NO_SUMMARY if self.data_end_seen else DamageKind.CUT
-        self.damages.append(Damage(offset=pos, end=self.size, reason=reason, kind=kind))
+        self.ledger.ended_early(pos, self.size, reason, kind)
 
     def _account(self) -> None:
         """Lost chunks from the index; a summary the footer points to but which is unusable."""
-        summary = self.summary
-        if summary is None:
-            if self.summary_problem and not any(d.data_complete for d in self.damages):
-                at = self.size
-                self.damages.append(
-                    Damage(
-                        offset=at, end=at, reason=self.summary_problem, kind=DamageKind.NO_SUMMARY
-                    )
-                )
-            return
-        spans = sorted(self.damages, key=lambda d: d.offset)
-        for entry in summary.chunks:
-            if entry.start in self._read_chunks:
-                continue
-            span = next((d for d in spans if d.offset <= entry.start < d.end), None)
-            if span is None:
-                span = Damage(
-                    offset=entry.start,
-                    end=entry.start + entry.length,
-                    reason=f"the chunk at offset {entry.start} was not read",
-                    kind=DamageKind.DAMAGED,
-                )
-                self.damages.append(span)
-                spans = sorted(self.damages, key=lambda d: d.offset)
-            span.chunks += 1
-            for cid, count in entry.counts.items():
-                span.lose(cid, count, entry.start_ns, entry.end_ns)
-        self.damages.sort(key=lambda d: d.offset)
+        if self.summary is not None:
+            self.ledger.account(self.summary.chunks)
+        elif self.summary_problem and not any(d.data_complete for d in self.damages):
+            self.ledger.ended_early(
+                self.size, self.size, self.summary_problem, DamageKind.NO_SUMMARY
+            )
 
     # -- records -----------------------------------------------------------------------------
     def _record(
@@ -364,14 +326,15 @@ class McapLog:
         wanted: dict[int, bool],
     ) -> list[RecordedMessage]:
         if opcode == OP_MESSAGE_INDEX:
-            self._message_index(pos, body)
+            index = message_index(body)
+            self.ledger.message_index(pos, index.channel_id, index.log_times)
             return []
-        self._owner, self._pending = None, {}
+        self.ledger.other_record()
         out: list[RecordedMessage] = []
         if opcode == OP_CHUNK:
-            out, self._pending = self._chunk(body, topics, wanted)
+            out, counts = self._chunk(body, topics, wanted)
             self.chunks += 1
-            self._read_chunks.add(pos)
+            self.ledger.chunk_read(pos, counts)
         elif opcode == OP_MESSAGE:
             message = self._message(Cursor(body), topics, wanted)
             if message is not None:
@@ -382,31 +345,6 @@ class McapLog:
         else:
             self._other(opcode, Cursor(body))
         return out
-
-    def _message_index(self, pos: int, body: bytes) -> None:
-        index = message_index(body)
-        cid, count = index.channel_id, len(index.log_times)
-        if self._pending.get(cid) == count:
-            del self._pending[cid]  # the index of the intact chunk before it
-            return
-        if self.summary is not None:
-            return  # the summary counts lost chunks itself
-        owner = self._owner
-        if owner is None:  # the index of a chunk this read never met
-            owner = Damage(
-                offset=pos,
-                end=pos,
-                reason=f"message index at offset {pos} follows no intact chunk",
-                kind=DamageKind.DAMAGED,
-            )
-            self.damages.append(owner)
-            self._owner, self._owner_counts_chunk = owner, True
-        if self._owner_counts_chunk:
-            owner.chunks += 1
-            self._owner_counts_chunk = False
-        if index.log_times:
-            times = index.log_times
-            owner.lose(index.channel_id, len(times), min(times), max(times))
 
     def _other(self, opcode: int, cur: Cursor) -> None:
         if opcode == OP_HEADER:
@@ -435,7 +373,7 @@ class McapLog:
         data = cur.take(cur.left)
         if channel_info is None:
             # its channel record was in a lost chunk: the message cannot be named
-            self.undeclared[cid] = self.undeclared.get(cid, 0) + 1
+            self.ledger.undeclared[cid] = self.ledger.undeclared.get(cid, 0) + 1
             return None
         self.messages_read += 1
         keep = wanted.get(cid)
@@ -462,7 +400,7 @@ class McapLog:
         # parse the whole chunk before yielding, so a damaged chunk yields nothing
         out: list[RecordedMessage] = []
         counts: dict[int, int] = {}
-        read_before, undeclared_before = self.messages_read, dict(self.undeclared)
+        read_before, undeclared_before = self.messages_read, dict(self.ledger.undeclared)
         try:
             while inner.left:
                 opcode, length = RECORD_HEAD.unpack(inner.take(RECORD_HEAD.size))
@@ -480,7 +418,7 @@ class McapLog:
                     found = schema(rec)
                     self.schemas[found.id] = found
         except Malformed:
-            self.messages_read, self.undeclared = read_before, undeclared_before
+            self.messages_read, self.ledger.undeclared = read_before, undeclared_before
             raise
         return out, counts
 

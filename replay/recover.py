@@ -1,4 +1,9 @@
-"""Rebuild a readable, indexed MCAP file from a truncated or damaged one (``replay recover``)."""
+"""Rebuild a readable, indexed MCAP file from a cut or damaged one (``replay recover``).
+
+Every message the reader can prove intact is copied; the report and the ``hamrl.recovery``
+metadata of the new file say what was lost: chunks, messages, topics and log-time ranges of
+damage inside the file, and for a cut file whether everything the recorder had flushed is there.
+"""
 
 from __future__ import annotations
 
@@ -34,9 +39,26 @@ class RecoveryReport:
     """Of which on bus keys (the recorder's stats channel excluded)."""
     was_complete: bool
     damage: str | None
+    """Why the first unreadable span could not be read (None for a complete file)."""
     unread_bytes: int
+    messages_in_source: int | None
+    """Messages the source's summary counts (None when it has no intact summary)."""
+    lost_chunks: int
+    lost_messages: int
+    """Messages known to be lost in damaged spans and on undeclared channels."""
+    lost_exact: bool
+    """True when ``lost_messages`` comes from an intact chunk index (else a lower bound)."""
+    lost_topics: dict[str, int]
+    lost_time_ranges_ns: list[list[int]]
+    damaged: str | None
+    """What damage inside the file cost, in one sentence (None when there was none)."""
+    damaged_spans: list[dict[str, Any]]
+    """Every unreadable span (damaged, cut or a missing summary) with what it held."""
+    cut_at: int | None
+    """Where the source ends early, if it does."""
     lost_known: int | None
-    """Messages the recorder had written by its last flush that are missing (None: no counts)."""
+    """Messages the recorder had written by its last flush that are neither here nor counted in
+    a damaged span (None: the file holds no recorder counts)."""
     lost_after_last_flush: bool
     """True when traffic after the last flush may be lost (a cut data section)."""
     last_counts: dict[str, Any] | None
@@ -45,21 +67,33 @@ class RecoveryReport:
         """One line for the CLI."""
         if self.was_complete:
             return f"{self.source} was complete: copied {self.kept} messages to {self.output}"
-        if not self.lost_after_last_flush:
-            lost = "nothing lost (only the summary was missing)"
-        elif self.lost_known is None:
-            lost = "lost: an unknown tail (the file holds no recorder counts)"
+        parts = [
+            f"recovered {self.bus_messages} bus messages ({self.kept} records) from "
+            f"{self.source} to {self.output}"
+        ]
+        if self.damaged is not None:
+            parts.append(f"damaged in the middle: {self.damaged}")
+        if self.cut_at is None:
+            if self.damaged is None:
+                parts.append("nothing lost (only the summary was missing)")
+            return "; ".join(parts)
+        parts.append(f"cut at byte {self.cut_at} ({self.damage_of_cut()})")
+        if self.lost_known is None:
+            parts.append("lost: an unknown tail (the file holds no recorder counts)")
         elif self.lost_known == 0:
-            lost = (
-                "everything written by the last flush was kept; lost: what arrived after it "
-                "(bounded by flush_interval_s)"
+            parts.append(
+                "everything written by the last flush was kept or counted above; lost: what "
+                "arrived after it (bounded by flush_interval_s)"
             )
         else:
-            lost = f"lost: {self.lost_known} written message(s) plus what came after the last flush"
-        return (
-            f"recovered {self.bus_messages} bus messages ({self.kept} records) from {self.source} "
-            f"to {self.output}; damage: {self.damage}; {lost}"
-        )
+            parts.append(
+                f"lost: {self.lost_known} written message(s) plus what came after the last flush"
+            )
+        return "; ".join(parts)
+
+    def damage_of_cut(self) -> str:
+        """Why the source ends early."""
+        return next((s["reason"] for s in self.damaged_spans if s["kind"] == "cut"), "")
 
 
 def recover(
@@ -77,6 +111,7 @@ def recover(
     except OSError as exc:
         raise ReplayError(f"cannot write {str(out)!r}: {exc}") from None
     kept = bus = 0
+    first_ns: int | None = None
     last_stats: dict[str, Any] | None = None
     bar = tqdm(total=log.size, unit="B", unit_scale=True, disable=not progress, desc="recover")
     log.on_progress = lambda offset: bar.update(offset - bar.n)
@@ -100,6 +135,8 @@ def recover(
                 )
             writer.add_message(cid, m.log_time, m.data, m.publish_time, m.sequence)
             kept += 1
+            if m.topic != STATS_TOPIC and (first_ns is None or m.log_time < first_ns):
+                first_ns = m.log_time
             if m.topic == STATS_TOPIC:
                 try:
                     last_stats = json.loads(m.data)
@@ -115,16 +152,35 @@ def recover(
         final = log.metadata_dict(RECORDER_META)
         counts: dict[str, Any] | None = dict(final) if final else last_stats
         written = int(counts["written"]) if counts and "written" in counts else None
-        cut = log.damage is not None and not log.damage.data_complete
-        lost_known = max(0, written - bus) if written is not None else None
+        loss = log.loss
+        cut = loss.cut
+        middle_bus = sum(
+            n
+            for d in loss.damaged
+            for cid, n in d.channels.items()
+            if log.topic_of(cid) != STATS_TOPIC
+        )
+        lost_known = max(0, written - bus - middle_bus) if written is not None else None
+        origin = min(
+            [t for t in (first_ns, *(r[0] for r in loss.time_ranges())) if t is not None],
+            default=None,
+        )
+        middle = loss.middle_line(origin)
         writer.add_metadata(
             "hamrl.recovery",
             {
                 "source": str(src),
                 "kept": str(kept),
                 "damage": log.damage.reason if log.damage else "",
+                "damaged_spans": str(len(loss.damaged)),
+                "chunks_lost": str(loss.chunks),
+                "messages_lost": str(loss.messages),
+                "messages_lost_exact": str(loss.exact).lower(),
+                "topics_lost": json.dumps(loss.topics()),
+                "time_ranges_lost_ns": json.dumps(loss.time_ranges()),
+                "cut_at": "" if cut is None else str(cut.offset),
                 "lost_known": "" if lost_known is None else str(lost_known),
-                "lost_after_last_flush": str(cut).lower(),
+                "lost_after_last_flush": str(cut is not None).lower(),
             },
         )
         writer.finish()
@@ -135,8 +191,17 @@ def recover(
         bus_messages=bus,
         was_complete=log.damage is None,
         damage=log.damage.reason if log.damage else None,
-        unread_bytes=log.size - log.bytes_read,
+        unread_bytes=sum(d.bytes for d in log.damages),
+        messages_in_source=loss.messages_in_file,
+        lost_chunks=loss.chunks,
+        lost_messages=loss.messages,
+        lost_exact=loss.exact,
+        lost_topics=loss.topics(),
+        lost_time_ranges_ns=[list(r) for r in loss.time_ranges()],
+        damaged=middle,
+        damaged_spans=[d.as_dict(log.topic_of) for d in log.damages],
+        cut_at=None if cut is None else cut.offset,
         lost_known=lost_known,
-        lost_after_last_flush=cut,
+        lost_after_last_flush=cut is not None,
         last_counts=counts,
     )
