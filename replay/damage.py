@@ -173,6 +173,22 @@ class Loss:
             "spans": [d.as_dict(self.topic) for d in self.spans],
         }
 
+    def short(self) -> str:
+        """Everything lost, briefly (a log line): damage skipped, a cut, a missing summary."""
+        parts = []
+        if self.damaged or self.undeclared:
+            bound = "" if self.exact else " at least"
+            parts.append(
+                f"{len(self.damaged)} damaged span(s) skipped: lost {self.chunks} chunk(s), "
+                f"{self.messages} messages{bound}"
+            )
+        cut, missing = self.cut, self.no_summary
+        if cut is not None:
+            parts.append(f"cut at byte {cut.offset} ({cut.reason}): what followed is lost")
+        elif missing is not None:
+            parts.append(f"no summary ({missing.reason}): every data record was read")
+        return "; ".join(parts) or "complete"
+
     def middle_line(self, origin_ns: int | None) -> str | None:
         """What the damage inside the file cost, in one sentence (None when there is none)."""
         damaged = self.damaged

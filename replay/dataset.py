@@ -48,6 +48,9 @@ class DatasetCounts:
     """Step records the codec rejected (skipped)."""
     broken: int = 0
     """Steps without their successor (a gap in t, or a file that ends mid-episode): dropped."""
+    lost_chunks: int = 0
+    lost_messages: int = 0
+    """Chunks and messages (every topic) the files are known to have lost to damage."""
 
 
 def step_records(
@@ -70,7 +73,10 @@ def step_records(
             counts.steps += 1
             yield step
         if log_file.damage is not None:
-            log.warning("%s: %s (used what precedes it)", path, log_file.damage.reason)
+            loss = log_file.loss
+            counts.lost_chunks += loss.chunks
+            counts.lost_messages += loss.messages
+            log.warning("%s: %s (used every intact record)", path, loss.short())
 
 
 def _pairs(

@@ -124,6 +124,7 @@ def export_json_mcap(
         for name, data in log.metadata[meta_done:]:
             writer.add_metadata(name, data)
         writer.finish()
+    counts["lost_messages"] = log.loss.messages  # known lost to damage in the source
     return counts
 
 
@@ -218,6 +219,7 @@ def tables(
             )
     steps = _steps_frame(step_cols)
     steps.attrs["undecodable_steps"] = undecodable
+    steps.attrs["lost_messages"] = log.loss.messages
     bandwidth = pd.DataFrame(
         [
             {
@@ -297,6 +299,7 @@ def export(
                 "output": str(out),
                 "rows": written,
                 "undecodable_steps": frames["steps"].attrs.get("undecodable_steps", 0),
+                "lost_messages": frames["steps"].attrs.get("lost_messages", 0),
             }
         case _:
             raise ReplayError(f"--to {to!r} is not allowed: expected one of {', '.join(FORMATS)}")

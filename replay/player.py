@@ -142,7 +142,7 @@ class Player:
                 continue
             yield m
         if log_file.damage is not None:
-            log.warning("%s: %s (played what precedes it)", self.path, log_file.damage.reason)
+            log.warning("%s: %s (played every intact record)", self.path, log_file.loss.short())
 
     def _publisher(self, key: str) -> Any:
         pub = self._publishers.get(key)

@@ -38,7 +38,10 @@ class VerifyReport:
     episodes: int = 0
     steps: int = 0
     unverifiable_episodes: int = 0
-    """Episodes that do not start at t = 0 or miss a step (a cut recording): not compared."""
+    """Episodes not read whole (a step missing, or no step at all, in a cut or damaged
+    recording): not compared."""
+    unreadable: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    """Each of them: run, episode, the steps read and why it cannot be compared."""
     mismatches: list[str] = dataclasses.field(default_factory=list)
     mismatch_count: int = 0
     obs_mismatch_steps: int = 0
@@ -57,15 +60,47 @@ class VerifyReport:
         if len(self.mismatches) < MAX_REPORTED:
             self.mismatches.append(text)
 
+    def not_whole(self, run: str, episode: int, steps: list[int], done: bool) -> None:
+        """Name an episode that cannot be compared, with the steps that were read of it."""
+        self.unverifiable_episodes += 1
+        if not steps:
+            why = "no step read"
+        else:
+            why = f"t {_ranges(steps)} read" + ("" if done else ", no end")
+        self.unreadable.append(
+            {"run": run, "episode": episode, "steps_read": len(steps), "why": why}
+        )
+
     def line(self) -> str:
         """One line for the CLI."""
         state = "OK" if self.ok else "FAILED"
         extra = f"; first: {self.mismatches[0]}" if self.mismatches else ""
+        named = ""
+        if self.unreadable:
+            shown = ", ".join(
+                f"{u['run']}/{u['episode']} ({u['why']})" for u in self.unreadable[:8]
+            )
+            more = len(self.unreadable) - 8
+            named = f": {shown}" + (f", +{more} more" if more > 0 else "")
         return (
             f"verify {state}: {self.episodes} episodes, {self.steps} steps re-simulated, "
             f"{self.mismatch_count} mismatches, {self.obs_mismatch_steps} steps with other "
-            f"observations, {self.unverifiable_episodes} episodes not comparable{extra}"
+            f"observations, {self.unverifiable_episodes} episodes not read whole{named}{extra}"
         )
+
+
+def _ranges(ts: list[int]) -> str:
+    """``0-9, 27-39`` for the step numbers read."""
+    out: list[str] = []
+    start = prev = ts[0]
+    for t in [*ts[1:], None]:
+        if t is not None and t == prev + 1:
+            prev = t
+            continue
+        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+        if t is not None:
+            start = prev = t
+    return ", ".join(out)
 
 
 def recorded_config(path: str | Path) -> RunConfig:
@@ -111,17 +146,21 @@ def _compare_metrics(
 def verify(
     paths: Sequence[str | Path], *, cfg: RunConfig | None = None, strict_obs: bool = False
 ) -> VerifyReport:
-    """Re-simulate every complete episode of ``paths`` (config from the first file unless given)."""
+    """Re-simulate every episode of ``paths`` read whole (config from the first file unless
+    given); name the ones that are not (``VerifyReport.unreadable``)."""
     if not paths:
         raise ReplayError("no recordings given: pass at least one MCAP file")
     cfg = cfg or recorded_config(paths[0])
     report = VerifyReport(file=", ".join(map(str, paths)), strict_obs=strict_obs)
     counts = DatasetCounts()
+    seen: dict[str, set[int]] = {}
     for episode in _episodes(step_records(paths, counts)):
         first = episode[0]
-        gapless = all(s.t == i for i, s in enumerate(episode))
-        if first.t != 0 or not gapless:
-            report.unverifiable_episodes += 1
+        seen.setdefault(first.run, set()).add(first.episode)
+        whole = all(s.t == i for i, s in enumerate(episode)) and episode[-1].done
+        if not whole:
+            ts = sorted({s.t for s in episode})
+            report.not_whole(first.run, first.episode, ts, episode[-1].done)
             continue
         env = BatchEnv(cfg.env, cfg.risk, batch=1)
         obs = env.reset(first.seed)
@@ -148,5 +187,11 @@ def verify(
                 break
             if step.done and step.metrics:
                 _compare_metrics(report, where, step.metrics, info.get("final", {}))
+    for run, numbers in seen.items():
+        # a run numbers its episodes from 0: a number below the last one read with no step
+        # record at all was lost whole
+        for number in sorted(set(range(max(numbers) + 1)) - numbers):
+            report.not_whole(run, number, [], False)
+    report.unreadable.sort(key=lambda u: (u["run"], u["episode"]))
     report.counts = dataclasses.asdict(counts)
     return report
