@@ -32,6 +32,7 @@ from bus import keys, messages
 from bus.node import Node
 from configs.errors import ConfigError
 from configs.run import RunConfig
+from learner.checkpoint import actor_state
 from learner.offline import OFFLINE_ALGOS
 
 log = logging.getLogger(__name__)
@@ -40,13 +41,6 @@ log = logging.getLogger(__name__)
 ONLINE_ALGOS = OFFLINE_ALGOS
 CHECKPOINT = "learner.pt"
 STATS = "learner.json"
-
-
-def actor_state(arrays: dict[str, np.ndarray]) -> dict[str, Any]:
-    """A torch ``HybridActor`` state dict from exported actor arrays (``p.<name>``)."""
-    import torch
-
-    return {k[2:]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith("p.")}
 
 
 class OnlineLearner:

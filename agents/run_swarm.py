@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import logging
 import sys
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -162,56 +161,6 @@ def check_learner_start(cfg: RunConfig, init: str) -> None:
         " launch with the settings it was trained with (its config.toml, e.g. --set"
         " train.hidden=64, train.value_features, train.value_source) or with --no-learn"
     )
-
-
-ACTOR_SETTINGS = (  # what the UAVs' actor and the learner's network are built from (net_spec)
-    "budget.d_msg", "train.algo", "train.hidden", "train.pair_score", "train.report_message",
-    "train.slot_message", "train.value_features", "train.value_source", "train.value_gain",
-    "train.value_clip", "train.value_log", "train.value_init",
-)  # fmt: skip
-
-
-def adopt_actor_settings(
-    cfg: RunConfig, checkpoint: str | None, explicit: Sequence[str] = ()
-) -> tuple[RunConfig, dict[str, object]]:
-    """``cfg`` with every ``ACTOR_SETTINGS`` field taken from the config the actor
-    ``checkpoint`` was trained with (``config.toml`` beside its ``actor.npz``: a model or run
-    folder), except those the user set (``explicit``: ``section.field`` keys); and what changed.
-    The swarm's shape is not adopted: a different one stays the actor's one-line error."""
-    from configs.run import load_config
-    from configs.run import replace as replace_cfg
-    from learner.runtime.actor import FORMAT, NumpyActor
-
-    if not checkpoint:
-        return cfg, {}
-    p = Path(checkpoint)
-    source = p / "config.toml" if p.is_dir() else p.parent / "config.toml"
-    changes: dict[str, dict[str, object]] = {}
-    adopted: dict[str, object] = {}
-    if source.is_file():
-        trained = load_config(source)
-        for key in ACTOR_SETTINGS:
-            section, name = key.split(".")
-            value = getattr(getattr(trained, section), name)
-            if key not in explicit and value != getattr(getattr(cfg, section), name):
-                changes.setdefault(section, {})[name] = value
-                adopted[key] = value
-    npz = p / "actor.npz" if p.is_dir() else p
-    if npz.is_file() and "budget.d_msg" not in explicit and _format_of(npz) == str(FORMAT):
-        actor = NumpyActor.load(npz)  # its messages' width is the file's, whatever it was told
-        width = changes.get("budget", {}).get("d_msg", cfg.budget.d_msg)
-        if actor.algo != "hamrl_nomsg" and actor.msg_dim != width:
-            changes.setdefault("budget", {})["d_msg"] = actor.msg_dim
-            adopted["budget.d_msg"] = actor.msg_dim
-    return (replace_cfg(cfg, **changes) if changes else cfg), adopted
-
-
-def _format_of(npz: Path) -> str:
-    """The ``meta.format`` field of an exported actor (hybrid or flat), '' where it has none."""
-    import numpy as np
-
-    with np.load(npz, allow_pickle=False) as data:
-        return str(int(data["meta.format"])) if "meta.format" in data.files else ""
 
 
 def resolve_checkpoint(path: str | None) -> tuple[str | None, str | None]:

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 from configs.bus import BudgetConfig, BusConfig
 from configs.env import EnvConfig, RiskConfig
+from configs.offline import OfflineConfig
 from configs.record import RecordConfig
+from configs.retired import check_overrides, upgrade
 from configs.schema import apply_overrides, doc, from_mapping, read_toml, require
 from configs.train import MaacConfig, MappoConfig, TrainConfig
 
@@ -18,21 +20,25 @@ POLICY_NAMES = (
     "exec_if_pays",
     "nntm_pays",
     "nntm_horizon",
-    "nntm_groups",
     "risk_threshold",
     "always_execute",
     "random",
+    "planner",
+)
+"""The reference policies (``sim.policies.POLICIES``; a test keeps the two the same)."""
+RESEARCH_POLICY_NAMES = (
     "standby",
+    "nntm_groups",
     "horizon_dp",
     "dp_sends",
     "dp_sends_all",
     "dp_local",
     "dp_reports",
-    "planner",
     "planner_causal",
     "planner_greedy",
 )
-"""The reference policies of ``sim.policies.POLICIES`` (a test keeps the two the same)."""
+"""The rules and planners of the experiments, the research recipes' teachers and the value
+inputs' rules (``sim.policies.research.RESEARCH_POLICIES``; a test keeps the two the same)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -86,8 +92,9 @@ class SwarmConfig:
         require(self.online_iters >= 0, "swarm.online_iters", self.online_iters, ">= 0")
         require(0.0 <= self.epsilon <= 1.0, "swarm.epsilon", self.epsilon, "0 .. 1")
         require(self.gate_episodes >= 0, "swarm.gate_episodes", self.gate_episodes, ">= 0")
+        known = (*POLICY_NAMES, *RESEARCH_POLICY_NAMES)
         for name in self.references:
-            require(name in POLICY_NAMES, "swarm.references", name, " | ".join(POLICY_NAMES))
+            require(name in known, "swarm.references", name, " | ".join(known))
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -103,6 +110,7 @@ class RunConfig:
     mappo: MappoConfig = dataclasses.field(default_factory=MappoConfig)
     swarm: SwarmConfig = dataclasses.field(default_factory=SwarmConfig)
     record: RecordConfig = dataclasses.field(default_factory=RecordConfig)
+    offline: OfflineConfig = dataclasses.field(default_factory=OfflineConfig)
 
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "demo.toml"
@@ -110,9 +118,15 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent / "demo.toml"
 
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> RunConfig:
     """Read a TOML file (None = built-in defaults), apply ``--set`` overrides, validate."""
-    data: dict[str, Any] = read_toml(path) if path is not None else {}
-    data = apply_overrides(data, overrides)
-    return from_mapping(RunConfig, data)
+    return config_from_data(read_toml(path) if path is not None else {}, overrides)
+
+
+def config_from_data(data: Mapping[str, Any], overrides: Iterable[str] = ()) -> RunConfig:
+    """The ``RunConfig`` of TOML data (a run's stored config read into this version's keys,
+    ``configs.retired``) with ``--set`` overrides applied; a retired key is a one-line error."""
+    overrides = list(overrides)
+    check_overrides(overrides)
+    return from_mapping(RunConfig, apply_overrides(upgrade(data), overrides))
 
 
 def replace(cfg: RunConfig, **sections: Any) -> RunConfig:

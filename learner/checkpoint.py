@@ -11,8 +11,8 @@ import numpy as np
 import torch
 
 from configs.errors import HamrlError
-from configs.run import RunConfig
-from configs.schema import dump_toml, from_mapping
+from configs.run import RunConfig, config_from_data
+from configs.schema import dump_toml
 
 if TYPE_CHECKING:
     from learner.base import Algorithm
@@ -71,5 +71,12 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 
 def config_of(payload: dict[str, Any]) -> RunConfig:
-    """The resolved run config stored in a checkpoint."""
-    return from_mapping(RunConfig, tomllib.loads(payload["config"]))
+    """The resolved run config stored in a checkpoint (in this version's keys)."""
+    return config_from_data(tomllib.loads(payload["config"]))
+
+
+def actor_state(arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    """A torch ``HybridActor`` state dict from exported actor arrays (``p.<name>``)."""
+    import torch
+
+    return {k[2:]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith("p.")}

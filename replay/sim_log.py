@@ -29,11 +29,17 @@ def write_sim_log(
     """A recording as the world writes it: one ``step`` record per step of ``episodes`` episodes.
 
     Episode e is simulated alone with seed ``seed + e``; ``policy`` is random (uniform over
-    legal actions) or standby. Returns the number of step records written.
+    legal actions), standby, or a simulator policy by name (``sim.policies``: a rule, taken
+    with the behaviour's log-probability 0, or -log #legal for random). Returns the number of
+    step records written.
     """
+    from sim.policies import POLICIES, make_policy
+
     rng = np.random.default_rng(seed)
     run = cfg.bus.run
-    sink = McapSink(path, cfg.record, run_metadata(cfg))
+    rule = make_policy(policy, seed) if policy in POLICIES and policy != "random" else None
+    behaviour = {"policy": policy if policy != "standby" else "standby"}
+    sink = McapSink(path, cfg.record, run_metadata(cfg, behaviour))
     written = 0
     n_groups, d_msg = cfg.env.n_groups, cfg.budget.d_msg
     for e in range(episodes):
@@ -42,8 +48,12 @@ def write_sim_log(
         done = False
         while not done:
             mask = obs.action_mask[0]
-            if policy == "random":
+            logp = np.zeros(env.N, np.float32)
+            if rule is not None:
+                action = np.asarray(rule(env, obs))[0]
+            elif policy == "random":
                 action = np.argmax(rng.random(mask.shape) * mask, axis=1)
+                logp = -np.log(mask.sum(-1)).astype(np.float32)
             else:
                 action = np.zeros(env.N, dtype=np.int64)
             flat = obs.flat[0].astype(np.float32)
@@ -56,6 +66,9 @@ def write_sim_log(
                 action=action.astype(np.int64), reward=float(reward[0]), done=done,
                 msg=np.zeros((n_groups, d_msg), np.float32),
                 msg_age=np.zeros(n_groups, np.int64), metrics=metrics,
+                rewards=info["reward_agent"][0].astype(np.float32),
+                handoff=info["handoff"][0].astype(np.float32), logp=logp,
+                explore=np.zeros(env.N, np.bool_), version=np.zeros(env.N, np.int64),
             )  # fmt: skip
             now = time.time_ns()
             sink.write(

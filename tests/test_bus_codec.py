@@ -13,7 +13,7 @@ from fuzzing import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bus import codec, keys, messages
+from bus import codec, fields, keys, messages
 from bus.errors import DecodeError, EncodeError, KeyExprError
 
 RUN = "r1"
@@ -393,8 +393,8 @@ def _same_outcome(a: object, b: object) -> bool:
 def test_fast_array_checks_are_the_full_ones(value: object, rule: str) -> None:
     """The 1-D fields' fast pack/unpack accept and reject exactly what the full checks do."""
     pack, unpack = messages._arr(rule, 1)
-    full_pack = lambda v, w: messages._pack_array(v, w, rule, 1)  # noqa: E731
-    full_unpack = lambda v, w: messages._unpack_array(v, w, rule, 1)  # noqa: E731
+    full_pack = lambda v, w: fields._pack_array(v, w, rule, 1)  # noqa: E731
+    full_unpack = lambda v, w: fields._unpack_array(v, w, rule, 1)  # noqa: E731
     packed = _outcome(pack, value)
     assert _same_outcome(packed, _outcome(full_pack, value))
     wire = packed[1] if packed[0] == "ok" else None  # type: ignore[index]
@@ -411,7 +411,7 @@ def test_fast_array_checks_are_the_full_ones(value: object, rule: str) -> None:
 def test_finiteness_check_survives_overflow(values: list[float]) -> None:
     a = np.asarray(values, np.float32)
     with np.errstate(over="ignore"):  # a . a overflows for the huge finite values
-        assert messages._finite(a) == bool(np.isfinite(a).all())
+        assert fields._finite(a) == bool(np.isfinite(a).all())
 
 
 def _schema_1(message: messages.Message) -> bytes:

@@ -6,9 +6,10 @@ import dataclasses
 
 import pytest
 
-from agents.run_swarm import ACTOR_SETTINGS, adopt_actor_settings, check_actor_shape
+from agents.run_swarm import check_actor_shape
 from configs.errors import ConfigError
 from configs.run import RunConfig, load_config
+from learner.actor_settings import ACTOR_SETTINGS, adopt_actor_settings
 
 
 def test_every_adopted_setting_is_a_config_field() -> None:

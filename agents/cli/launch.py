@@ -88,7 +88,8 @@ def main(argv: Sequence[str]) -> int:
     args.overrides = over
     cfg = config_from_args(args)
     policy = args.policy or "actor"
-    from agents.run_swarm import adopt_actor_settings, resolve_checkpoint, run_swarm, summary_line
+    from agents.run_swarm import resolve_checkpoint, run_swarm, summary_line
+    from learner.actor_settings import adopt_actor_settings
 
     weights, init = resolve_checkpoint(args.checkpoint)
     if policy == "actor":

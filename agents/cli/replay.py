@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 from collections.abc import Sequence
 from typing import Any
 
 from agents.cli import add_bus_args, add_config_args, config_from_args
-from replay.errors import ReplayError
 
 VERBS = ("info", "play", "recover", "export", "verify", "train")
 
@@ -67,9 +65,30 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument("--strict-obs", action="store_true", help="observation differences fail too")
     ver.add_argument("--json", action="store_true")
 
-    tr = sub.add_parser("train", help="train from logs alone, evaluate beside the logging policy")
+    tr = sub.add_parser(
+        "train",
+        help="learn a policy from recordings alone; save it as a model folder; evaluate it"
+        " beside the recordings' behaviours",
+        description="Learn an actor from the step records of FILE... (their own config unless"
+        " --config), select it on the validation seeds, write DIR (actor.npz, config.toml,"
+        " train.json: what hamrl eval and hamrl launch --checkpoint take) and print its paired"
+        " evaluation on held-out seeds beside each recording's behaviour, NNTM and random, with"
+        " the normalised score 100 (R - R_random) / (R_behaviour - R_random).",
+    )
     tr.add_argument("files", nargs="+", metavar="FILE.mcap")
-    tr.add_argument("--algo", default="hamrl", help="hamrl | maac | mappo | ...")
+    tr.add_argument("--algo", default="hamrl", help="the hybrid to learn: hamrl | hama | ...")
+    tr.add_argument(
+        "--method",
+        choices=("bc", "awbc", "maddpg"),
+        default=None,
+        help="bc (behaviour cloning) | awbc (advantage-weighted cloning, the default) | maddpg"
+        " (the off-policy actor-critic update on the logged joint actions)",
+    )
+    tr.add_argument(
+        "--init", default=None, metavar="DIR", help="start from this actor (models/NAME, a run)"
+    )
+    tr.add_argument("--out", default=None, metavar="DIR", help="the model folder to write")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bars")
     tr.add_argument("--json", action="store_true")
     add_config_args(tr)
     return p
@@ -160,19 +179,27 @@ def _verify(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    try:
-        offline = importlib.import_module("learner.offline")
-    except ModuleNotFoundError:
-        offline = None
-    trainer = getattr(offline, "train_offline", None) if offline is not None else None
-    if trainer is None:
-        raise ReplayError(
-            "offline training needs learner.offline.train_offline(paths, cfg, algo) -> dict, "
-            "which the learner does not provide yet; replay.dataset.batches() gives the data"
-        )
-    cfg = config_from_args(args)
-    result = trainer(args.files, cfg, args.algo)
-    _emit(result, args.json, "\n".join(f"{k}: {v}" for k, v in result.items()))
+    import shlex
+
+    from learner.actor_settings import adopt_actor_settings
+    from learner.offline import fit, offline_config
+    from learner.offline_eval import label_rows
+    from replay.episodes import Dataset
+
+    data = Dataset.load(args.files)
+    over = list(args.overrides) + [f'train.algo="{args.algo}"']
+    if args.method:
+        over.append(f'offline.method="{args.method}"')
+    args.overrides = over
+    cfg = config_from_args(args) if args.config else offline_config(data, over)
+    if args.init:
+        cfg, _ = adopt_actor_settings(cfg, args.init, [o.split("=", 1)[0] for o in over])
+    command = "hamrl replay " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    record = fit(data, cfg, init=args.init, out=args.out, progress=not args.no_progress,
+                 command=command)  # fmt: skip
+    record.pop("history", None)
+    text = "\n".join(label_rows(record)) + (f"\nwrote {args.out}" if args.out else "")
+    _emit(record, args.json, text)
     return 0
 
 
