@@ -2,8 +2,10 @@
 
 A reader records one ``Damage`` per span it could not read. ``DAMAGED`` spans lie inside the
 file and reading went on after them; a ``CUT`` is a file that ends early (inside a record, or
-without its footer), so what would have followed never reached it; ``NO_SUMMARY`` means every
-data record was read and only the summary or footer is missing or unusable. ``Loss`` adds up the
+without its footer), so what would have followed never reached it; an ``UNREADABLE_END`` is
+damage that nothing readable follows, in a file without a footer (what it held is unknown);
+``NO_SUMMARY`` means every data record was read and only the summary or footer is missing or
+unusable. ``Loss`` adds up the
 spans for the tools that report them (``replay info``, ``recover``, ``verify``).
 """
 
@@ -23,7 +25,9 @@ class DamageKind(enum.StrEnum):
     DAMAGED = "damaged"
     """Unreadable bytes inside the file; reading resumed after them."""
     CUT = "cut"
-    """The file ends early: inside a record, or without its footer."""
+    """The file ends early: inside a record, or at a record's end without its footer."""
+    UNREADABLE_END = "unreadable end"
+    """From a damaged record to the end of the file nothing is readable, and no footer."""
     NO_SUMMARY = "no summary"
     """Every data record was read; only the summary or footer is missing or unusable."""
 
@@ -118,6 +122,11 @@ class Loss:
         return next((d for d in self.spans if d.kind is DamageKind.CUT), None)
 
     @property
+    def unreadable_end(self) -> Damage | None:
+        """The damage that reaches the end of a file without a footer, if there is one."""
+        return next((d for d in self.spans if d.kind is DamageKind.UNREADABLE_END), None)
+
+    @property
     def no_summary(self) -> Damage | None:
         """The span saying the summary or footer is missing or unusable, if one does."""
         return next((d for d in self.spans if d.kind is DamageKind.NO_SUMMARY), None)
@@ -156,11 +165,12 @@ class Loss:
 
     def as_dict(self) -> dict[str, Any]:
         """Plain data (``replay info --json``, ``recover --json``)."""
-        cut = self.cut
+        cut, end = self.cut, self.unreadable_end
         return {
             "damaged_spans": len(self.damaged),
             "damaged_bytes": sum(d.bytes for d in self.damaged),
             "cut_at": None if cut is None else cut.offset,
+            "unreadable_end_at": None if end is None else end.offset,
             "summary_missing": self.no_summary is not None,
             "chunks_lost": self.chunks,
             "messages_lost": self.messages,
@@ -182,9 +192,14 @@ class Loss:
                 f"{len(self.damaged)} damaged span(s) skipped: lost {self.chunks} chunk(s), "
                 f"{self.messages} messages{bound}"
             )
-        cut, missing = self.cut, self.no_summary
+        cut, end, missing = self.cut, self.unreadable_end, self.no_summary
         if cut is not None:
             parts.append(f"cut at byte {cut.offset} ({cut.reason}): what followed is lost")
+        elif end is not None:
+            parts.append(
+                f"unreadable from byte {end.offset} to the end ({end.reason}), no footer: "
+                "what those bytes held is lost"
+            )
         elif missing is not None:
             parts.append(f"no summary ({missing.reason}): every data record was read")
         return "; ".join(parts) or "complete"

@@ -117,8 +117,6 @@ def summarise(path: str | Path, *, bin_s: float = 1.0, progress: bool = False) -
     final = log.metadata_dict(RECORDER_META)
     recorder = _recorder_counts(final, last_stats)
     messages = sum(t["count"] for t in topics.values())
-    loss = log.loss
-    cut = loss.cut
     report: dict[str, Any] = {
         "file": str(log.path),
         "bytes": log.size,
@@ -143,8 +141,6 @@ def summarise(path: str | Path, *, bin_s: float = 1.0, progress: bool = False) -
         "loss": _loss(log, recorder, messages, first),
         "metadata": {name: data for name, data in log.metadata if name != RECORDER_META},
     }
-    if cut is not None:
-        report["damage"]["cut_at"] = cut.offset
     return report
 
 
@@ -203,15 +199,16 @@ def _loss(
         for cid, count in d.channels.items()
         if log.topic_of(cid) != STATS_TOPIC
     )
-    cut, missing = loss.cut, loss.no_summary
-    if unwritten and cut is None:
+    missing = loss.no_summary
+    end = loss.cut or loss.unreadable_end
+    if unwritten and end is None:
         out["tail"] = (
             f"{unwritten} message(s) received when a write failed (disk full or file size "
             "limit) and everything after them are lost; the file ends at its last flush"
         )
-    elif cut is None and missing is None:
+    elif end is None and missing is None:
         out["tail"] = "none: the file ends with its summary and footer"
-    elif cut is None:
+    elif end is None:
         assert missing is not None
         out["tail"] = (
             f"none: all data was read, only the summary or footer is missing ({missing.reason})"
@@ -222,25 +219,26 @@ def _loss(
         out["messages_written_at_last_flush"] = written
         out["messages_received_at_last_flush"] = received
         here = "here" if not middle_bus else "here or counted in the damaged spans"
-        if recorder is None:
-            out["tail"] = (
-                f"cut at byte {cut.offset}: the file ends early and holds no recorder counts; "
-                "what followed is lost"
-            )
-        elif written is not None and messages + middle_bus >= written:
+        if end is loss.cut:
+            where = f"cut at byte {end.offset}"
             interval = log.metadata_dict("hamrl.recording") or {}
-            bound = interval.get("flush_interval_s", "?")
+            after = (
+                "what arrived after it is lost (at most flush_interval_s="
+                f"{interval.get('flush_interval_s', '?')} s of traffic plus the queue)"
+            )
+        else:
+            where = f"unreadable from byte {end.offset} to the end ({end.bytes} bytes, no footer)"
+            after = "what those bytes held is lost"
+        if written is None:
+            out["tail"] = f"{where}: the file holds no recorder counts; {after}"
+        elif messages + middle_bus >= written:
             out["tail"] = (
-                f"cut at byte {cut.offset}: every message written up to the last flush is "
-                f"{here}; what arrived after it is lost (at most flush_interval_s={bound} s of "
-                "traffic plus the queue)"
+                f"{where}: every message written up to the last flush read is {here}; {after}"
             )
         else:
             out["tail"] = (
-                f"cut at byte {cut.offset}: {written - messages - middle_bus} message(s) written "
-                "before the last flush are missing"
-                if written is not None
-                else f"cut at byte {cut.offset}: unknown"
+                f"{where}: {written - messages - middle_bus} message(s) written before the last "
+                f"flush read are missing; {after}"
             )
     return out
 
@@ -264,8 +262,14 @@ def _state_lines(report: dict[str, Any]) -> list[str]:
         lines.append(
             f"             read everything before it; {cut['bytes']} bytes after it unreadable"
         )
+    end = next((s for s in loss["spans"] if s["kind"] == "unreadable end"), None)
+    if end is not None:
+        lines.append(
+            f"state:       UNREADABLE from byte {end['offset']} to the end: {end['reason']}"
+        )
+        lines.append(f"             no footer; {end['bytes']} bytes whose contents are lost")
     missing = next((s for s in loss["spans"] if s["kind"] == "no summary"), None)
-    if missing is not None and cut is None:
+    if missing is not None and cut is None and end is None:
         lines.append(f"state:       no summary: {missing['reason']}; every data record was read")
     return lines
 

@@ -232,7 +232,10 @@ class McapLog:
                 resume = self._resync(stream, pos, limit)
             assert problem is not None
             if resume is None:
-                self._end_early(pos, problem)
+                # a cut leaves a valid header whose record runs past the end; anything else
+                # that nothing readable follows is damage reaching the end of the file
+                runs_past = opcode in KNOWN_OPCODES and length <= MAX_RECORD_BYTES and end > limit
+                self._end_early(pos, problem, cut=runs_past)
                 return
             self._damaged(pos, resume, problem, opcode == OP_CHUNK and resume <= end)
             pos = self._advance(resume)
@@ -300,11 +303,13 @@ class McapLog:
         kind = DamageKind.NO_SUMMARY if self.data_end_seen else DamageKind.DAMAGED
         self.ledger.damaged(pos, resume, reason, kind, was_chunk=was_chunk)
 
-    def _end_early(self, pos: int, reason: str) -> None:
+    def _end_early(self, pos: int, reason: str, *, cut: bool = True) -> None:
         if self.summary is not None:
             kind = DamageKind.DAMAGED  # the summary and footer are intact: not a cut
+        elif self.data_end_seen:
+            kind = DamageKind.NO_SUMMARY
         else:
-            kind = DamageKind.NO_SUMMARY if self.data_end_seen else DamageKind.CUT
+            kind = DamageKind.CUT if cut else DamageKind.UNREADABLE_END
         self.ledger.ended_early(pos, self.size, reason, kind)
 
     def _account(self) -> None:

@@ -56,11 +56,13 @@ class RecoveryReport:
     """Every unreadable span (damaged, cut or a missing summary) with what it held."""
     cut_at: int | None
     """Where the source ends early, if it does."""
+    unreadable_end_at: int | None
+    """Where damage begins that nothing readable follows, in a source without a footer."""
     lost_known: int | None
     """Messages the recorder had written by its last flush that are neither here nor counted in
     a damaged span (None: the file holds no recorder counts)."""
     lost_after_last_flush: bool
-    """True when traffic after the last flush may be lost (a cut data section)."""
+    """True when what followed the last flush read may be lost (a cut or unreadable end)."""
     last_counts: dict[str, Any] | None
 
     def line(self) -> str:
@@ -73,27 +75,32 @@ class RecoveryReport:
         ]
         if self.damaged is not None:
             parts.append(f"damaged in the middle: {self.damaged}")
-        if self.cut_at is None:
+        if self.cut_at is None and self.unreadable_end_at is None:
             if self.damaged is None:
                 parts.append("nothing lost (only the summary was missing)")
             return "; ".join(parts)
-        parts.append(f"cut at byte {self.cut_at} ({self.damage_of_cut()})")
-        if self.lost_known is None:
-            parts.append("lost: an unknown tail (the file holds no recorder counts)")
-        elif self.lost_known == 0:
-            parts.append(
-                "everything written by the last flush was kept or counted above; lost: what "
-                "arrived after it (bounded by flush_interval_s)"
-            )
+        if self.cut_at is not None:
+            parts.append(f"cut at byte {self.cut_at} ({self._reason('cut')})")
+            after = "what arrived after the last flush (bounded by flush_interval_s)"
         else:
             parts.append(
-                f"lost: {self.lost_known} written message(s) plus what came after the last flush"
+                f"unreadable from byte {self.unreadable_end_at} to the end, no footer "
+                f"({self._reason('unreadable end')})"
             )
+            after = "what the unreadable end held"
+        if self.lost_known is None:
+            parts.append(f"lost: {after}; the file holds no recorder counts")
+        elif self.lost_known == 0:
+            parts.append(
+                "everything written by the last flush read was kept or counted above; "
+                f"lost: {after}"
+            )
+        else:
+            parts.append(f"lost: {self.lost_known} written message(s) and {after}")
         return "; ".join(parts)
 
-    def damage_of_cut(self) -> str:
-        """Why the source ends early."""
-        return next((s["reason"] for s in self.damaged_spans if s["kind"] == "cut"), "")
+    def _reason(self, kind: str) -> str:
+        return next((s["reason"] for s in self.damaged_spans if s["kind"] == kind), "")
 
 
 def recover(
@@ -153,7 +160,7 @@ def recover(
         counts: dict[str, Any] | None = dict(final) if final else last_stats
         written = int(counts["written"]) if counts and "written" in counts else None
         loss = log.loss
-        cut = loss.cut
+        cut, end = loss.cut, loss.unreadable_end
         middle_bus = sum(
             n
             for d in loss.damaged
@@ -179,8 +186,9 @@ def recover(
                 "topics_lost": json.dumps(loss.topics()),
                 "time_ranges_lost_ns": json.dumps(loss.time_ranges()),
                 "cut_at": "" if cut is None else str(cut.offset),
+                "unreadable_end_at": "" if end is None else str(end.offset),
                 "lost_known": "" if lost_known is None else str(lost_known),
-                "lost_after_last_flush": str(cut is not None).lower(),
+                "lost_after_last_flush": str(cut is not None or end is not None).lower(),
             },
         )
         writer.finish()
@@ -201,7 +209,8 @@ def recover(
         damaged=middle,
         damaged_spans=[d.as_dict(log.topic_of) for d in log.damages],
         cut_at=None if cut is None else cut.offset,
+        unreadable_end_at=None if end is None else end.offset,
         lost_known=lost_known,
-        lost_after_last_flush=cut is not None,
+        lost_after_last_flush=cut is not None or end is not None,
         last_counts=counts,
     )
