@@ -12,17 +12,16 @@ from learner.runtime.actor import FORMAT
 
 
 def value_meta(
-    gain: float, clip: float, log: bool, local: bool, neutral: bool, reports: bool = False
+    gain: float, clip: float, local: bool, neutral: bool, reports: bool = False
 ) -> dict[str, np.ndarray]:
     """The ``meta.value_*`` fields of an actor that reads the actions' values (hybrid or flat;
-    ``learner.runtime.actor.value_settings`` reads them back)."""
+    ``learner.runtime.actor.value_settings`` reads them back; ``value_log`` is always 0: the
+    values are read on their linear scale)."""
+    flags = (("log", False), ("local", local), ("neutral", neutral), ("reports", reports))
     return {
         "meta.value_gain": np.asarray(float(gain)),
         "meta.value_clip": np.asarray(float(clip)),
-        **{
-            f"meta.value_{k}": np.asarray(int(v), dtype=np.int64)
-            for k, v in (("log", log), ("local", local), ("neutral", neutral), ("reports", reports))
-        },
+        **{f"meta.value_{k}": np.asarray(int(v), dtype=np.int64) for k, v in flags},
     }
 
 
@@ -55,7 +54,6 @@ def actor_arrays(algorithm: Any) -> dict[str, np.ndarray]:
             value_meta(
                 spec.value_gain,
                 spec.value_clip,
-                spec.value_log,
                 spec.value_local,
                 spec.value_neutral,
                 spec.value_reports,

@@ -39,13 +39,13 @@ class FlatValues(nn.Module):
         super().__init__()
         from sim.policies import value_rule
 
-        self.gain, self.clip, self.log = float(tc.value_gain), float(tc.value_clip), tc.value_log
+        self.gain, self.clip = float(tc.value_gain), float(tc.value_clip)
         self.local = tc.value_source != "rule"
         self.neutral = tc.value_source == "local_neutral"
         self.slope = nn.Parameter(torch.zeros(N_TYPES))
         self.register_buffer("kind", torch.as_tensor(action_types(sizes)), persistent=False)
-        self.rule = value_rule(self.clip, self.log, self.local, self.neutral)
-        self.bound = float(encode_value(self.clip, self.clip, self.log))  # the largest value read
+        self.rule = value_rule(self.clip, local=self.local, neutral=self.neutral)
+        self.bound = float(encode_value(self.clip, self.clip, False))  # the largest value read
 
     def features(self, env: BatchEnv, obs: Observation) -> torch.Tensor:
         """``[B, N, N+1]`` the actions' values at ``obs`` (float32), as the actor reads them."""
@@ -60,7 +60,7 @@ class FlatValues(nn.Module):
         from learner.export import value_meta
 
         return {
-            **value_meta(self.gain, self.clip, self.log, self.local, self.neutral),
+            **value_meta(self.gain, self.clip, self.local, self.neutral),
             "p.value_slope": self.slope.detach().numpy().astype(np.float32),
         }
 

@@ -73,12 +73,9 @@ def net_spec(cfg: RunConfig, variant: str) -> NetSpec:
         per_group_values=v["per_group"],
         slot_message=cfg.train.slot_message,
         report_message=cfg.train.report_message,
-        pair_score=cfg.train.pair_score,
         value_features=cfg.train.value_features,
         value_gain=cfg.train.value_gain,
-        value_init=cfg.train.value_init,
         value_clip=cfg.train.value_clip,
-        value_log=cfg.train.value_log,
         value_local=cfg.train.value_source != "rule",
         value_neutral=cfg.train.value_source == "local_neutral",
         value_reports=cfg.train.value_source == "reports",
@@ -142,11 +139,10 @@ class HybridBase(Algorithm):
         self._value_rule: ValueSends | LocalRule | None = (
             value_rule(
                 self.spec.value_clip,
-                self.spec.value_log,
-                self.spec.value_local,
-                self.spec.value_neutral,
-                self.spec.value_reports,
-            )  # fmt: skip
+                local=self.spec.value_local,
+                neutral=self.spec.value_neutral,
+                reports=self.spec.value_reports,
+            )
             if self.spec.value_features
             else None
         )
@@ -389,7 +385,7 @@ class HybridAC(HybridBase):
         raw = self.buffer.sample(self.rng, self.joint_batch)
         b = {k: torch.from_numpy(v) for k, v in raw.items()}
         b["leader"], b["next_leader"] = b["leader"].long(), b["next_leader"].long()
-        reward = b["reward"] * tc.reward_scale / self.N
+        reward = b["reward"] / self.N
         parts, nparts = split_obs(self.layout, b["obs"]), split_obs(self.layout, b["next_obs"])
         with torch.no_grad():
             nsnap = self._snap(b, "next_msg_")

@@ -16,9 +16,9 @@ migrated and stayed at "execute where it pays". Here every iteration:
 3. **Returns the learner can see**: values are learnt on returns standardised by a running mean
    and standard deviation (MAPPO's value normalisation); advantages (GAE) are standardised per
    rollout, so the exploration weight means the same at every reward scale and swarm size.
-4. **Update**: ``ppo_epochs`` passes over minibatches of ``ppo_minibatch`` joint steps (all agents
-   of a step together, so the leaders' messages are recomputed with gradient from the leaders'
-   own rows), clipped surrogate, value loss, exploration bonus ``-KL(pi || type prior)``.
+4. **Update**: ``ppo_epochs`` (4) passes over minibatches of ``ppo_minibatch`` joint steps (all
+   agents of a step together, so the leaders' messages are recomputed with gradient from the
+   leaders' own rows), clipped surrogate, value loss, exploration bonus ``-KL(pi || type prior)``.
 
 The value network ``V(o_i, M_i)`` sees the agent's flat observation and its inter-group context
 ``M_i`` (detached), the same information its actor has.
@@ -107,8 +107,7 @@ class HybridPPO(HybridBase):
             self.value = ValueNet(self.layout.flat_dim + extra, self.spec.hidden)
         self.ret_norm = RunningNorm()
         # the largest encoded value: the value net reads its inputs over it (value_inputs)
-        self.value_bound = float(encode_value(self.spec.value_clip, self.spec.value_clip,
-                                              self.spec.value_log))  # fmt: skip
+        self.value_bound = float(encode_value(self.spec.value_clip, self.spec.value_clip, False))
         self._params = [*self.actor.parameters(), *self.value.parameters()]
         self.opt = torch.optim.Adam(self._params, lr=self.tc.lr, foreach=True)
         self.rng = np.random.default_rng([self.tc.seed, 0x5050])
@@ -140,12 +139,10 @@ class HybridPPO(HybridBase):
         teacher: Any = None,
         seeds: np.ndarray | None = None,
         labeller: Any = None,
-        greedy: bool = False,
     ) -> dict[str, torch.Tensor]:
         """``n_envs`` episodes (fresh training seeds unless ``seeds``); ``teacher`` (a sim
         policy) acts instead of the actor; ``labeller`` (a sim policy) only labels the actor's
-        states with its actions (``teacher_action``); ``greedy``: the actor takes its argmax
-        instead of a sample."""
+        states with its actions (``teacher_action``)."""
         env = self.env
         soft = self.tc.bc_soft  # train.bc_soft: the teacher's soft targets beside its actions
         if seeds is None:
@@ -165,9 +162,7 @@ class HybridPPO(HybridBase):
             mask = torch.as_tensor(obs.action_mask)
             logits, ctx, sent = self._logits(self.actor, parts, leader, snap_t, mask, values)
             vfeat = parts.get("vfeat")
-            if teacher is None and greedy:
-                actions = logits.argmax(-1)
-            elif teacher is None:
+            if teacher is None:
                 u = torch.rand(logits.shape, generator=self.generator).clamp_(1e-20, 1 - 1e-7)
                 actions = (logits - torch.log(-torch.log(u))).argmax(-1)
             elif soft:
@@ -237,11 +232,6 @@ class HybridPPO(HybridBase):
         if "vfeat" in b:
             parts["vfeat"] = b["vfeat"]
         snap = {k: b[f"snap_{k}"] for k in SNAP_KEYS}
-        if "value_only" in b:  # train.value_warmup: the critic alone, the actor held
-            with torch.no_grad():
-                ctx = self._logits(self.actor, parts, b["leader"], snap, b["mask"])[1]
-            v_loss = self._value_loss(b, ctx)
-            return v_loss, {"v_loss": v_loss.item()}
         logits, ctx, _ = self._logits(self.actor, parts, b["leader"], snap, b["mask"])
         log_probs = torch.log_softmax(logits, -1)
         logp = log_probs.gather(-1, b["action"][..., None])[..., 0]
@@ -250,16 +240,12 @@ class HybridPPO(HybridBase):
         denom = weight.sum().clamp(min=1.0)
         if bc:
             acc = ((logits.argmax(-1) == b["action"]).float() * weight).sum() / denom
-            if self.tc.bc_send_weight != 1.0:  # the teacher's sends weigh bc_send_weight
-                kind = self.actor.action_types(parts).gather(-1, b["action"][..., None])[..., 0]
-                weight = weight * torch.where(kind >= 2, self.tc.bc_send_weight, 1.0)
-                denom = weight.sum().clamp(min=1.0)
             target = logp if "teacher_probs" not in b else soft_logp(log_probs, b["teacher_probs"])
             loss = -(target * weight).sum() / denom
             stats = {"bc_loss": loss.item(), "bc_accuracy": acc.item()}
             if self.tc.bc_value:
                 v_loss = self._value_loss(b, ctx)
-                loss = loss + self.tc.value_coef * v_loss
+                loss = loss + self.tc.value_weight * v_loss
                 stats["v_loss"] = v_loss.item()
             return loss, stats
         adv = b["adv"]
@@ -273,7 +259,7 @@ class HybridPPO(HybridBase):
         log_q = torch.log_softmax(torch.where(b["mask"], prior, ILLEGAL_LOGIT), -1)
         kl = (probs * torch.where(b["mask"], log_probs - log_q, 0.0)).sum(-1)
         kl_mean = (kl * weight).sum() / denom
-        loss = pi_loss + self.tc.value_coef * v_loss + self.tc.ppo_entropy_coef * kl_mean
+        loss = pi_loss + self.tc.value_weight * v_loss + self.tc.ppo_entropy_coef * kl_mean
         with torch.no_grad():
             approx_kl = (((ratio - 1) - (logp - b["logp"])) * weight).sum() / denom
         stats = {
@@ -319,25 +305,19 @@ class HybridPPO(HybridBase):
         self.total_updates += count
         return {"updates": float(count), **{k: v / max(count, 1) for k, v in sums.items()}}
 
-    def bc_lr(self, bc_done: int | None) -> float:
-        """The learning rate of an update after ``bc_done`` env steps of the warm start (None:
-        RL): ``lr`` falling linearly to ``lr * bc_lr_end`` over ``bc_steps`` (``train.bc_lr_end``);
-        in RL ``lr`` falling linearly with the env steps from the RL's first to ``lr * lr_end``
-        at ``env_steps`` (``train.lr_end``; the RL starts after the warm start and DAgger)."""
+    def rl_lr(self) -> float:
+        """The learning rate of an RL update: ``lr`` falling linearly with the env steps from the
+        RL's first (after the warm start) to ``lr * lr_end`` at ``env_steps`` (``train.lr_end``);
+        the warm start runs at ``lr``."""
         tc = self.tc
-        if bc_done is None:
-            start = tc.bc_steps + tc.dagger_steps if tc.bc_steps else 0
-            span = max(tc.env_steps - start, 1)
-            done = min(max(self.total_env_steps - start, 0) / span, 1.0)
-            return tc.lr * (1.0 - (1.0 - tc.lr_end) * done)
-        if tc.bc_steps == 0:
-            return tc.lr
-        done = min(bc_done / tc.bc_steps, 1.0)
-        return tc.lr * (1.0 - (1.0 - tc.bc_lr_end) * done)
+        start = tc.bc_steps
+        span = max(tc.env_steps - start, 1)
+        done = min(max(self.total_env_steps - start, 0) / span, 1.0)
+        return tc.lr * (1.0 - (1.0 - tc.lr_end) * done)
 
-    def _set_lr(self, bc_done: int | None) -> None:
+    def _set_lr(self, lr: float) -> None:
         for group in self.opt.param_groups:
-            group["lr"] = self.bc_lr(bc_done)
+            group["lr"] = lr
 
     def iterate(self) -> dict[str, float]:
         """One rollout of ``n_envs`` episodes, then the PPO (or warm-start cloning) passes."""
@@ -350,38 +330,30 @@ class HybridPPO(HybridBase):
 
         tc = self.tc
         bc = self.bc_done < tc.bc_steps
-        # DAgger (train.dagger_steps): the learner acts, the teacher labels, cloning loss only
-        dagger = not bc and self.bc_done < tc.bc_steps + tc.dagger_steps
         keep = not bc and tc.bc_steps > 0 and tc.bc_keep > 0
-        teacher = make_policy(tc.bc_policy, tc.seed) if bc or keep or dagger else None
-        if keep or dagger:
-            greedy = dagger and tc.dagger_greedy
-            data = self._rollout(None, seeds, labeller=teacher, greedy=greedy)
+        teacher = make_policy(tc.bc_policy, tc.seed) if bc or keep else None
+        if keep:
+            data = self._rollout(None, seeds, labeller=teacher)
         else:
             data = self._rollout(teacher, seeds)
         env_steps = int(data["active"].sum())
         team = float(data["reward"].sum()) / self.env.B
         self.iteration += 1
         self.total_env_steps += env_steps
-        if dagger:
-            data["action"] = data["teacher_action"]
-            bc = True
         if bc:
-            self._set_lr(self.bc_done + env_steps)
+            self._set_lr(tc.lr)
             self.bc_done += env_steps
             if self.tc.bc_value:
                 data["ret"] = self._advantages(data)[1]
-            stats = self._optimise(data, self.tc.ppo_epochs, bc=True)
+            stats = self._optimise(data, self.tc.epochs, bc=True)
         else:
-            self._set_lr(None)
+            self._set_lr(self.rl_lr())
             adv, ret = self._advantages(data)
             alive = (data["active"].float()[..., None].expand_as(adv)) > 0
             std = adv[alive].std().clamp(min=1e-6)
             data["adv"] = (adv - adv[alive].mean()) / std
             data["ret"] = ret
-            if self.total_env_steps <= tc.value_warmup:  # the critic alone (train.value_warmup)
-                data["value_only"] = torch.ones_like(data["active"])
-            stats = self._optimise(data, self.tc.ppo_epochs, bc=False)
+            stats = self._optimise(data, self.tc.epochs, bc=False)
         return {"env_steps": float(env_steps), "train_reward": team, **stats}
 
 

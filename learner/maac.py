@@ -16,38 +16,29 @@ batched over samples and agents:
   sampled from the current policies of all agents (the counterfactual baseline), plus ``1e-3``
   times the squared legal logits.
 
-Two changes, on by default and switchable (``maac.relative``, ``maac.expected_pg``): the actor and
-the critic read agent-relative observation columns and write agent-relative action units (MAPPO's
-``learner.mappo.relative_orders``: "execute" is one output unit for every agent, the mates by slot,
-the other groups in the agent's own order), where the reference's flat head over absolute UAV
-indices makes "execute" a different unit for each of the N agents sharing the network; and the
-policy loss is the exact expectation ``sum_a pi(a) (log pi(a) / reward_scale - Q(a))`` over the
-critic's Q of every action of the agent (discrete SAC), other agents' actions drawn from their
-current policies, where the reference uses one sampled action and the counterfactual baseline.
-A third, off by default: ``maac.target_entropy > 0`` learns the entropy weight (discrete SAC's
-automatic temperature), holding the policy's entropy at that fraction of ``log(#legal actions)``
-of each state, where the reference fixes it at ``1 / reward_scale``. A fourth, off by default:
-``maac.twin_q`` trains two critics and uses the smaller Q in the soft target and the policy loss
-(clipped double Q, Fujimoto et al. 2018, as discrete SAC does), against the critic's
-overestimation that the greedy policy step feeds on. A fifth, off by default: ``maac.eval_ema > 0``
-evaluates and exports a Polyak average of the policy's weights (training unchanged). A sixth, off
-by default: ``maac.cql > 0`` adds CQL(H)'s conservative term to the critic loss (Kumar et al.
-2020), against Q values of actions the replay rarely holds. A seventh, off by default:
-``maac.explore > 0`` draws that share of the training actions from the type-balanced prior over
-standby, execute and the mates (never another group, which MAAC cannot see). An
-eighth, off by default: ``maac.kl > 0`` adds ``kl * KL(pi || target policy)`` to the exact
-expected policy loss (mirror-descent SAC, Tomar et al. 2020). A ninth, off by default:
+Two changes from the reference: the actor and the critic read agent-relative observation columns
+and write agent-relative action units (MAPPO's ``learner.mappo.relative_orders``: "execute" is one
+output unit for every agent, the mates by slot, the other groups in the agent's own order), where
+the reference's flat head over absolute UAV indices makes "execute" a different unit for each of
+the N agents sharing the network; and the policy loss is the exact expectation ``sum_a pi(a)
+(log pi(a) / reward_scale - Q(a))`` over the critic's Q of every action of the agent (discrete
+SAC), other agents' actions drawn from their current policies, where the reference uses one
+sampled action and the counterfactual baseline. The policy's logits carry the hybrids'
+type-balanced prior ``-log(#legal actions of the type)``, without which a near-uniform policy over
+N + 1 actions puts almost all its mass on migrations. Options: ``maac.n_step`` critic targets over
+n steps; ``maac.explore`` draws that share of the training actions from the type prior over
+standby, execute and the mates (never another group, which MAAC cannot see);
 ``train.value_features`` (``learner.flat_values``) adds ``value_gain * slope[type] * value`` of
 each action's value from the agent's own row (``train.value_source = "local"``) to the policy's
-logits, the slopes part of the policy (and of its target and average copies), the values stored
-in the replay at both observations of a transition.
+logits, the slopes part of the policy (and of its target copy), the values stored in the replay
+at both observations of a transition.
 
 Deviations, all deliberate: the reference's input BatchNorm is left out (observations are already
 scaled to about [0, 1]); the entropy term of the target is inside the discount and cut at terminal
 steps (the soft Bellman equation; the reference subtracts it after discounting); the team reward
 is each agent's own credit (``train.credit_own / credit_group / credit_team`` of the per-agent
 rewards, as the other learners), undivided, with the reference's reward scale 100 (entropy weight
-0.01); ``maac.reward_per_agent`` divides it by N as the earlier default did.
+0.01).
 """
 
 from __future__ import annotations
@@ -91,7 +82,7 @@ class Maac(Algorithm):
 
     def __init__(self, cfg: RunConfig, maac: MaacConfig | None = None) -> None:
         self.cfg, self.tc = cfg, cfg.train
-        self.mc = maac or getattr(cfg, "maac", None) or MaacConfig()
+        self.mc = maac or cfg.maac
         set_threads(self.tc.threads)
         self.env = BatchEnv(cfg.env, cfg.risk, batch=self.tc.n_envs, auto_reset=False)
         self.N, self.A, self.D = self.env.N, self.env.n_actions, self.env.layout.flat_dim
@@ -105,23 +96,9 @@ class Maac(Algorithm):
             values = flat_values(self.tc, tuple(cfg.env.sizes))  # train.value_features
             self.policy = DiscretePolicy(self.D, self.A, self.tc.hidden, values)
             self.critic = AttentionCritic(self.D, self.A, self.tc.hidden, self.mc.attend_heads)
-            # maac.twin_q: the second critic (made after the others: their init is unchanged)
-            self.critic2 = AttentionCritic(self.D, self.A, self.tc.hidden, self.mc.attend_heads)
         self.target_policy = copy.deepcopy(self.policy).requires_grad_(False)
-        # maac.eval_ema: the averaged policy that evaluation and export use
-        self.eval_policy = copy.deepcopy(self.policy).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
-        self.target_critic2 = copy.deepcopy(self.critic2).requires_grad_(False)
-        self.critic2_opt = torch.optim.Adam(
-            self.critic2.parameters(), lr=self.tc.lr, weight_decay=self.mc.critic_weight_decay
-        )
-        if self.mc.twin_q:
-            self.stateful = (*type(self).stateful, "critic2", "target_critic2", "critic2_opt")
-        if self.mc.eval_ema > 0:
-            self.stateful = (*self.stateful, "eval_policy")
-        self.policy_opt = torch.optim.Adam(
-            self.policy.parameters(), lr=self.mc.policy_lr or self.tc.lr
-        )
+        self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=self.tc.lr)
         self.critic_opt = torch.optim.Adam(
             self.critic.parameters(), lr=self.tc.lr, weight_decay=self.mc.critic_weight_decay
         )
@@ -137,11 +114,7 @@ class Maac(Algorithm):
         )
         self.rng = np.random.default_rng([self.tc.seed, 0x4D41])  # minibatch draws
         self.generator = torch.Generator().manual_seed(self.tc.seed + 0x4D41)  # action draws
-        # the entropy weight: log alpha, learned when maac.target_entropy > 0
-        self.alpha = nn.ParameterDict(
-            {"log": nn.Parameter(torch.tensor(-math.log(self.mc.reward_scale)))}
-        )
-        self.alpha_opt = torch.optim.Adam(self.alpha.parameters(), lr=self.mc.alpha_lr)
+        self.alpha = 1.0 / self.mc.reward_scale  # the entropy weight
         self.iteration = 0
         self.total_env_steps = 0
         self.total_updates = 0
@@ -158,32 +131,22 @@ class Maac(Algorithm):
     # ----------------------------------------------------------------------------- acting
     def type_prior(self, mask: torch.Tensor) -> torch.Tensor:
         """``-log(#legal actions of the type)`` per action ``[..., N, N+1]`` (types standby,
-        execute, intra-group, inter-group), so every legal type starts at equal mass; zeros when
-        ``maac.type_prior`` is off."""
-        if not self.mc.type_prior:
-            return torch.zeros(mask.shape)
+        execute, intra-group, inter-group), so every legal type starts at equal mass."""
         kind = self._action_type.expand(mask.shape)
         onehot = F.one_hot(kind, 4) * mask[..., None]
         counts = onehot.sum(-2).clamp(min=1).float()
         return -torch.log(counts).gather(-1, kind)
 
     def _view(self, flat: torch.Tensor) -> torch.Tensor:
-        """What the shared networks read of ``flat [..., N, D]``: agent-relative columns
-        (``maac.relative``) or the flat observation as it is."""
-        if not self.mc.relative:
-            return flat
+        """What the shared networks read of ``flat [..., N, D]``: agent-relative columns."""
         return torch.gather(flat, -1, self._obs_index.expand(flat.shape))
 
     def _absolute(self, out: torch.Tensor) -> torch.Tensor:
         """A network's per-action output ``[..., N, A]`` in absolute action order."""
-        if not self.mc.relative:
-            return out
         return torch.gather(out, -1, self._unit.expand(out.shape))
 
     def _units(self, actions: torch.Tensor) -> torch.Tensor:
         """Absolute actions ``[..., N]`` as the networks' output units."""
-        if not self.mc.relative:
-            return actions
         table = self._unit.expand((*actions.shape, self.A))
         return torch.gather(table, -1, actions[..., None])[..., 0]
 
@@ -248,10 +211,6 @@ class Maac(Algorithm):
         log_p = torch.log_softmax(logits, dim=-1).gather(-1, actions[..., None])[..., 0]
         return actions, log_p
 
-    def _eval_net(self) -> nn.Module:
-        """The policy that evaluation and export use: its average with ``maac.eval_ema``."""
-        return self.eval_policy if self.mc.eval_ema > 0 else self.policy
-
     @torch.no_grad()
     def act(
         self,
@@ -266,7 +225,7 @@ class Maac(Algorithm):
         if vfeat is None:
             vfeat = self.step_values(env, obs)
         if deterministic:
-            net = self._eval_net()
+            net = self.policy
             raw = self._raw(net, flat) + self._value_logits(net, vfeat)
             return legal_argmax(raw + self.type_prior(mask), mask).numpy()
         return self._policy_actions(flat, mask, deterministic=False, vfeat=vfeat)[0].numpy()
@@ -350,9 +309,6 @@ class Maac(Algorithm):
         q_loss = F.mse_loss(q, target)
         attend_pen = mc.attend_reg * mc.attend_heads * attend_logits.pow(2).mean()
         loss = q_loss + attend_pen
-        if mc.cql > 0:  # CQL(H): push down Q of the legal actions the batch did not take
-            soft_max = torch.logsumexp(q_all.masked_fill(~b["mask"], -torch.inf), dim=-1)
-            loss = loss + mc.cql * (soft_max - q).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(critic.parameters(), mc.critic_clip)
@@ -363,24 +319,17 @@ class Maac(Algorithm):
         """One critic update, one policy update and the soft target updates (reference order)."""
         mc = self.mc
         b = self.buffer.sample(self.joint_batch, self.rng)
-        reward = b["reward"] / self.N if mc.reward_per_agent else b["reward"]
-        alpha = self.alpha["log"].exp().item() if mc.target_entropy > 0 else 1.0 / mc.reward_scale
+        reward, alpha = b["reward"], self.alpha
         # critic
         with torch.no_grad():
             next_a, next_logp = self._policy_actions(
                 b["next_obs"], b["next_mask"], False, True, b.get("next_vfeat")
             )
             next_q_all, _ = self._q(self.target_critic, b["next_obs"], next_a)
-            if mc.twin_q:
-                next_q_all = torch.minimum(
-                    next_q_all, self._q(self.target_critic2, b["next_obs"], next_a)[0]
-                )
             next_q = next_q_all.gather(-1, next_a[..., None])[..., 0]
             # discount = gamma^m of the n-step window, 0 when the episode ended inside it
             target = reward + b["discount"][:, None] * (next_q - alpha * next_logp)
         q, q_loss = self._critic_step(self.critic, self.critic_opt, b, target)
-        if mc.twin_q:
-            self._critic_step(self.critic2, self.critic2_opt, b, target)
         # policy, with actions of all agents drawn from the current policy
         raw = self._raw(self.policy, b["obs"])
         value_logits = self._value_logits(self.policy, b.get("vfeat"))
@@ -390,48 +339,23 @@ class Maac(Algorithm):
         with torch.no_grad():
             sampled = gumbel_sample(logits, self.generator)
             q_all_pi, _ = self._q(self.critic, b["obs"], sampled)
-            if mc.twin_q:
-                q_all_pi = torch.minimum(q_all_pi, self._q(self.critic2, b["obs"], sampled)[0])
         legal = b["mask"].to(raw.dtype)
         if self._cloning:  # the warm start: the teacher's actions, which the buffer holds
             pol_loss = -log_probs.gather(-1, b["action"][..., None]).mean()
-        elif mc.expected_pg:  # sum over the legal actions: illegal ones have probability 0
+        else:  # the exact expectation over the legal actions (illegal ones have probability 0)
             safe_logp = torch.where(b["mask"], log_probs, torch.zeros_like(log_probs))
             per_action = probs * (alpha * safe_logp - q_all_pi.masked_fill(~b["mask"], 0.0))
             pol_loss = per_action.sum(-1).mean()
-            if mc.kl > 0:  # KL(pi || target policy): each step held near the slow policy
-                with torch.no_grad():
-                    slow = torch.log_softmax(
-                        self._logits(self.target_policy, b["obs"], b["mask"], b.get("vfeat")), -1
-                    )
-                gap = torch.where(b["mask"], log_probs - slow, torch.zeros_like(log_probs))
-                pol_loss = pol_loss + mc.kl * (probs * gap).sum(-1).mean()
-        else:
-            log_p = log_probs.gather(-1, sampled[..., None])[..., 0]
-            baseline = (q_all_pi * probs).sum(-1)
-            advantage = q_all_pi.gather(-1, sampled[..., None])[..., 0] - baseline
-            pol_loss = (log_p * (alpha * log_p - advantage).detach()).mean()
         logit_pen = mc.policy_reg * (raw.pow(2) * legal).sum() / legal.sum()
         self.policy_opt.zero_grad(set_to_none=True)
         (pol_loss + logit_pen).backward()
         nn.utils.clip_grad_norm_(self.policy.parameters(), mc.policy_clip)
         self.policy_opt.step()
         soft_update(self.target_critic, self.critic, self.tc.tau)
-        if mc.twin_q:
-            soft_update(self.target_critic2, self.critic2, self.tc.tau)
         soft_update(self.target_policy, self.policy, self.tc.tau)
-        if mc.eval_ema > 0:
-            soft_update(self.eval_policy, self.policy, mc.eval_ema)
         with torch.no_grad():
             safe = torch.where(b["mask"], log_probs, torch.zeros_like(log_probs))
             state_entropy = -(probs * safe).sum(-1)  # [S, N]
-        if mc.target_entropy > 0 and not self._cloning:
-            # J(alpha) = alpha (H - H_target): alpha falls while the entropy is above its target
-            want = mc.target_entropy * torch.log(b["mask"].sum(-1).clamp(min=1).float())
-            alpha_loss = (self.alpha["log"].exp() * (state_entropy - want)).mean()
-            self.alpha_opt.zero_grad(set_to_none=True)
-            alpha_loss.backward()
-            self.alpha_opt.step()
         return {
             "q_loss": q_loss.item(),
             "pol_loss": pol_loss.item(),
@@ -465,19 +389,12 @@ class Maac(Algorithm):
 
     # ----------------------------------------------------------------------------- export
     def export_actor(self) -> dict[str, np.ndarray]:
-        """The policy network (not the target; its average with ``maac.eval_ema``) as plain
-        arrays (``learner.runtime.flat``)."""
+        """The policy network (not the target) as plain arrays (``learner.runtime.flat``)."""
         from learner.export import flat_actor_arrays
 
         tables = {"unit_of_action": self._unit.numpy(), "obs_index": self._obs_index.numpy()}
-        net = self._eval_net()
-        return flat_actor_arrays(
-            self,
-            net.net,
-            type_prior=self.mc.type_prior,
-            relative=tables if self.mc.relative else None,
-            values=net.values,
-        )
+        net = self.policy
+        return flat_actor_arrays(self, net.net, type_prior=True, relative=tables, values=net.values)
 
     # ----------------------------------------------------------------------------- checkpoints
     stateful: tuple[str, ...] = (
@@ -488,11 +405,9 @@ class Maac(Algorithm):
         "policy_opt",
         "critic_opt",
         "buffer",
-        "alpha",
-        "alpha_opt",
     )
 
 
 def make_maac(cfg: RunConfig) -> Maac:
-    """Registry factory: MAAC from a run config (``cfg.maac`` if the lead adds that section)."""
+    """Registry factory: MAAC from a run config."""
     return Maac(cfg)

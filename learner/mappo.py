@@ -11,8 +11,9 @@
   shared MLP need not learn a separate output per UAV index;
 - on-policy rollouts of ``train.n_envs`` full episodes per iteration, GAE(lambda) on each agent's
   credit (``train.credit_own / credit_group / credit_team``, as the hybrids), then
-  ``mappo.epochs`` passes of ``mappo.minibatches`` minibatches with the clipped surrogate, a Huber
-  value loss, an entropy bonus and gradient clipping; advantages standardised per rollout. An
+  ``train.ppo_epochs`` (10) passes of ``mappo.minibatches`` minibatches with the clipped surrogate
+  (``train.ppo_clip``), a Huber value loss (``train.value_coef``: 1), an entropy bonus
+  (``train.ppo_entropy_coef``) and gradient clipping; advantages standardised per rollout. An
   episode ends at the horizon or when every task is done; both are terminal states (the
   observation carries t / T), so nothing is bootstrapped past them.
 
@@ -133,7 +134,7 @@ class Mappo(Algorithm):
 
     def __init__(self, cfg: RunConfig, mappo: MappoConfig | None = None) -> None:
         self.cfg, self.tc = cfg, cfg.train
-        self.pc = mappo or getattr(cfg, "mappo", None) or MappoConfig()
+        self.pc = mappo or cfg.mappo
         set_threads(self.tc.threads)
         self.env = BatchEnv(cfg.env, cfg.risk, batch=self.tc.n_envs, auto_reset=False)
         env, H = self.env, self.tc.hidden
@@ -250,7 +251,7 @@ class Mappo(Algorithm):
         """GAE over time for every (episode, agent); steps after an episode's end are zero."""
         value, reward, active = roll["value"], roll["reward"], roll["active"].float()
         T = reward.shape[0]
-        gamma, lam = self.tc.gamma, self.pc.gae_lambda
+        gamma, lam = self.tc.gamma, self.tc.gae_lambda
         adv = torch.zeros_like(value)
         running = torch.zeros_like(value[0])
         for t in reversed(range(T)):  # over time steps only; agents and episodes are batched
@@ -263,7 +264,8 @@ class Mappo(Algorithm):
 
     # ----------------------------------------------------------------------------- update
     def _ppo_epochs(self, roll: dict[str, torch.Tensor]) -> dict[str, float]:
-        pc = self.pc
+        pc, tc = self.pc, self.tc
+        clip = tc.ppo_clip
         adv, returns = self._advantages(roll)
         keep = roll["active"].reshape(-1)  # rows are (step, episode) pairs with all N agents
         rows = {
@@ -279,7 +281,7 @@ class Mappo(Algorithm):
         rows["adv"] = (rows["adv"] - rows["adv"].mean()) / (rows["adv"].std() + 1e-8)
         sums = {"pol_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clip_frac": 0.0}
         n_updates = 0
-        for _ in range(pc.epochs):
+        for _ in range(tc.epochs):
             for idx in iter_minibatches(len(keep.nonzero()), pc.minibatches, self.rng):
                 mb = {k: v[torch.from_numpy(idx)] for k, v in rows.items()}
                 vfeat = mb.get("vfeat")
@@ -287,15 +289,13 @@ class Mappo(Algorithm):
                 log_probs = torch.log_softmax(logits, -1)
                 logp = log_probs.gather(-1, mb["action"][..., None])[..., 0]
                 ratio = torch.exp(logp - mb["logp"])
-                surr = torch.min(
-                    ratio * mb["adv"], ratio.clamp(1 - pc.clip, 1 + pc.clip) * mb["adv"]
-                )
+                surr = torch.min(ratio * mb["adv"], ratio.clamp(1 - clip, 1 + clip) * mb["adv"])
                 pol_loss = -surr.mean()
                 entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
                 value = self.critic(self._critic_in(mb["flat"], mb["state"], vfeat))[..., 0]
                 target = self.value_norm.normalize(mb["returns"])
                 value_loss = F.huber_loss(value, target, delta=pc.huber_delta)
-                loss = pol_loss - pc.entropy_coef * entropy + pc.value_coef * value_loss
+                loss = pol_loss - tc.ppo_entropy_coef * entropy + tc.value_weight * value_loss
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.actor.parameters(), pc.max_grad_norm)
@@ -305,7 +305,7 @@ class Mappo(Algorithm):
                 sums["pol_loss"] += pol_loss.item()
                 sums["value_loss"] += value_loss.item()
                 sums["entropy"] += entropy.item()
-                sums["clip_frac"] += ((ratio - 1).abs() > pc.clip).float().mean().item()
+                sums["clip_frac"] += ((ratio - 1).abs() > clip).float().mean().item()
         self.total_updates += n_updates
         return {"updates": float(n_updates), **{k: v / n_updates for k, v in sums.items()}}
 
@@ -335,5 +335,5 @@ class Mappo(Algorithm):
 
 
 def make_mappo(cfg: RunConfig) -> Mappo:
-    """Registry factory: MAPPO from a run config (``cfg.mappo`` if the lead adds that section)."""
+    """Registry factory: MAPPO from a run config."""
     return Mappo(cfg)

@@ -25,8 +25,8 @@ Actor, per agent i (e_i is Eq. 13, the rest of the naming follows the paper):
   type-balanced prior ``-log(#legal actions of the type) + b_type`` (types standby / execute /
   intra / inter, ``type_prior``); with ``value_features`` (an extension) plus ``value_gain
   slope_type . f_a``, ``f_a`` the action's value in reward units (``p["vfeat"]``,
-  ``sim.values.value_sends.ValueSends.features``) and the four slopes learnt from 0 (``value_init``:
-  started at the values' rule, ``_start_at_rule``); illegal actions get -1e10.
+  ``sim.values.value_sends.ValueSends.features``) and the four slopes learnt from 0; illegal
+  actions get -1e10.
 
 Computed factorised (same values as the formulas, far fewer flops): a score ``(W_q a) . (W_k b)``
 is ``a . (W_q^T W_k b)`` with the keys never materialised; an attention-weighted value ``sum_l
@@ -49,7 +49,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from configs.errors import ConfigError
-from learner.pair_score import PAIR_HIDDEN, PAIR_INPUTS, pair_inputs, pair_scores
 from learner.quant_ste import quantise_ste
 from sim.obs import GROUP_FIELDS, MATE_FIELDS, GroupField, MateField, ObsLayout, member_table
 
@@ -80,12 +79,9 @@ class NetSpec:
     per_group_values: bool = True
     slot_message: bool = False
     report_message: bool = False
-    pair_score: bool = False
     value_features: bool = False
     value_gain: float = 4.0  # value_features: logit += value_gain * slope_type * value
-    value_init: float = 0.0  # value_features: the slopes' start, logits per reward unit
     value_clip: float = 10.0  # value_features: the values' clip (value_sends.encode_value)
-    value_log: bool = False  # value_features: the values on a log scale
     value_local: bool = False  # value_features: from each agent's row (sim.values.local_values)
     value_neutral: bool = False  # value_local: another group's member reads 0, not -clip
     value_reports: bool = False  # value_local: another group's member from its leader's report
@@ -132,7 +128,6 @@ class HybridActor(nn.Module):
 
     slot_of_uav: torch.Tensor  # buffers (``register_buffer``), declared for the type checker
     group_of: torch.Tensor
-    rule_bias: torch.Tensor  # train.value_init: the type biases of the starting policy
 
     def __init__(self, spec: NetSpec) -> None:
         super().__init__()
@@ -182,18 +177,8 @@ class HybridActor(nn.Module):
             nn.init.normal_(self.slot_dec.weight, std=0.1)
         if spec.report_message:  # the members' reports in the message (an extension)
             self.rep_key = nn.Linear(H, H, bias=False)
-        if spec.pair_score and not spec.report_message:
-            raise ConfigError(
-                "train.pair_score needs train.report_message = true (it reads the reports)"
-            )
-        if spec.pair_score:  # the pairwise receiver score (learner.pair_score, an extension)
-            self.pair_h = nn.Linear(H, PAIR_HIDDEN)
-            self.pair_x = nn.Linear(PAIR_INPUTS, PAIR_HIDDEN, bias=False)
-            self.pair_o = nn.Linear(PAIR_HIDDEN, 1, bias=False)
         if spec.value_features:  # slopes of the actions' values (an extension), learnt from 0
             self.value_slope = nn.Parameter(torch.zeros(N_TYPES))
-            if spec.value_init > 0:  # residual RL: start from the values' rule, softened
-                self._start_at_rule(spec.value_init)
         self.register_buffer("slot_of_uav", torch.as_tensor(spec.slot_of_uav()), persistent=False)
         self.register_buffer("group_of", torch.as_tensor(spec.group_of()), persistent=False)
         self._equal_groups = all(s == G for s in spec.sizes)
@@ -376,9 +361,6 @@ class HybridActor(nn.Module):
                 self.report_rows(seen),
             )
         slots = torch.where(is_own[..., None], own_slot[..., None, :], other_slot) * self.scale
-        if self.spec.pair_score:  # + w_o . relu(W_h h_i + W_x [receiver j, cost_ij, flags])
-            x = pair_inputs(p, self.report_fields(seen), is_own)
-            slots = slots + pair_scores(h, x, self.pair_h, self.pair_x, self.pair_o)
         targets = slots.flatten(-2)[..., self.slot_of_uav]
         kind = self.action_types(p)
         logits = torch.cat([self.standby(h), targets], dim=-1)
@@ -387,33 +369,12 @@ class HybridActor(nn.Module):
             logits = logits + self.value_logits(p, kind)
         return torch.where(action_mask, logits, torch.full_like(logits, ILLEGAL_LOGIT)), ctx
 
-    @torch.no_grad()
-    def _start_at_rule(self, k: float) -> None:
-        """Slopes at ``k`` logits per reward unit and the send types' biases at ``-k x`` the
-        rule's margin plus the log of the paper shape's legal count (undoing the type prior's
-        ``-log count`` there), so the first argmax is the ``dp_sends_all`` rule's action
-        wherever the network's own logits are small (``train.value_init``)."""
-        from sim.values.value_sends import MARGIN, encode_value
-
-        spec = self.spec
-        self.value_slope.fill_(k / spec.value_gain)
-        intra, inter = spec.max_group - 1, spec.n_uavs - spec.max_group
-        margin = float(encode_value(MARGIN, spec.value_clip, spec.value_log))
-        self.type_bias[2] = -k * margin + math.log(max(intra, 1))
-        self.type_bias[3] = -k * margin + math.log(max(inter, 1))
-        self.register_buffer("rule_bias", self.type_bias.detach().clone(), persistent=False)
-
     def exploration_prior(
         self, p: dict[str, torch.Tensor], action_mask: torch.Tensor
     ) -> torch.Tensor:
-        """The logits the PPO bonus ``-KL(pi || prior)`` pulls towards: the type-balanced prior,
-        or with ``train.value_init`` the starting policy (the values' rule, softened), so that
-        residual RL is held near the rule rather than pulled to every type alike."""
-        kind = self.action_types(p)
-        prior = self.type_prior(p, action_mask, learnt=False, kind=kind)
-        if self.spec.value_features and self.spec.value_init > 0:
-            prior = prior + self.rule_bias[kind] + self.spec.value_init * p["vfeat"]
-        return prior
+        """The logits the PPO bonus ``-KL(pi || prior)`` pulls towards: the type-balanced prior
+        without the learnt type biases."""
+        return self.type_prior(p, action_mask, learnt=False)
 
     def value_logits(self, p: dict[str, torch.Tensor], kind: torch.Tensor) -> torch.Tensor:
         """``value_gain * slope[kind] * f_a [..., N, N+1]`` of the actions' values ``f``

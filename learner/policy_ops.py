@@ -99,11 +99,10 @@ def agent_rewards(info: dict[str, Any], tc: Any) -> np.ndarray:
 
 
 def credit_mix(reward_agent: torch.Tensor, group_mean: torch.Tensor, tc: Any) -> torch.Tensor:
-    """The learning signal ``[..., N]`` of each agent: ``reward_scale * (credit_own * r_i +
-    credit_group * mean_{j in g(i)} r_j + credit_team * mean_j r_j)`` from the per-agent rewards
-    ``r`` (``info["reward_agent"]``, whose sum over agents is the team reward of Eq. 11)."""
+    """The learning signal ``[..., N]`` of each agent: ``credit_own * r_i + credit_group *
+    mean_{j in g(i)} r_j + credit_team * mean_j r_j`` from the per-agent rewards ``r``
+    (``info["reward_agent"]``, whose sum over agents is the team reward of Eq. 11)."""
     r = reward_agent.to(group_mean.dtype)
     group = r @ group_mean.T
     team = r.mean(-1, keepdim=True)
-    mixed = tc.credit_own * r + tc.credit_group * group + tc.credit_team * team
-    return mixed * tc.reward_scale
+    return tc.credit_own * r + tc.credit_group * group + tc.credit_team * team

@@ -156,7 +156,6 @@ def build(
                 "bc_value": cfg.train.bc_value,
                 "bc_keep": cfg.train.bc_keep,
                 "bc_soft": cfg.train.bc_soft,
-                "bc_lr_end": cfg.train.bc_lr_end,
             }
             if cfg.train.bc_steps
             else None

@@ -32,11 +32,11 @@ def learner(name: str, cfg: RunConfig = CFG) -> Mappo | Maac:
 
 
 def slopes_of(algo: Mappo | Maac) -> list[torch.Tensor]:
-    """Every copy of the value slopes a learner holds (MAAC: policy, target and average)."""
+    """Every copy of the value slopes a learner holds (MAAC: policy and target)."""
     if isinstance(algo, Mappo):
         assert algo.values is not None
         return [algo.values.slope]
-    nets = (algo.policy, algo.target_policy, algo.eval_policy)
+    nets = (algo.policy, algo.target_policy)
     return [net.values.slope for net in nets if net.values is not None]
 
 
@@ -114,11 +114,9 @@ def test_state_dict_round_trip_resumes_identically(name: str) -> None:
 
 
 @pytest.mark.parametrize("algo", ["mappo", "maac"])
-def test_flat_learners_refuse_report_values_and_a_rule_start(algo: str) -> None:
+def test_flat_learners_refuse_report_values(algo: str) -> None:
     with pytest.raises(ConfigError, match=r"train.value_source.*mappo or maac"):
         replace(CFG, train={"algo": algo, "value_source": "reports", "report_message": True})
-    with pytest.raises(ConfigError, match=r"train.value_init.*hybrid"):
-        replace(CFG, train={"algo": algo, "value_init": 1.0})
 
 
 def test_a_flat_actor_without_values_is_unchanged(tmp_path: Path) -> None:

@@ -11,7 +11,6 @@ from learner_conformance import check_resume
 
 from configs.errors import ConfigError
 from configs.run import load_config, replace
-from learner.hamrl import split_obs
 from learner.hybrid_ppo import HybridPPO, RunningNorm, make_hamrl
 from learner.runtime.actor import NumpyActor
 
@@ -130,71 +129,6 @@ def test_export_runs_in_numpy(tmp_path: Path) -> None:
     assert NumpyActor.load(path).hidden == CFG.train.hidden
 
 
-def test_dagger_clones_the_teacher_on_the_learners_own_states() -> None:
-    """``train.dagger_steps``: after the warm start the learner acts, the teacher labels, and
-    the loss is the cloning loss alone (no PPO terms) until bc_steps + dagger_steps; then RL."""
-    cfg = replace(CFG, train={"n_envs": 2, "bc_steps": 1, "dagger_steps": 60})
-    algo = HybridPPO(cfg, "hamrl")
-    algo.iterate()  # the warm start: 40 env steps
-    done = algo.bc_done
-    seen: dict[str, object] = {}
-    rollout = algo._rollout
-
-    def spy(
-        teacher: object = None, seeds: object = None, labeller: object = None, greedy: bool = False
-    ) -> object:
-        seen.update(teacher=teacher, labeller=labeller, greedy=greedy)
-        return rollout(teacher, seeds, labeller, greedy)
-
-    algo._rollout = spy  # type: ignore[method-assign]
-    stats = algo.iterate()
-    assert seen["teacher"] is None and seen["labeller"] is not None  # the learner acted
-    assert seen["greedy"] is False  # train.dagger_greedy off: it sampled
-    assert "bc_loss" in stats and "pi_loss" not in stats
-    assert algo.bc_done > done
-    while algo.bc_done < cfg.train.bc_steps + cfg.train.dagger_steps:
-        algo.iterate()
-    assert "pi_loss" in algo.iterate()
-
-
-def test_send_weight_reweights_the_cloning_loss() -> None:
-    """``train.bc_send_weight``: the teacher's sends weigh more in the cloning loss; at 1 the
-    loss is the plain mean log-likelihood."""
-    cfg = replace(CFG, train={"n_envs": 2, "bc_steps": 10_000, "bc_value": False})
-    algo = HybridPPO(cfg, "hamrl")
-    data = algo._rollout(algo_teacher(cfg))
-    flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in data.items()}
-    rows = torch.nonzero(flat["active"])[:, 0]
-    batch = {k: v[rows] for k, v in flat.items()}
-    kind = algo.actor.action_types(split_obs(algo.layout, batch["flat"]))
-    sends = kind.gather(-1, batch["action"][..., None])[..., 0] >= 2
-    assert sends.any() and not sends.all()
-    plain = algo._minibatch_loss(batch, bc=True)[1]
-    heavy = HybridPPO(replace(cfg, train={"bc_send_weight": 5.0}), "hamrl")
-    heavy.load_state_dict(algo.state_dict())
-    weighted = heavy._minibatch_loss(batch, bc=True)[1]
-    assert weighted["bc_loss"] != pytest.approx(plain["bc_loss"])
-    assert weighted["bc_accuracy"] == pytest.approx(plain["bc_accuracy"])  # still unweighted
-    with pytest.raises(ConfigError, match="train.bc_send_weight"):
-        replace(CFG, train={"bc_send_weight": 0.0})
-    with pytest.raises(ConfigError, match="train.dagger_steps"):
-        replace(CFG, train={"dagger_steps": 10})
-    with pytest.raises(ConfigError, match="train.dagger_steps"):
-        replace(CFG, train={"algo": "maac", "bc_steps": 10, "dagger_steps": 10})
-
-
-def test_greedy_rollout_is_the_argmax() -> None:
-    """``train.dagger_greedy``: the DAgger rollout takes the actor's argmax, so two rollouts of
-    the same episodes agree, where sampled ones do not."""
-    algo = HybridPPO(replace(CFG, train={"n_envs": 2}), "hamrl")
-    seeds = np.array([5, 6])
-    first = algo._rollout(None, seeds, greedy=True)["action"]
-    assert torch.equal(first, algo._rollout(None, seeds, greedy=True)["action"])
-    assert not torch.equal(
-        algo._rollout(None, seeds)["action"], algo._rollout(None, seeds)["action"]
-    )
-
-
 def test_soft_targets_clone_the_teachers_values() -> None:
     """``train.bc_soft``: the rollout stores the teacher's soft targets beside its actions, and
     the cloning loss is their cross-entropy: the hard loss as the temperature goes to 0, another
@@ -220,27 +154,16 @@ def test_soft_targets_clone_the_teachers_values() -> None:
         replace(CFG, train={"bc_soft": -1.0, "bc_policy": "dp_sends"})
 
 
-def test_cloning_learning_rate_falls_to_its_end_then_rl_takes_lr() -> None:
-    """``train.bc_lr_end``: the optimiser's rate falls linearly from lr to lr * bc_lr_end over
-    the warm start (after each rollout it is the rate at the steps done by its end) and is lr
-    again for the RL after it."""
-    cfg = replace(CFG, train={"n_envs": 2, "bc_steps": 60, "bc_lr_end": 0.1, "lr": 1e-3})
+def test_cloning_runs_at_lr_then_rl_falls_from_it() -> None:
+    """The warm start runs at ``train.lr``; the RL after it starts there too."""
+    cfg = replace(CFG, train={"n_envs": 2, "bc_steps": 60, "lr_end": 0.5, "lr": 1e-3})
     algo = HybridPPO(cfg, "hamrl")
-    assert algo.bc_lr(0) == pytest.approx(1e-3)
-    assert algo.bc_lr(30) == pytest.approx(0.55e-3)
-    assert algo.bc_lr(60) == pytest.approx(1e-4) == algo.bc_lr(1_000)
-    assert algo.bc_lr(None) == pytest.approx(1e-3)
     algo.iterate()  # the warm start: 40 env steps
-    assert algo.bc_done == 40
-    assert algo.opt.param_groups[0]["lr"] == pytest.approx(1e-3 * (1 - 0.9 * 40 / 60))
+    assert algo.bc_done == 40 and algo.opt.param_groups[0]["lr"] == 1e-3
     algo.iterate()
-    assert algo.opt.param_groups[0]["lr"] == pytest.approx(1e-4)  # done: 80 >= 60
+    assert algo.opt.param_groups[0]["lr"] == 1e-3  # done: 80 >= 60
     assert "pi_loss" in algo.iterate()
-    assert algo.opt.param_groups[0]["lr"] == pytest.approx(1e-3)
-    with pytest.raises(ConfigError, match="train.bc_lr_end"):
-        replace(CFG, train={"bc_lr_end": 0.0})
-    with pytest.raises(ConfigError, match="train.bc_lr_end"):
-        replace(CFG, train={"bc_lr_end": 0.5, "algo": "maac", "bc_steps": 10})
+    assert algo.opt.param_groups[0]["lr"] < 1e-3
 
 
 def test_rl_learning_rate_falls_linearly_to_lr_end_at_env_steps() -> None:
@@ -248,19 +171,19 @@ def test_rl_learning_rate_falls_linearly_to_lr_end_at_env_steps() -> None:
     RL's first step (after the warm start) to lr * lr_end at ``train.env_steps``, then stays."""
     cfg = replace(CFG, train={"n_envs": 2, "env_steps": 200, "lr_end": 0.1, "lr": 1e-3})
     algo = HybridPPO(cfg, "hamrl")
-    assert algo.bc_lr(None) == pytest.approx(1e-3)
+    assert algo.rl_lr() == pytest.approx(1e-3)
     algo.iterate()
     done = algo.total_env_steps
     assert 0 < done < 200
     assert algo.opt.param_groups[0]["lr"] == pytest.approx(1e-3 * (1 - 0.9 * done / 200))
     algo.total_env_steps = 1_000
-    assert algo.bc_lr(None) == pytest.approx(1e-4)
+    assert algo.rl_lr() == pytest.approx(1e-4)
     warm = replace(cfg, train={"bc_steps": 100, "env_steps": 300})
     algo = HybridPPO(warm, "hamrl")
     algo.total_env_steps = 100  # the warm start done: the RL starts at lr
-    assert algo.bc_lr(None) == pytest.approx(1e-3)
+    assert algo.rl_lr() == pytest.approx(1e-3)
     algo.total_env_steps = 200
-    assert algo.bc_lr(None) == pytest.approx(0.55e-3)
+    assert algo.rl_lr() == pytest.approx(0.55e-3)
     with pytest.raises(ConfigError, match="train.lr_end"):
         replace(CFG, train={"lr_end": 0.0})
     with pytest.raises(ConfigError, match="train.lr_end"):

@@ -79,34 +79,12 @@ def test_type_prior_gives_every_legal_type_equal_mass() -> None:
     torch.testing.assert_close(torch.stack(by_type), torch.full((4,), 0.25))
 
 
-def test_auto_entropy_weight_moves_toward_its_target(cfg: RunConfig) -> None:
-    """maac.target_entropy: alpha falls while the entropy is above the target, rises below it."""
-    for target, rises in ((0.01, False), (0.99, True)):
-        algo = Maac(
-            replace(
-                cfg, train={"warmup_steps": 80}, maac={"target_entropy": target, "alpha_lr": 0.05}
-            )
-        )
-        start = algo.alpha["log"].item()
-        for _ in range(3):
-            algo.iterate()
-        moved = algo.alpha["log"].item() - start
-        assert algo.total_updates > 0
-        assert (moved > 0) == rises, f"target {target}: log alpha moved by {moved:+.3f}"
-
-
 def test_fixed_entropy_weight_is_the_reference(cfg: RunConfig) -> None:
     algo = Maac(replace(cfg, train={"warmup_steps": 80}))
-    start = algo.alpha["log"].item()
     for _ in range(2):
         stats = algo.iterate()
-    assert algo.alpha["log"].item() == start
+    assert algo.total_updates > 0
     assert stats["alpha"] == pytest.approx(1.0 / algo.mc.reward_scale)
-
-
-def test_resume_with_a_learned_entropy_weight(cfg: RunConfig) -> None:
-    small = replace(cfg, train={"warmup_steps": 80}, maac={"target_entropy": 0.3})
-    check_resume(lambda: Maac(small), before=2, after=2)
 
 
 def test_warm_start_clones_the_teacher_then_hands_over(cfg: RunConfig) -> None:
@@ -135,25 +113,6 @@ def test_warm_start_clones_the_teacher_then_hands_over(cfg: RunConfig) -> None:
     assert after > 0.85 and after > before + 0.2, f"agreement {before:.3f} -> {after:.3f}"
     algo.iterate()  # past bc_steps: its own stochastic policy acts, SAC's loss
     assert not algo._cloning and algo.bc_done < 800 + 200
-
-
-def test_twin_critics_train_only_when_asked(cfg: RunConfig) -> None:
-    for twin in (False, True):
-        algo = Maac(replace(cfg, train={"warmup_steps": 80}, maac={"twin_q": twin}))
-        before = [p.detach().clone() for p in algo.critic2.parameters()]
-        for _ in range(2):
-            algo.iterate()
-        moved = any(
-            not torch.equal(a, p) for a, p in zip(before, algo.critic2.parameters(), strict=True)
-        )
-        assert algo.total_updates > 0
-        assert moved == twin, f"twin_q={twin}: the second critic moved={moved}"
-        assert ("critic2" in algo.stateful) == twin
-
-
-def test_resume_with_twin_critics(cfg: RunConfig) -> None:
-    small = replace(cfg, train={"warmup_steps": 80}, maac={"twin_q": True})
-    check_resume(lambda: Maac(small), before=2, after=2)
 
 
 def test_n_step_targets_by_hand(cfg: RunConfig) -> None:
@@ -201,91 +160,6 @@ def test_n_step_learns_and_resumes(cfg: RunConfig) -> None:
     check_resume(lambda: Maac(small), before=2, after=2)
 
 
-def test_policy_lr_sets_only_the_policy_rate(cfg: RunConfig) -> None:
-    algo = Maac(replace(cfg, maac={"policy_lr": 1e-4}))
-    assert algo.policy_opt.param_groups[0]["lr"] == 1e-4
-    assert algo.critic_opt.param_groups[0]["lr"] == cfg.train.lr
-    default = Maac(cfg)
-    assert default.policy_opt.param_groups[0]["lr"] == cfg.train.lr
-    with pytest.raises(ConfigError, match="maac.policy_lr=-1.0 is not allowed"):
-        replace(cfg, maac={"policy_lr": -1.0})
-
-
-def test_eval_ema_averages_only_what_is_evaluated(cfg: RunConfig) -> None:
-    """maac.eval_ema: training follows the current policy bit for bit; evaluation and export use
-    the average, which lags it; rate 1 is the current policy again."""
-    small = replace(cfg, train={"warmup_steps": 80})
-    runs = {}
-    for rate in (0.0, 0.01, 1.0):
-        algo = Maac(replace(small, maac={"eval_ema": rate}))
-        for _ in range(2):
-            algo.iterate()
-        assert algo.total_updates > 0
-        assert ("eval_policy" in algo.stateful) == (rate > 0)
-        runs[rate] = algo
-    plain, averaged, full = runs[0.0], runs[0.01], runs[1.0]
-    for a, b in zip(plain.policy.parameters(), averaged.policy.parameters(), strict=True):
-        assert torch.equal(a, b), "the average changed what training did"
-    pairs = zip(averaged.policy.parameters(), averaged.eval_policy.parameters(), strict=True)
-    assert all(not torch.equal(a, b) for a, b in pairs), "the average does not lag"
-    for a, b in zip(full.policy.parameters(), full.eval_policy.parameters(), strict=True):
-        torch.testing.assert_close(a, b)
-    exported = averaged.export_actor()
-    current = plain.export_actor()
-    assert exported.keys() == current.keys()
-    assert any(not np.array_equal(exported[k], current[k]) for k in exported)
-    np.testing.assert_allclose(
-        exported["p.0.weight"], averaged.eval_policy.net[0].weight.numpy(), rtol=1e-6
-    )
-    np.testing.assert_allclose(
-        current["p.0.weight"], plain.policy.net[0].weight.detach().numpy(), rtol=1e-6
-    )
-    with pytest.raises(ConfigError, match="maac.eval_ema=2.0 is not allowed"):
-        replace(cfg, maac={"eval_ema": 2.0})
-
-
-def test_resume_with_eval_ema(cfg: RunConfig) -> None:
-    small = replace(cfg, train={"warmup_steps": 80}, maac={"eval_ema": 0.01})
-    check_resume(lambda: Maac(small), before=2, after=2)
-
-
-def _filled(cfg: RunConfig, **train: float) -> Maac:
-    """A learner after two iterations (its replay filled), for paired with/without tests."""
-    base = Maac(replace(cfg, train={"warmup_steps": 80, **train}))
-    for _ in range(2):
-        base.iterate()
-    return base
-
-
-def _variant(base: Maac, **maac: float) -> Maac:
-    """A copy of ``base`` with those ``maac`` fields changed (the same weights and replay)."""
-    import copy
-    import dataclasses
-
-    algo = copy.deepcopy(base)
-    algo.mc = dataclasses.replace(algo.mc, **maac)
-    return algo
-
-
-def test_cql_lowers_the_q_of_actions_not_taken(cfg: RunConfig) -> None:
-    """The same critic, the same batch and targets: 20 critic steps with and without the term."""
-    base = _filled(cfg)
-    b = base.buffer.sample(64, np.random.default_rng(7))
-    gaps = {}
-    for weight in (0.0, 5.0):
-        algo = _variant(base, cql=weight)
-        for _ in range(20):
-            algo._critic_step(algo.critic, algo.critic_opt, b, b["reward"])
-        with torch.no_grad():
-            q_all, _ = algo._q(algo.critic, b["obs"], b["action"])
-        q = q_all.gather(-1, b["action"][..., None])[..., 0]
-        soft_max = torch.logsumexp(q_all.masked_fill(~b["mask"], -torch.inf), dim=-1)
-        gaps[weight] = float((soft_max - q).mean())
-    assert gaps[5.0] < gaps[0.0] - 0.1, gaps
-    with pytest.raises(ConfigError, match="maac.cql"):
-        replace(cfg, maac={"cql": -1.0})
-
-
 def test_explore_draws_that_share_from_the_type_prior(cfg: RunConfig) -> None:
     """maac.explore replaces that share of the training actions by legal draws that give
     standby, execute and the mates equal mass (never another group); 0 leaves them as they are."""
@@ -307,26 +181,3 @@ def test_explore_draws_that_share_from_the_type_prior(cfg: RunConfig) -> None:
         np.testing.assert_allclose(shares, expected, atol=0.02)
     with pytest.raises(ConfigError, match="maac.explore"):
         replace(cfg, maac={"explore": 1.5})
-
-
-def test_kl_holds_the_policy_near_its_target(cfg: RunConfig) -> None:
-    """The same learner, the same batches: 30 updates with and without maac.kl; the KL term
-    keeps the policy nearer its slowly averaged target policy."""
-    base = _filled(cfg, tau=0.001)
-    batch = base.buffer.sample(64, np.random.default_rng(5))
-    kls = {}
-    for weight in (0.0, 10.0):
-        algo = _variant(base, kl=weight)
-        for step in range(30):
-            algo.rng = np.random.default_rng(step)  # the same minibatches for both
-            algo._update()
-        with torch.no_grad():
-            now = torch.log_softmax(algo.policy_logits(batch["obs"], batch["mask"]), -1)
-            slow = torch.log_softmax(
-                algo._logits(algo.target_policy, batch["obs"], batch["mask"]), -1
-            )
-            gap = torch.where(batch["mask"], now - slow, torch.zeros_like(now))
-            kls[weight] = float((now.exp() * gap).sum(-1).mean())
-    assert kls[10.0] < 0.5 * kls[0.0], kls
-    with pytest.raises(ConfigError, match="maac.kl"):
-        replace(cfg, maac={"kl": -1.0})

@@ -36,7 +36,7 @@ def test_value_norm_inverts_and_tracks_targets() -> None:
 
 def test_gae_hand_computed(cfg: RunConfig) -> None:
     algo = Mappo(cfg)
-    gamma, lam = algo.tc.gamma, algo.pc.gae_lambda
+    gamma, lam = algo.tc.gamma, algo.tc.gae_lambda
     N = algo.N
     # one episode of 3 steps then one inactive step; values constant 1, rewards 1, 2, 3
     roll = {

@@ -46,7 +46,7 @@ def test_np_actor_layout_is_sim_obs_layout() -> None:
         obs.GroupField.COST,
         obs.GroupField.IS_OWN,
     ), "learner/runtime/actor.py restates the columns of sim/obs.py: make them agree"
-    from learner import networks, pair_score
+    from learner import networks
 
     restated = (np_actor.REPORT_FIELDS, np_actor.MATE_ALIVE, np_actor.MATE_INTRA_COST)
     wanted = (
@@ -54,7 +54,6 @@ def test_np_actor_layout_is_sim_obs_layout() -> None:
         int(obs.MateField.ALIVE),
         int(obs.MateField.INTRA_COST),
     )
-    assert tuple(int(f) for f in pair_score.PAIR_FIELDS) == wanted[0]
     assert restated == wanted, (
         "learner/runtime/actor.py restates learner/networks.py's report columns"
     )
@@ -71,17 +70,16 @@ def test_numpy_quantiser_equals_bus_quant() -> None:
     ("variant", "message"),
     [(v, "learned") for v in VARIANTS]
     + [("hamrl", "slot"), ("hama", "slot"), ("hamrl", "report"), ("hama", "report")]
-    + [("hamrl", "slot+report"), ("hamrl", "reports only"), ("hamrl", "report+pair")],
+    + [("hamrl", "slot+report"), ("hamrl", "reports only")],
 )
 def test_numpy_actor_matches_torch(variant: str, message: str, tmp_path: Path) -> None:
     """``message``: the learned one, the member-aware one (slot), the members' reports closing
-    it (report; with 2 learned values, or none at all: reports only), with the pair score."""
+    it (report; with 2 learned values, or none at all: reports only)."""
     cfg = replace(
         CFG,
         train={
             "slot_message": "slot" in message,
             "report_message": "report" in message,
-            "pair_score": "pair" in message,
         },
     )
     if "report" in message:
@@ -90,7 +88,6 @@ def test_numpy_actor_matches_torch(variant: str, message: str, tmp_path: Path) -
     algo = HybridAC(cfg, variant)
     assert hasattr(algo.actor, "slot_dec") == ("slot" in message)
     assert hasattr(algo.actor, "rep_key") == ("report" in message)
-    assert hasattr(algo.actor, "pair_o") == ("pair" in message)
     algo.iterate()  # a few updates so that the weights are not the initial ones
     with torch.no_grad():  # a learnt type bias, not the zero init
         algo.actor.type_bias.copy_(torch.tensor([0.3, -0.2, 0.1, -0.4]))

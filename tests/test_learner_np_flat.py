@@ -32,17 +32,13 @@ from sim.evaluate import run_episodes
 ROOT = Path(__file__).resolve().parent.parent
 CFG = replace(load_config("configs/ci.toml"), train={"n_envs": 4, "warmup_steps": 0})
 TOL = 1e-5
-ALGOS = ["mappo", "maac", "maac_no_prior", "maac_absolute"]
+ALGOS = ["mappo", "maac"]
 
 
 def trained(name: str) -> Algorithm:
     """A learner of ``name`` after one training iteration (weights off their initial values)."""
     algo: Algorithm
-    if name == "mappo":
-        algo = Mappo(CFG)
-    else:
-        maac = {"type_prior": name != "maac_no_prior", "relative": name != "maac_absolute"}
-        algo = Maac(replace(CFG, maac=maac))
+    algo = Mappo(CFG) if name == "mappo" else Maac(CFG)
     algo.iterate()
     return algo
 
@@ -73,8 +69,8 @@ def test_numpy_flat_actor_matches_torch(name: str, tmp_path: Path) -> None:
     algo = trained(name)
     actor = FlatActor.load(export_actor(algo, tmp_path / "actor.npz"))
     assert actor.algo == algo.name
-    assert actor.type_prior == (name in ("maac", "maac_absolute"))
-    assert actor.relative == (name != "maac_absolute")
+    assert actor.type_prior == (name == "maac")
+    assert actor.relative
     env = BatchEnv(CFG.env, CFG.risk, batch=6)
     obs = env.reset(11)
     for _ in range(4):  # past the first step, so that loads, queues and risk differ

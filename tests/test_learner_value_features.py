@@ -73,7 +73,7 @@ def test_features_are_the_rule_values() -> None:
 
 
 def test_log_values_keep_the_rule_and_part_the_large_sends() -> None:
-    """``train.value_log`` with a wide ``train.value_clip``: the features are ``sign log(1 +
+    """``value_rule(log=True)`` with a wide clip: the features are ``sign log(1 +
     |v|)`` of the raw values clipped; the rule is still their argmax with the margin encoded the
     same way, and sends a clip ties are told apart (a clip at 1 here: the small CI shape has no
     send worth 10)."""
@@ -108,22 +108,15 @@ def test_log_values_keep_the_rule_and_part_the_large_sends() -> None:
 
 
 @pytest.mark.parametrize(
-    ("log", "source"),
-    [
-        (False, "rule"),
-        (True, "rule"),
-        (False, "local"),
-        (False, "local_neutral"),
-        (False, "reports"),
-    ],  # fmt: skip
+    ("clip", "source"),
+    [(10.0, "rule"), (100.0, "rule"), (10.0, "local"), (10.0, "local_neutral"), (10.0, "reports")],
 )
 def test_value_features_reach_the_logits_and_numpy_matches_torch(
-    tmp_path: Path, log: bool, source: str
+    tmp_path: Path, clip: float, source: str
 ) -> None:
-    clip = 100.0 if log else 10.0
     more = {"report_message": True} if source == "reports" else {}  # reports close messages
     cfg = replace(
-        CFG, train={"value_log": log, "value_clip": clip, "value_source": source, **more},
+        CFG, train={"value_clip": clip, "value_source": source, **more},
         budget={"d_msg": 17} if more else {},
     )  # fmt: skip
     algo = HybridPPO(cfg, "hamrl")
@@ -159,12 +152,11 @@ def test_value_features_reach_the_logits_and_numpy_matches_torch(
     # the numpy actor: the same actions as the torch one on whole episodes
     actor = NumpyActor.load(export_actor(algo, tmp_path / "actor.npz"))
     assert actor.value_features and actor.value_gain == 3.0
-    assert actor.value_log == log and actor.value_clip == cfg.train.value_clip
+    assert not actor.value_log and actor.value_clip == cfg.train.value_clip
     assert actor.value_local == (source != "rule")
     assert actor.value_neutral == (source == "local_neutral")
     assert actor.value_reports == (source == "reports")
-    if log:  # the actor read the values on the log scale
-        assert float(vfeat.abs().max()) <= np.log1p(100.0) + 1e-5
+    assert float(vfeat.abs().max()) <= clip + 1e-5
     if source.startswith("local"):  # each agent's values from its own row (sim.values.local_values)
         other = vfeat.numpy()[..., 1:][:, env.group_of[:, None] != env.group_of]
         assert np.all(other == (0.0 if source == "local_neutral" else -clip))
@@ -228,30 +220,6 @@ def test_value_features_config_and_swarm_refusals(tmp_path: Path) -> None:
         ActorAdapter(replace(local, budget={"d_msg": 17}), str(here))
 
 
-@pytest.mark.parametrize("log", [False, True])
-def test_value_init_starts_at_the_rule(log: bool) -> None:
-    """``train.value_init``: the first actor's argmax is the ``dp_sends_all`` rule's action
-    (residual RL), sends included, on the log scale too; 0 keeps the plain start; needs the
-    values."""
-    rule = make_policy("dp_sends_all", 0)
-    train = {"value_init": 40.0, "value_log": log, "value_clip": 100.0 if log else 10.0}
-    algo = HybridPPO(replace(CFG, train=train), "hamrl")
-    assert torch.allclose(algo.actor.value_slope, torch.full((4,), 40.0 / 3.0))
-    decided = sends = 0
-    for step in (0, 3, 7, 12):
-        env, obs = _env_at(step)
-        mine, want = algo.act(env, obs, True), rule(env, obs)
-        live = obs.action_mask.sum(-1) > 1  # states with a choice
-        np.testing.assert_array_equal(mine[live], want[live])
-        decided += int(live.sum())
-        sends += int(((want > 0) & (want - 1 != np.arange(env.N)))[live].sum())
-    assert decided > 20 and sends > 5, "too few decisions or sends: the test checks nothing"
-    with pytest.raises(ConfigError, match="train.value_init"):
-        load_config("configs/ci.toml", ["train.value_init=2"])
-    with pytest.raises(ConfigError, match="train.value_init"):
-        load_config("configs/ci.toml", ["train.value_features=true", "train.value_init=-1"])
-
-
 def test_eval_of_a_run_folder_reads_its_selected_actor(tmp_path: Path) -> None:
     """``hamrl eval --checkpoint RUN`` loads the run's ``best_actor.npz`` (validation-selected),
     a named ``.npz`` that file, a model folder its ``actor.npz``."""
@@ -270,22 +238,6 @@ def test_eval_of_a_run_folder_reads_its_selected_actor(tmp_path: Path) -> None:
     np.testing.assert_allclose(best, 0.5)
     last = load_shipped(tmp_path / "actor.npz").actor.p["value_slope"]
     np.testing.assert_allclose(last, 0.0)
-
-
-def test_value_warmup_fits_the_critic_alone() -> None:
-    """``train.value_warmup``: RL's first env steps move the value net, not the actor."""
-    algo = HybridPPO(replace(CFG, train={"value_init": 4.0, "value_warmup": 10**6}), "hamrl")
-    actor0 = {k: v.clone() for k, v in algo.actor.state_dict().items()}
-    value0 = {k: v.clone() for k, v in algo.value.state_dict().items()}
-    stats = algo.iterate()
-    assert "v_loss" in stats and "pi_loss" not in stats
-    for k, v in algo.actor.state_dict().items():
-        assert torch.equal(v, actor0[k]), f"the actor moved in the warm-up: {k}"
-    assert any(not torch.equal(v, value0[k]) for k, v in algo.value.state_dict().items())
-    plain = HybridPPO(replace(CFG, train={"value_init": 4.0}), "hamrl")
-    assert "pi_loss" in plain.iterate()
-    with pytest.raises(ConfigError, match="train.value_warmup"):
-        load_config("configs/ci.toml", ["train.value_warmup=-1"])
 
 
 @pytest.mark.parametrize("folder", ["models/paper-hamrl-values"])

@@ -76,8 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _shipped_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
     """(config, policy, name, env steps) of a model folder or ``actor.npz``: numpy only."""
     from configs.errors import ConfigError
-    from configs.run import RunConfig
-    from configs.schema import apply_overrides, from_mapping, read_toml
+    from configs.run import load_config
     from learner.runtime.policy import CONFIG_FILE, NumpyPolicy, load_shipped
 
     shipped = load_shipped(args.checkpoint)
@@ -90,8 +89,7 @@ def _shipped_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
                 " HAMA actors (which read their mates' and the leaders' reports) take it"
             )
         shipped.actor.skip_full = args.skip_full == "on"
-    data = apply_overrides(read_toml(shipped.path / CONFIG_FILE), args.overrides)
-    cfg = from_mapping(RunConfig, data)
+    cfg = load_config(shipped.path / CONFIG_FILE, args.overrides)
     policy = NumpyPolicy(shipped.actor, cfg.budget)
     policy.check(cfg.env.n_uavs, cfg.env.n_groups, tuple(cfg.env.sizes))
     return cfg, policy, shipped.actor.algo, int(shipped.train.get("env_steps", 0))
@@ -100,7 +98,8 @@ def _shipped_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
 def _torch_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
     """(config, policy, name, env steps) of a training checkpoint (``checkpoint.pt``)."""
     from configs.errors import ConfigError
-    from configs.schema import apply_overrides, from_mapping, to_dict
+    from configs.run import config_from_data
+    from configs.schema import to_dict
     from learner.checkpoint import config_of, load_checkpoint
     from learner.train import make_algorithm
 
@@ -108,9 +107,7 @@ def _torch_policy(args: argparse.Namespace) -> tuple[Any, Any, str, int]:
     trained = config_of(payload)
     cfg = trained
     if args.overrides:
-        from configs.run import RunConfig
-
-        cfg = from_mapping(RunConfig, apply_overrides(to_dict(cfg), args.overrides))
+        cfg = config_from_data(to_dict(cfg), args.overrides)
     shape = (trained.env.n_uavs, trained.env.n_groups, tuple(trained.env.sizes))
     if shape != (cfg.env.n_uavs, cfg.env.n_groups, tuple(cfg.env.sizes)):
         raise ConfigError(
