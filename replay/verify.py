@@ -19,8 +19,7 @@ import numpy as np
 
 from bus import messages
 from configs.errors import ConfigError
-from configs.run import RunConfig
-from configs.schema import from_mapping
+from configs.run import RunConfig, config_from_data
 from replay.dataset import DatasetCounts, step_records
 from replay.errors import ReplayError
 from replay.process import CONFIG_META
@@ -110,7 +109,7 @@ def recorded_config(path: str | Path) -> RunConfig:
         raise ReplayError(f"{str(path)!r} has no {CONFIG_META} metadata: cannot re-simulate it")
     try:
         data = {name: json.loads(text) for name, text in meta.items()}
-        return from_mapping(RunConfig, data)
+        return config_from_data(data)  # a config stored by an older version reads too
     except (ValueError, ConfigError) as exc:
         raise ReplayError(f"{str(path)!r}: recorded config is not usable: {exc}") from None
 
