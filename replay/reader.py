@@ -174,15 +174,19 @@ class McapLog:
         if not magic:
             self._end_early(0, "file is empty")
             return False
-        if magic != MAGIC[: len(magic)]:
-            raise ReplayError(
-                f"{str(self.path)!r} is not an MCAP file: it starts with {magic[:8]!r}, "
-                f"expected {MAGIC!r}"
-            )
-        if len(magic) < len(MAGIC):
+        if len(magic) < len(MAGIC) and magic == MAGIC[: len(magic)]:
             self._end_early(len(magic), "file ends inside the leading magic")
             return False
-        tail = read_tail(stream, self.size)
+        tail = read_tail(stream, self.size) if len(magic) == len(MAGIC) else None
+        if magic != MAGIC:
+            # damaged magic in a file that ends as MCAP does (or whose header follows) is damage
+            if tail is None or not (tail.footer or _header_at(stream, len(MAGIC))):
+                raise ReplayError(
+                    f"{str(self.path)!r} is not an MCAP file: it starts with {magic[:8]!r}, "
+                    f"expected {MAGIC!r}"
+                )
+            self._damaged(0, len(MAGIC), "the leading magic is damaged", False)
+        assert tail is not None
         self.summary, self.summary_problem = tail.summary, tail.problem
         if tail.summary is not None:
             self.channels.update(tail.summary.channels)
@@ -426,6 +430,24 @@ class McapLog:
             self.messages_read, self.ledger.undeclared = read_before, undeclared_before
             raise
         return out, counts
+
+
+def _header_at(stream: BinaryIO, offset: int) -> bool:
+    """Whether a Header record (profile and library strings, nothing else) starts at ``offset``."""
+    stream.seek(offset)
+    head = stream.read(RECORD_HEAD.size)
+    if len(head) < RECORD_HEAD.size:
+        return False
+    opcode, length = RECORD_HEAD.unpack(head)
+    if opcode != OP_HEADER or length > 1024 * 1024:
+        return False
+    cur = Cursor(stream.read(length))
+    try:
+        cur.string(), cur.string()
+        cur.end()
+    except Malformed:
+        return False
+    return True
 
 
 def open_log(path: str | Path) -> McapLog:
