@@ -5,11 +5,12 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
 
-from configs.run import RunConfig
+from configs.run import POLICY_NAMES, RunConfig
 
 
 def evaluate(cfg: RunConfig, policy: str, episodes: int, seed: int, batch: int | None,
@@ -70,19 +71,18 @@ Summaries = dict[str, dict[str, dict[str, float]]]
 
 def compare(cfg: RunConfig, episodes: int, seed: int, out: Path, batch: int | None = None,
             progress: bool = True, time_limit: float | None = None,
-            ) -> tuple[Summaries, Path, Path]:  # fmt: skip
-    """Every reference policy and the bounds on the same seeds; returns summaries, CSV, PNG.
+            names: Sequence[str] = POLICY_NAMES) -> tuple[Summaries, Path, Path]:  # fmt: skip
+    """The policies ``names`` (every reference policy) and the bounds on the same seeds; returns
+    summaries, CSV, PNG.
 
     ``bound`` is the tightest bound (LP), ``bound_fluid`` the loosest; ``seconds`` per policy.
     """
     from sim.evaluate import summarise
-    from sim.policies import POLICIES
     from sim.policies.bound import bound_episodes
 
     frames = []
     summaries: Summaries = {}
-    names = list(POLICIES)
-    iterator = names
+    iterator: Sequence[str] = names
     if progress:
         from tqdm import tqdm
 

@@ -1,7 +1,7 @@
 """The calibration tables of docs/model.md: references and bounds per setting, and per eta.
 
-``python bench/calibration_table.py [episodes]`` prints both Markdown tables and the targets of
-issue 10 (paper setting), and writes every per-episode row to ``results/calibration.csv``.
+``python bench/calibration_table.py [episodes]`` prints both Markdown tables and the targets at
+the paper setting, and writes every per-episode row to ``results/calibration.csv``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 import pandas as pd
 
 from agents.comparison import Summaries, compare
-from configs.run import load_config
+from configs.run import POLICY_NAMES, RESEARCH_POLICY_NAMES, load_config
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "paper.toml"
@@ -24,6 +24,7 @@ SETTINGS = [[f"env.n_tasks={w}"] for w in (200, 400, 500)] + [
     [f"env.n_groups={m}", f"env.n_uavs={5 * m}", "env.n_tasks=400"] for m in range(8, 17) if m != 10
 ]
 ETAS = (0.5, 1.0, 2.0)
+ALL = (*POLICY_NAMES, *RESEARCH_POLICY_NAMES)  # every rule, so that "bound >= all" means all
 SHOWN = ("planner", "planner_greedy", "nntm_pays", "exec_if_pays", "nntm", "risk_threshold",
          "bound", "bound_fluid")  # fmt: skip
 ETA_SHOWN = ("planner", "planner_greedy", "nntm_pays", "exec_if_pays", "nntm", "always_execute",
@@ -33,7 +34,7 @@ ETA_SHOWN = ("planner", "planner_greedy", "nntm_pays", "exec_if_pays", "nntm", "
 def run(overrides: list[str], episodes: int) -> tuple[Summaries, pd.DataFrame]:
     cfg = load_config(PAPER, overrides)
     with tempfile.TemporaryDirectory() as out:
-        summaries, csv, _ = compare(cfg, episodes, SEED, Path(out), progress=False)
+        summaries, csv, _ = compare(cfg, episodes, SEED, Path(out), progress=False, names=ALL)
         rows = pd.read_csv(csv).assign(setting=" ".join(overrides) or "paper")
     return summaries, rows
 

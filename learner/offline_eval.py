@@ -45,7 +45,7 @@ def behaviour_policy(
 ) -> tuple[str, Callable[[Any, Any], np.ndarray] | None, str]:
     """(label, policy or None, why none) of one recording's ``hamrl.behaviour``."""
     from learner.runtime.policy import NumpyPolicy, load_actor
-    from sim.policies import POLICIES, make_policy
+    from sim.policies import POLICIES, RESEARCH_POLICIES, make_policy
 
     name = meta.get("policy", "")
     eps = float(meta.get("epsilon", "0") or 0)
@@ -61,7 +61,7 @@ def behaviour_policy(
         if meta.get("sha256") and hashlib.sha256(path.read_bytes()).hexdigest() != meta["sha256"]:
             return label, None, f"{weights!r} is not the file the recording was made with"
         policy: Callable[[Any, Any], np.ndarray] = NumpyPolicy(load_actor(path), cfg.budget)
-    elif name in POLICIES:
+    elif name in POLICIES or name in RESEARCH_POLICIES:
         label, policy = f"{name}{tail}", make_policy(name, seed)
     else:
         return name, None, f"the behaviour {name!r} is no simulator policy"

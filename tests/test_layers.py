@@ -78,10 +78,12 @@ def test_no_module_over_500_lines() -> None:
 
 
 def test_policy_names_in_the_config_are_the_simulators() -> None:
-    from configs.run import POLICY_NAMES
-    from sim.policies import POLICIES
+    from configs.run import POLICY_NAMES, RESEARCH_POLICY_NAMES
+    from sim.policies import POLICIES, RESEARCH_POLICIES
 
     assert tuple(POLICIES) == POLICY_NAMES
+    assert tuple(RESEARCH_POLICIES) == RESEARCH_POLICY_NAMES
+    assert not set(POLICIES) & set(RESEARCH_POLICIES)
 
 
 def test_no_import_cycles() -> None:

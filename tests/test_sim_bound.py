@@ -12,7 +12,7 @@ from configs.run import load_config
 from sim.env import BatchEnv
 from sim.evaluate import run_episodes
 from sim.obs import Observation, execute_actions
-from sim.policies import POLICIES, make_policy
+from sim.policies import POLICIES, RESEARCH_POLICIES, make_policy
 from sim.policies.bound import bound_episodes, tight_upper_bound, upper_bound
 from sim.policies.bound_lp import lp_bound
 
@@ -79,7 +79,7 @@ def test_lp_bound_is_above_every_policy_on_every_seed(name: str) -> None:
     bound = bound_episodes(env_cfg, risk_cfg, 8, 40)
     assert bound["lp_solved"].all()
     assert (bound["reward"] <= bound["reward_fluid"] + 1e-9).all()
-    for policy in POLICIES:
+    for policy in (*POLICIES, *RESEARCH_POLICIES):
         df = run_episodes(env_cfg, risk_cfg, make_policy(policy, 3), 8, 40)
         slack = bound["reward"].to_numpy() - df["reward"].to_numpy()
         assert slack.min() >= -1e-6, f"{policy} beats the LP bound by {-slack.min()} on {name}"

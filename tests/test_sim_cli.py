@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 
 from agents.cli import main
+from configs.run import POLICY_NAMES
 
 ROOT = Path(__file__).resolve().parent.parent
 DEMO = str(ROOT / "configs" / "demo.toml")
@@ -61,7 +62,7 @@ def test_compare_writes_csv_and_png(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert f"CSV: {tmp_path / 'compare.csv'}" in out and "PNG:" in out
     assert "/ planner" in out and "/ bound" in out
     df = pd.read_csv(tmp_path / "compare.csv")
-    assert {"planner", "planner_greedy", "nntm_pays", "bound", "bound_fluid"} <= set(df["policy"])
+    assert set(df["policy"]) == {*POLICY_NAMES, "bound", "bound_fluid"}
     assert (tmp_path / "compare.png").stat().st_size > 1000
 
 

@@ -12,6 +12,7 @@ from sim.evaluate import format_table, run_episodes, summarise
 from sim.policies import (
     HORIZON_FRAC,
     POLICIES,
+    RESEARCH_POLICIES,
     group_offers,
     make_policy,
     nntm_groups,
@@ -26,7 +27,7 @@ SMALL = EnvConfig(n_uavs=8, n_groups=2, n_tasks=40, horizon=15)
 @pytest.fixture(scope="module")
 def paper_runs() -> dict:
     return {name: run_episodes(PAPER, RiskConfig(), make_policy(name, 0), 6, 100)
-            for name in POLICIES}  # fmt: skip
+            for name in (*POLICIES, *RESEARCH_POLICIES)}  # fmt: skip
 
 
 def test_bound_is_above_every_policy(paper_runs: dict) -> None:
@@ -45,7 +46,7 @@ def test_bound_above_policies_on_small_varied_settings(seed: int) -> None:
     n, w, eta = int(rng.integers(3, 10)), int(rng.integers(5, 60)), float(rng.uniform(0.2, 1))
     cfg = EnvConfig(n_uavs=n, n_groups=2, n_tasks=w, horizon=10, eta=eta, c_inter=0.0, c_intra=0.0)
     bound = bound_episodes(cfg, RiskConfig(), 8, seed)
-    for name in POLICIES:
+    for name in (*POLICIES, *RESEARCH_POLICIES):
         df = run_episodes(cfg, RiskConfig(), make_policy(name, seed), 8, seed)
         assert (df["reward"].to_numpy() <= bound["reward"].to_numpy() + 1e-6).all(), name
 
@@ -149,8 +150,8 @@ def test_random_is_seeded_and_legal() -> None:
 
 
 def test_unknown_policy_lists_allowed_names() -> None:
-    allowed = "allowed nntm, exec_if_pays, nntm_pays, nntm_horizon, nntm_groups, risk_threshold"
-    with pytest.raises(SimError, match=allowed):
+    allowed = r"allowed nntm, exec_if_pays, nntm_pays, nntm_horizon, risk_threshold, .*planner"
+    with pytest.raises(SimError, match=allowed + r" \(research rules: standby, nntm_groups"):
         make_policy("greedy")
 
 

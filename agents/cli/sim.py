@@ -9,7 +9,7 @@ from pathlib import Path
 
 from agents.cli import add_config_args, config_from_args
 from agents.comparison import bound_figures, compare, evaluate, ratio_table, ratios
-from configs.run import RunConfig
+from configs.run import POLICY_NAMES, RESEARCH_POLICY_NAMES, RunConfig
 
 DEFAULT_OUT = Path("results") / "sim"
 
@@ -27,14 +27,19 @@ def _common(p: argparse.ArgumentParser, episodes: int) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from sim.policies import POLICIES
-
     parser = argparse.ArgumentParser(prog="hamrl sim", description=__doc__)
     sub = parser.add_subparsers(dest="action", required=True)
     ev = sub.add_parser("eval", help="evaluate one policy: table of means and 95%% intervals")
-    ev.add_argument("--policy", required=True, help=f"one of: {', '.join(POLICIES)}")
+    ev.add_argument(
+        "--policy",
+        required=True,
+        help=f"one of: {', '.join(POLICY_NAMES)}; or a research rule:"
+        f" {', '.join(RESEARCH_POLICY_NAMES)}",
+    )
     _common(ev, episodes=16)
-    cmp = sub.add_parser("compare", help="every reference policy and the bound on the same seeds")
+    cmp = sub.add_parser(
+        "compare", help=f"every reference policy ({', '.join(POLICY_NAMES)}) and the bound"
+    )
     _common(cmp, episodes=16)
     return parser
 
