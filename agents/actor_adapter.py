@@ -1,4 +1,9 @@
-"""The exported actor (numpy forward pass, no torch) as a UAV policy, with weight hot-swapping."""
+"""The exported actor (numpy forward pass, no torch) as a UAV policy, with weight hot-swapping.
+
+A UAV decides on one row per step: the actor runs as ``learner.runtime.row_actor.RowActor`` and
+the values it reads as ``sim.values.row_values.RowValues``, both with the floats (and so the
+actions) of the batched ``NumpyActor`` and ``LocalValues`` that ``hamrl eval`` runs.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,9 @@ import numpy as np
 from configs.errors import ConfigError
 from configs.run import RunConfig
 from learner.runtime.actor import NumpyActor
+from learner.runtime.row_actor import RowActor
 from sim.values.local_values import LocalValues
+from sim.values.row_values import RowValues
 
 log = logging.getLogger(__name__)
 
@@ -41,14 +48,16 @@ class ActorAdapter:
             )
         self.cfg = cfg
         self.values: LocalValues | None = None  # the actions' values from the row, if it reads them
+        self.row_values: RowValues | None = None  # ``values`` on one row, as ``act`` reads them
         self._values_for(actor)
+        self.row_actor = RowActor(actor)
         self.version = 0
 
     def _values_for(self, actor: NumpyActor) -> None:
         """The local values (``sim.values.local_values``) an actor with ``train.value_source =
         "local"`` reads, encoded as it was trained."""
         if not actor.value_features:
-            self.values = None
+            self.values = self.row_values = None
         else:
             v = self.values
             want = (actor.value_clip, actor.value_log, actor.value_neutral, actor.value_reports)
@@ -57,6 +66,7 @@ class ActorAdapter:
                     self.cfg.env, self.cfg.risk, clip=actor.value_clip, log=actor.value_log,
                     neutral=actor.value_neutral, reports=actor.value_reports,
                 )  # fmt: skip
+                self.row_values = RowValues(self.values)
 
     @property
     def uses_messages(self) -> bool:
@@ -70,7 +80,7 @@ class ActorAdapter:
 
     def message(self, row: np.ndarray) -> np.ndarray:
         """The leader's raw group message ``[d_msg]`` from its own assembled row."""
-        raw, _ = self.actor.leader_message(row)
+        raw, _ = self.row_actor.message(row)
         return np.asarray(raw, np.float32)
 
     def act(
@@ -78,13 +88,9 @@ class ActorAdapter:
     ) -> int:
         avail = ages >= 0
         vfeat = None
-        if self.values is not None:
-            rep = self.values.reports  # "reports": from the messages as received
-            vfeat = self.values.rows(
-                row[None], np.array([uav]), mask[None],
-                msgs=msgs[None] if rep else None, avail=avail[None] if rep else None,
-            )[0]  # fmt: skip
-        return int(self.actor.act(row, mask, msgs, avail, np.maximum(ages, 0), vfeat))
+        if self.row_values is not None:  # once per step, from the messages as received
+            vfeat = self.row_values(row, uav, mask, msgs, avail)
+        return self.row_actor.act(row, mask, msgs, avail, np.maximum(ages, 0), vfeat)
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:
         actor = NumpyActor(arrays)
@@ -92,5 +98,6 @@ class ActorAdapter:
             raise ValueError("they read the dp_sends_all rule's values, not computed here")
         self._values_for(actor)
         self.actor = actor
+        self.row_actor = RowActor(actor)
         self.version = version
         log.info("loaded actor weights version %d", version)
