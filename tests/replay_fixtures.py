@@ -1,4 +1,5 @@
-"""Loopback fixtures for the replay tests: a router process and a publisher process.
+"""Loopback fixtures for the replay tests: a router process and a publisher process, and what
+each chunk of a recording holds as the ``mcap`` library reads it.
 
 Real processes on real Zenoh sessions (tcp/127.0.0.1, multicast scouting off); every process is
 started in its own session group so a test can kill it and everything it started. The processes
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import signal
@@ -82,6 +84,57 @@ class Router:
     def bus(self, mode: str = "client") -> BusConfig:
         """A bus config connecting to this router."""
         return BusConfig(mode=mode, connect=(self.endpoint,))
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkContents:
+    """One chunk of a complete recording as the official ``mcap`` library reads it."""
+
+    start: int
+    end: int
+    """Byte range of the chunk record."""
+    records: int
+    """Offset where its compressed records begin (after its fixed fields and length)."""
+    messages: list[tuple[int, str, bytes]]
+    """(channel id, topic, payload) of its messages, in order."""
+    declares: set[int]
+    """Channel ids declared in it."""
+    uses: set[int]
+    """Channel ids of its messages."""
+
+
+def chunks_of(path: Path) -> list[ChunkContents]:
+    """Every chunk of a complete recording, in file order (read with the ``mcap`` library)."""
+    from mcap.reader import make_reader
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    raw = path.read_bytes()
+    out = []
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        assert summary is not None, f"{path} has no summary"
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            f.seek(index.chunk_start_offset)
+            chunk = next(iter(StreamReader(f, skip_magic=True, emit_chunks=True).records))
+            assert isinstance(chunk, Chunk)
+            records = breakup_chunk(chunk, validate_crc=True)
+            start = index.chunk_start_offset
+            name_len = int.from_bytes(raw[start + 37 : start + 41], "little")
+            found = [r for r in records if isinstance(r, Message)]
+            out.append(
+                ChunkContents(
+                    start=start,
+                    end=start + index.chunk_length,
+                    records=start + 41 + name_len + 8,
+                    messages=[
+                        (m.channel_id, summary.channels[m.channel_id].topic, m.data) for m in found
+                    ],
+                    declares={r.id for r in records if isinstance(r, Channel)},
+                    uses={m.channel_id for m in found},
+                )
+            )
+    return out
 
 
 def act_payload(seq: int, uav: int = 0) -> bytes:

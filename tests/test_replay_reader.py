@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import random
 import struct
 import subprocess
 import sys
@@ -17,7 +18,7 @@ from fuzzing import examples
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
-from replay_fixtures import act_payload, step_payload
+from replay_fixtures import ChunkContents, act_payload, chunks_of, step_payload
 
 from bus import keys
 from configs.record import RecordConfig
@@ -360,3 +361,123 @@ def test_info_counts_topics_gaps_and_ages(tmp_path: Path) -> None:
     assert report["duration_s"] == pytest.approx(0.6)
     assert report["complete"] and report["recorder"]["dropped"] == 0
     json.dumps(report)  # --json must serialise
+
+
+# -- damage inside a file: what it costs ------------------------------------------------------
+def _chunked(tmp_path_factory: pytest.TempPathFactory, compression: str) -> Path:
+    """400 messages in some 60 chunks (a flush every 25), shared by the draws below."""
+    base = tmp_path_factory.getbasetemp() / f"chunked-{compression}.mcap"
+    if not base.exists():
+        _write(base, 400, RecordConfig(chunk_size=2048, compression=compression), 25)
+    return base
+
+
+_CHUNKS: dict[Path, list[ChunkContents]] = {}
+
+
+def _contents(path: Path) -> list[ChunkContents]:
+    if path not in _CHUNKS:
+        _CHUNKS[path] = chunks_of(path)
+    return _CHUNKS[path]
+
+
+def _read(path: Path) -> tuple[McapLog, list[tuple[str, bytes]]]:
+    log = McapLog(path)
+    return log, [(m.topic, m.data) for m in log.messages()]
+
+
+def _recovered_by_the_mcap_library(damaged: Path, tmp: Path) -> list[tuple[str, bytes]]:
+    """Recover ``damaged``, then read the new file with the official ``mcap`` library."""
+    fixed = tmp / "recovered.mcap"
+    report = recover(damaged, fixed)
+    with open(fixed, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        got = [(ch.topic, m.data) for _, ch, m in reader.iter_messages()]
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == report.kept == len(got)
+    return got
+
+
+def _summary_start(raw: bytes) -> int:
+    return int.from_bytes(raw[-len(MAGIC) - 20 : -len(MAGIC) - 12], "little")
+
+
+@settings(max_examples=examples(60))
+@given(
+    compression=compressions,
+    which=st.integers(0, 10**6),
+    edits=st.lists(st.tuples(st.integers(0, 2**31), st.integers(1, 255)), min_size=1, max_size=8),
+    indexed=st.booleans(),
+)
+def test_a_damaged_chunk_costs_that_chunk_and_nothing_else(
+    tmp_path_factory: pytest.TempPathFactory,
+    compression: str,
+    which: int,
+    edits: list[tuple[int, int]],
+    indexed: bool,
+) -> None:
+    source = _chunked(tmp_path_factory, compression)
+    chunks = _contents(source)
+    raw = bytearray(source.read_bytes())
+    hit = chunks[which % len(chunks)]
+    for pos, delta in edits:  # inside its compressed records: the length field stays intact
+        raw[hit.records + pos % (hit.end - hit.records)] ^= delta
+    if not indexed:  # as a recorder killed after its last flush leaves it: no summary
+        raw = raw[: _summary_start(bytes(raw))]
+    target = tmp_path_factory.getbasetemp() / "one-chunk.mcap"
+    target.write_bytes(bytes(raw))
+    log, got = _read(target)
+    everything = [(t, d) for c in chunks for _, t, d in c.messages]
+    if log.loss.chunks == 0:  # an edit the decoder and the CRC cannot see: the chunk is intact
+        assert got == everything and not log.loss.damaged
+        return
+    declared_elsewhere = set().union(*(c.declares for c in chunks if c is not hit))
+    unnamed = set() if indexed else hit.declares - declared_elsewhere
+    expected = [
+        (t, d) for c in chunks if c is not hit for cid, t, d in c.messages if cid not in unnamed
+    ]
+    assert got == expected, f"chunk at {hit.start}: other chunks' messages were lost"
+    loss = log.loss
+    undeclared = sum(cid in unnamed for c in chunks if c is not hit for cid, _, _ in c.messages)
+    assert (loss.chunks, loss.undeclared) == (1, undeclared), loss.as_dict()
+    assert loss.messages == len(hit.messages) + undeclared, loss.as_dict()
+    assert loss.exact == indexed and [d.offset for d in loss.damaged] == [hit.start]
+    assert loss.cut is None and loss.unreadable_end is None, "a damaged chunk is not a cut"
+    report = summarise(target)
+    assert "last flush" not in report["loss"]["tail"] and "cut" not in report["loss"]["tail"]
+    assert _recovered_by_the_mcap_library(target, tmp_path_factory.getbasetemp()) == got
+
+
+def _subsequence(part: list[tuple[str, bytes]], whole: list[tuple[str, bytes]]) -> bool:
+    found = iter(whole)
+    return all(any(item == other for other in found) for item in part)
+
+
+@settings(max_examples=examples(60))
+@given(
+    compression=compressions,
+    at=st.integers(0, 2**31),
+    span=st.integers(1, 4096),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_an_overwritten_span_costs_only_the_chunks_it_touches(
+    tmp_path_factory: pytest.TempPathFactory, compression: str, at: int, span: int, seed: int
+) -> None:
+    source = _chunked(tmp_path_factory, compression)
+    chunks = _contents(source)
+    raw = bytearray(source.read_bytes())
+    at %= len(raw)
+    raw[at : at + span] = random.Random(seed).randbytes(span)[: len(raw) - at]
+    target = tmp_path_factory.getbasetemp() / "overwritten.mcap"
+    target.write_bytes(bytes(raw))
+    log, got = _read(target)
+    everything = [(t, d) for c in chunks for _, t, d in c.messages]
+    untouched = [c for c in chunks if c.end <= at or c.start >= at + span]
+    kept = [(t, d) for c in untouched for _, t, d in c.messages]
+    assert _subsequence(kept, got), f"overwrite at {at}+{span}: an untouched chunk was lost"
+    assert _subsequence(got, everything), f"overwrite at {at}+{span}: read what was not there"
+    assert len(everything) - len(got) <= log.loss.messages or not log.loss.exact
+    if log.summary is not None:  # the index counts exactly what was lost
+        assert log.loss.messages == len(everything) - len(got), log.loss.as_dict()
+    assert _recovered_by_the_mcap_library(target, tmp_path_factory.getbasetemp()) == got
