@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from configs.run import RunConfig
 from configs.schema import dump_toml
+from configs.train import HYBRID_ALGOS
 from learner.checkpoint import CheckpointError, config_of, load_checkpoint, save_checkpoint
 from learner.runtime.policy import BEST_ACTOR_FILE
 
@@ -34,14 +35,11 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 ALGORITHMS: dict[str, str] = {
-    "hamrl": "learner.hybrid_ppo:make_hamrl",
-    "hama": "learner.hybrid_ppo:make_hamrl",
-    "hamrl_nomsg": "learner.hybrid_ppo:make_hamrl",
-    "hamrl_notemporal": "learner.hybrid_ppo:make_hamrl",
-    "hamrl_noleader": "learner.hybrid_ppo:make_hamrl",
+    **{algo: "learner.hybrid_ppo:make_hamrl" for algo in HYBRID_ALGOS},
     "maac": "learner.maac:make_maac",
     "mappo": "learner.mappo:make_mappo",
 }
+"""``train.algo`` -> its factory, for every name of ``configs.train.ALGOS``."""
 EVAL_METRICS = (
     "reward",
     "completion_rate",

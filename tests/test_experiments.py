@@ -10,56 +10,41 @@ import pandas as pd
 import pytest
 
 from agents.cli import main
-from agents.experiments.core import add_ratios, aggregate, convergence_steps
+from agents.experiments.core import REFERENCES, add_ratios, aggregate
 
 ROOT = Path(__file__).resolve().parent.parent
 CI = str(ROOT / "configs" / "ci.toml")
 
 
-def test_fig2_tiny_writes_consistent_csv_png_json(
+def test_fig2_tiny_writes_curves_finals_png_json(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """Fig. 2: each (learner, seed) run on its share of the CPU budget, curves on the validation
+    seeds ending at the final weights, which the test seeds evaluate beside the references."""
     rc = main(["experiment", "fig2", "--config", CI, "--algos", "hamrl,mappo", "--seeds", "2",
-               "--budget-minutes", "0.05", "--episodes", "2", "--out", str(tmp_path)])  # fmt: skip
+               "--budget-minutes", "0.04", "--eval-every", "200", "--episodes", "2",
+               "--out", str(tmp_path)])  # fmt: skip
     assert rc == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["experiment"] == "fig2" and summary["seeds"] == 2 and not summary["full"]
-    for p in summary["png"] + summary["csv"]:
-        assert Path(p).is_file() and Path(p).stat().st_size > 0
-    table = pd.read_csv(tmp_path / "fig2.csv")
+    assert summary["seeds_per_algo"] == {"hamrl": 2, "mappo": 2}
+    assert summary["cpu_s_per_run"] > 0 and Path(summary["png"]).stat().st_size > 0
+    curves = pd.read_csv(tmp_path / "fig2.csv")
+    final = pd.read_csv(tmp_path / "fig2_final.csv")
     runs = pd.read_csv(tmp_path / "fig2_runs.csv")
-    curves = pd.read_csv(tmp_path / "fig2_curves.csv")
-    refs = {"nntm", "nntm_pays", "nntm_horizon", "horizon_dp", "dp_sends", "exec_if_pays"}
-    refs |= {"planner", "bound"}
-    assert set(table["method"]) == {"hamrl", "mappo"} | refs
-    steps = summary["env_steps_per_run"]
-    assert steps["hamrl"] == steps["mappo"] >= 2 * 20 * 4  # two iterations of 4 envs x 20 steps
+    assert set(summary["reference"]) == set(REFERENCES)
     for algo in ("hamrl", "mappo"):
-        r = runs[runs["method"] == algo]
-        assert sorted(r["seed"]) == [0, 1] and (r["env_steps"] == steps[algo]).all()
-        row = table[table["method"] == algo].iloc[0]
-        assert row["reward_mean"] == pytest.approx(r["reward"].mean())
-        assert row["reward_std"] == pytest.approx(r["reward"].std(ddof=1))
-        planner = table[table["method"] == "planner"].iloc[0]
-        assert row["completion_rate_over_planner"] == pytest.approx(
-            row["completion_rate_mean"] / planner["completion_rate_mean"]
+        t = summary["final"][algo]
+        f = final[final["algo"] == algo]
+        assert sorted(f["seed"]) == [0, 1]
+        assert t["reward_mean"] == pytest.approx(f["reward"].mean())
+        assert t["ratio_to_nntm"] == pytest.approx(
+            t["reward_mean"] / summary["reference"]["nntm"]["reward"]
         )
         for s in (0, 1):  # the curve (validation seeds) ends at the final weights' step count
-            c = curves[(curves["method"] == algo) & (curves["seed"] == s)]
-            assert len(c) >= 2 and c["env_steps"].is_monotonic_increasing
-            final = r[r["seed"] == s].iloc[0]
-            assert c["env_steps"].iloc[-1] == final["env_steps"]
-            assert c["env_steps"].iloc[0] <= final["convergence_steps"] <= c["env_steps"].iloc[-1]
-    bound = table[table["method"] == "bound"].iloc[0]
-    assert (table["completion_rate_mean"] <= bound["completion_rate_mean"] + 1e-9).all()
-    assert [t["method"] for t in summary["table"]] == list(table["method"])
-
-
-def test_convergence_steps() -> None:
-    assert convergence_steps([1, 2, 3, 4], [0.0, 5.0, 9.5, 10.0]) == 3
-    assert convergence_steps([1, 2, 3], [-10.0, -1.0, -0.5]) == 2
-    assert convergence_steps([1, 2], [5.0, 1.0]) == 1  # never rises: first point
-    assert math.isnan(convergence_steps([], []))
+            c = curves[(curves["algo"] == algo) & (curves["seed"] == s)]
+            assert len(c) >= 1 and c["env_steps"].is_monotonic_increasing
+            assert c["env_steps"].iloc[-1] == f[f["seed"] == s]["env_steps"].iloc[0]
+    assert (runs["split"] == "test").sum() == 4  # every run, written as it finished
 
 
 def test_aggregate_and_ratios() -> None:
@@ -92,6 +77,27 @@ def test_bandwidth_tiny_table_matches_runs(
         assert row["completion_rate_mean"] == pytest.approx(r["completion_rate"].mean())
         assert 0.0 <= row["completion_rate_mean"] <= 1.0
     assert (tmp_path / "bandwidth.png").stat().st_size > 0
+
+
+def test_bandwidth_through_the_swarm_equals_the_simulator(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--mode swarm``: the shipped actor through the process swarm (12 UAV processes) scores
+    what it scores in-process on the same test episode, with and without messages."""
+    actor = ROOT / "models" / "demo-hamrl"
+    common = ["--actor", str(actor), "--budgets", "0", "--episodes", "1"]
+    tables = {}
+    for mode in ("inproc", "swarm"):
+        out = tmp_path / mode
+        assert main(["experiment", "bandwidth", "--mode", mode, *common, "--out", str(out)]) == 0
+        tables[mode] = pd.read_csv(out / "bandwidth.csv").set_index("label")
+    capsys.readouterr()
+    assert list(tables["swarm"].index) == ["none", "d8-b8-unlimited"]
+    pd.testing.assert_series_equal(tables["swarm"]["reward_mean"], tables["inproc"]["reward_mean"])
+    assert main(["experiment", "bandwidth", "--mode", "swarm", "--config", CI]) == 2
+    assert "give --actor" in capsys.readouterr().err
+    assert main(["ablate", "bandwidth"]) == 2
+    assert "hamrl experiment bandwidth" in capsys.readouterr().err
 
 
 def test_sweep_with_a_shipped_actor_reports_test_seeds_paired(

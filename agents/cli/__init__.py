@@ -28,10 +28,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("agents.cli.replay", "inspect, play, recover, export, verify, train on MCAP logs"),
     "launch": ("agents.cli.launch", "launch a process swarm over Zenoh"),
     "view": ("agents.cli.view", "watch a live run or a recording in Foxglove (WebSocket server)"),
-    "ablate": ("agents.cli.ablate", "bandwidth ablations in-process or through the swarm"),
     "experiment": ("agents.cli.experiment", "reproduce the paper's experiments"),
     "proc": ("agents.cli.proc", "one swarm process (world, uav, learner), as `launch` starts them"),
     "config": ("agents.cli.config", "print the resolved configuration and every field's meaning"),
+}
+RETIRED = {  # a command that is gone -> the one-line error that names its replacement
+    "ablate": "hamrl ablate bandwidth is now hamrl experiment bandwidth (--mode swarm --actor"
+    " models/NAME through the process swarm; --full trains at the config's train.env_steps)",
 }
 
 
@@ -129,6 +132,9 @@ def _dispatch(argv: Sequence[str] | None) -> int:
         print(_usage())
         return 0
     name = args[0]
+    if name in RETIRED:
+        print(f"hamrl: error: {RETIRED[name]}", file=sys.stderr)
+        return 2
     if name not in COMMANDS:
         print(
             f"hamrl: error: unknown command {name!r}; allowed: {', '.join(COMMANDS)}",

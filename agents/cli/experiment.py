@@ -1,4 +1,5 @@
-"""``hamrl experiment fig2|groups|tasks|bandwidth|ablations``: the paper's experiments, budgeted."""
+"""``hamrl experiment fig2|groups|tasks|bandwidth|ablations|eta|risk``: the paper's experiments,
+budgeted."""
 
 from __future__ import annotations
 
@@ -11,25 +12,29 @@ from typing import Any
 
 from agents.cli import add_config_args, config_from_args
 from agents.experiments import core as ex
-from agents.experiments import paper
+from agents.experiments import curves, paper
 from configs.errors import ConfigError
 from configs.run import RunConfig
 
+FIG2 = "eval reward vs env steps of the four learners at equal CPU time (+ references, bound)"
 DEFAULT_CONFIG = "configs/paper.toml"  # or, with --actor, the shipped actor's own config.toml
 DESCRIPTION = """\
 Every sub-command writes CSV and PNG into ``--out`` (default results/experiments/<name>; every
 finished run also at once into runs_so_far.csv, so a cut-off sweep keeps its runs) and prints
-one JSON line last. Without ``--full`` the training length per run is scaled from
-``--budget-minutes``: one measured iteration gives each algorithm's env steps/s, and every learner
-gets the same env steps, sized so all runs take about half the budget (far less than the paper's
-200k steps; the JSON says how many). ``--env-steps N`` fixes the length instead (reproducible).
+one JSON line last. ``fig2`` gives every (learner, seed) run the same CPU time, its share of
+``--budget-minutes`` (``hamrl experiment fig2 --help``). In the others, without ``--full`` the
+training length per run is scaled from ``--budget-minutes``: one measured iteration gives each
+algorithm's env steps/s, and every learner gets the same env steps, sized so all runs take about
+half the budget (far less than the paper's 200k steps; the JSON says how many). ``--env-steps N``
+fixes the length instead (reproducible).
 Sweeps (groups, tasks, eta) keep the paper's environment sizes but, without ``--full``, train
 hidden 64 (as the shipped paper actors). Curves are taken on the validation seeds
 ``train.eval_seed ..``; every reported figure is on the test seeds ``--test-seed ..`` (2,000,000
 by default), where the learners' final weights, the reference policies (NNTM, nntm_pays,
 exec_if_pays, the reward-maximising planner) and the LP bound run on the same episodes (paired).
 ``--actor models/NAME`` adds a shipped actor, evaluated at every point without retraining (its
-config.toml is then the default --config); with ``--algos none`` nothing is trained.
+config.toml is then the default --config); with ``--algos none`` nothing is trained. ``bandwidth
+--mode swarm --actor models/NAME`` runs the actor through the real process swarm at each budget.
 """
 
 
@@ -40,11 +45,12 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="what", required=True)
+    sub.add_parser("fig2", help=FIG2, add_help=False)  # its own options: agents.experiments.curves
     helps = {
-        "fig2": "eval reward vs env steps of the four learners (+ NNTM, planner, bound)",
         "groups": "completion and cost for 8..16 groups of 5 UAVs, 400 tasks (Figs. 3-4)",
         "tasks": "completion and cost for 200..500 tasks, 10 groups of 5 (Figs. 5-6)",
-        "bandwidth": "HAMRL reward/completion vs inter-group bytes per step",
+        "bandwidth": "HAMRL reward/completion vs inter-group bytes per step (in-process or"
+        " through the process swarm)",
         "ablations": "HAMRL vs no messages, no temporal attention, no leader",
         "eta": "the operator's eta (0.5 / 1.0 / 2.0): reward and completion of every policy",
         "risk": "generalisation: every policy on each wave series (mooloolaba, ndbc, synthetic)",
@@ -84,7 +90,7 @@ def _parser() -> argparse.ArgumentParser:
             help="first test seed: every reported figure is on seeds test-seed.. (paired)",
         )
         p.add_argument("--out", type=Path, default=Path("results/experiments") / name)
-        if name in ("fig2", "groups", "tasks", "eta", "risk"):
+        if name in ("groups", "tasks", "eta", "risk"):
             p.add_argument(
                 "--algos",
                 default="hamrl"
@@ -119,6 +125,14 @@ def _parser() -> argparse.ArgumentParser:
                 default=None,
                 help="message bits (default: budget.bits)",
             )
+            p.add_argument(
+                "--mode",
+                dest="run_in",  # not args.mode: that is the bus's (agents.cli.config_from_args)
+                choices=("inproc", "swarm"),
+                default="inproc",
+                help="inproc: the simulator in this process; swarm: the --actor through the"
+                " process swarm (swarm.episodes = --episodes from swarm.seed = --test-seed)",
+            )
     return parser
 
 
@@ -151,12 +165,13 @@ def _print_table(table: Sequence[dict[str, Any]]) -> None:
 
 
 def main(argv: Sequence[str]) -> int:
+    if argv and argv[0] == "fig2":
+        return curves.main(argv[1:])
     args = _parser().parse_args(argv)
     cfg = _config(args)
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
     run = {
-        "fig2": paper.fig2,
         "groups": paper.sweep,
         "tasks": paper.sweep,
         "eta": paper.sweep,
@@ -166,12 +181,8 @@ def main(argv: Sequence[str]) -> int:
     }[args.what]
     result = run(args, cfg)
     ex.write_csv(Path(result["csv"][0]), result["table"])
-    if args.what != "fig2":
-        ex.write_csv(args.out / f"{args.what}_runs.csv", result["runs"])
-        result["csv"].append(str(args.out / f"{args.what}_runs.csv"))
-    else:
-        ex.write_csv(args.out / "fig2_runs.csv", result["runs"])
-        result["csv"].append(str(args.out / "fig2_runs.csv"))
+    ex.write_csv(args.out / f"{args.what}_runs.csv", result["runs"])
+    result["csv"].append(str(args.out / f"{args.what}_runs.csv"))
     _print_table(result["table"])
     trained = getattr(args, "algos", "") != "none" and not (args.what == "bandwidth" and args.actor)
     scale = (

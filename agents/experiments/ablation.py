@@ -1,5 +1,5 @@
-"""Bandwidth ablation points (no messages, then each d_msg x bits x inter-group budget) and their
-runs: trained in-process under the budget, or an exported actor through the process swarm."""
+"""The bandwidth experiment's points (no messages, then each d_msg x bits x inter-group budget),
+a shipped actor's run through the process swarm at one of them, and the picture."""
 
 from __future__ import annotations
 
@@ -9,11 +9,6 @@ from typing import Any
 from bus.quant import payload_bytes
 from configs.run import RunConfig, replace
 from learner.runtime.message_budget import MSG_OVERHEAD_BYTES
-
-
-def message_bytes(cfg: RunConfig, bits: int) -> int:
-    """Wire bytes of one group message at ``bits``."""
-    return int(payload_bytes(cfg.budget.d_msg, bits)) + MSG_OVERHEAD_BYTES
 
 
 def points(cfg: RunConfig, budgets: list[float], bits: list[int], dmsg: list[int]) -> list[dict]:
@@ -46,21 +41,15 @@ def points(cfg: RunConfig, budgets: list[float], bits: list[int], dmsg: list[int
     return out
 
 
-def run_inproc(cfg: RunConfig, point: dict[str, Any], seed: int, out: Path) -> dict[str, float]:
-    from learner.train import train
-
-    c = replace(cfg, budget=point["budget"], train={"seed": seed})
-    result = train(c, out / f"{point['label']}-s{seed}", progress=False, export=False)
-    return {"reward": result["eval_reward"], "completion_rate": result["eval_completion_rate"]}
-
-
-def run_swarm_point(
-    cfg: RunConfig, point: dict[str, Any], weights: str, out: Path
-) -> dict[str, float]:
+def run_swarm_point(cfg: RunConfig, actor: Path, run_dir: Path) -> dict[str, float]:
+    """A shipped actor (``models/<name>``) through the process swarm at ``cfg`` (its budget one
+    point's), no learner, into ``run_dir``: the mean reward and completion of its
+    ``swarm.episodes`` episodes."""
     from agents.run_swarm import run_swarm
 
-    c = replace(cfg, budget=point["budget"], swarm={"learn": False})
-    summary = run_swarm(c, out / point["label"], policy="actor", weights=weights, record=False)
+    c = replace(cfg, swarm={"learn": False})
+    weights = str(actor / "actor.npz")
+    summary = run_swarm(c, run_dir, policy="actor", weights=weights, record=False)
     return {"reward": summary["mean_reward"], "completion_rate": summary["mean_completion_rate"]}
 
 

@@ -11,10 +11,11 @@ from typing import Any
 
 import numpy as np
 
+from configs import train as train_config
 from configs.run import RunConfig, replace
 
-LEARNERS = ("hamrl", "maac", "hama", "mappo")
-ABLATIONS = ("hamrl", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
+LEARNERS = train_config.LEARNERS  # the paper's four
+ABLATIONS = ("hamrl", *train_config.ABLATIONS)  # HAMRL beside its three ablations
 # reference policies: the local rules, the message rule dp_sends, the full-information planner
 POLICIES = (
     "nntm", "nntm_pays", "nntm_horizon", "horizon_dp", "dp_sends", "exec_if_pays", "planner"
@@ -135,21 +136,6 @@ def actor_figures(cfg: RunConfig, folder: Path, episodes: int, seed: int) -> dic
     policy.check(cfg.env.n_uavs, cfg.env.n_groups, tuple(cfg.env.sizes))
     df = run_episodes(cfg.env, cfg.risk, policy, episodes, seed)
     return {m: float(df[m].mean()) for m in METRICS}
-
-
-def convergence_steps(steps: Sequence[float], rewards: Sequence[float]) -> float:
-    """First env step at which the curve covers 90% of its rise from the first to the final value.
-
-    Rewards here are negative costs, so "90% of the final reward" is read as 90% of the way from
-    the first evaluation to the final one; a curve that never rises converges at its first point.
-    """
-    if not len(rewards):
-        return math.nan
-    first, final = rewards[0], rewards[-1]
-    if final <= first:
-        return float(steps[0])
-    target = first + 0.9 * (final - first)
-    return float(next(s for s, r in zip(steps, rewards, strict=True) if r >= target))
 
 
 def run_points(

@@ -1,6 +1,6 @@
-"""The paper's experiments (``hamrl experiment``): Fig. 2, the sweeps over groups, tasks, eta and
-wave series, the ablations and the bandwidth curve; each returns its table, runs, CSV and PNG
-paths for the CLI to print."""
+"""The paper's experiments (``hamrl experiment``): the sweeps over groups, tasks, eta and wave
+series, the ablations and the bandwidth curve; each returns its table, runs, CSV and PNG paths for
+the CLI to print (Fig. 2 is ``agents.experiments.curves``)."""
 
 from __future__ import annotations
 
@@ -27,85 +27,6 @@ def _algos(args: argparse.Namespace) -> list[str]:
     if bad or (not algos and args.algos != "none"):
         raise ConfigError(f"--algos {args.algos!r}: allowed {', '.join(ALGORITHMS)}")
     return algos
-
-
-def fig2(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
-    """Learning curves, final figures, convergence steps and ratios to planner and bound."""
-    from tqdm import tqdm
-
-    algos = _algos(args)
-    cfg = replace(cfg, train={"eval_episodes": args.episodes})
-    steps, speeds = ex.plan_steps(
-        cfg, algos, args.seeds, args.budget_minutes * 60, args.full, fixed=args.env_steps
-    )
-    refs = ex.references(cfg, args.episodes, args.test_seed)
-    rows: list[dict[str, Any]] = [
-        {
-            "point": "fig2",
-            "method": n,
-            "seed": -1,
-            "env_steps": 0,
-            "convergence_steps": float("nan"),
-            **f,
-        }
-        for n, f in refs.items()
-    ]
-    curve_rows: list[dict[str, Any]] = []
-    curves: dict[str, list[tuple[list[float], list[float]]]] = {}
-    bar = tqdm(total=len(algos) * args.seeds, desc="fig2", unit="run")
-    for algo in algos:
-        for s in range(args.seeds):
-            result, curve = ex.train_run(
-                cfg, algo, cfg.train.seed + s, steps[algo], args.out, args.test_seed
-            )
-            x = [r["env_steps"] for r in curve]
-            y = [r["eval_reward"] for r in curve]
-            curves.setdefault(algo, []).append((x, y))
-            curve_rows += [
-                {
-                    "method": algo,
-                    "seed": s,
-                    "env_steps": r["env_steps"],
-                    "wall_s": r["wall_s"],
-                    "reward": r["eval_reward"],
-                    "completion_rate": r["eval_completion_rate"],
-                    "total_cost": r["eval_total_cost"],
-                }
-                for r in curve
-            ]
-            rows.append(
-                {
-                    "point": "fig2",
-                    "method": algo,
-                    "seed": s,
-                    "env_steps": result["env_steps"],
-                    "convergence_steps": ex.convergence_steps(x, y),
-                    **{m: result[f"eval_{m}"] for m in ex.METRICS},
-                }
-            )
-            ex.write_csv(args.out / ex.PARTIAL_CSV, rows)  # as it goes
-            bar.update(1)
-    bar.close()
-    table = ex.add_ratios(ex.aggregate(rows))
-    for t in table:
-        conv = [
-            r["convergence_steps"] for r in rows if r["method"] == t["method"] and r["seed"] >= 0
-        ]
-        t["convergence_steps_mean"] = sum(conv) / len(conv) if conv else float("nan")
-    ex.write_csv(args.out / "fig2_curves.csv", curve_rows)
-    title = (
-        f"{cfg.env.n_uavs} UAVs, {cfg.env.n_groups} groups, {cfg.env.n_tasks} tasks; "
-        f"{args.seeds} seeds; steps/run {steps}"
-    )
-    plots.plot_curves(curves, refs, args.out / "fig2.png", title)
-    return {
-        "table": table,
-        "runs": rows,
-        "env_steps_per_run": steps,
-        "measured_env_steps_per_s": speeds,
-        "png": [str(args.out / "fig2.png")],
-        "csv": [str(args.out / "fig2.csv"), str(args.out / "fig2_curves.csv")],
-    }
 
 
 def sweep(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
@@ -197,12 +118,17 @@ def ablations(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
 def bandwidth(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
     """HAMRL against the inter-group budget and the message bits, down to no messages.
 
-    With ``--actor`` the shipped actor runs under each budget as it is (no retraining); otherwise
-    HAMRL is trained under each budget (the trainer charges ``bus.budget``'s arithmetic, so it
-    learns under the very constraint the swarm runs under). All on the test seeds.
+    With ``--actor`` the shipped actor runs under each budget as it is (no retraining): in-process
+    (``--mode inproc``) or through the real process swarm, its leaders' own token buckets applying
+    the budget (``--mode swarm``: ``swarm.episodes`` = ``--episodes``, ``swarm.seed`` =
+    ``--test-seed``); otherwise HAMRL is trained under each budget (the trainer charges
+    ``bus.budget``'s arithmetic, so it learns under the very constraint the swarm runs under).
+    All on the test seeds.
     """
     from tqdm import tqdm
 
+    if args.run_in == "swarm" and args.actor is None:
+        raise ConfigError("--mode swarm runs a shipped actor through the swarm: give --actor")
     pts = ablation.points(cfg, args.budgets, args.bits or [cfg.budget.bits], [cfg.budget.d_msg])
     steps: dict[str, int] = {"hamrl": 0}
     speeds: dict[str, float] = {}
@@ -223,7 +149,12 @@ def bandwidth(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
     for point in pts:
         at = replace(c, budget=point["budget"])
         for s in range(seeds):
-            if args.actor is not None:
+            if args.run_in == "swarm":
+                swarm = {"episodes": args.episodes, "seed": args.test_seed}
+                res = ablation.run_swarm_point(
+                    replace(at, swarm=swarm), args.actor[0], args.out / point["label"]
+                )
+            elif args.actor is not None:
                 res = ex.actor_figures(at, args.actor[0], args.episodes, args.test_seed)
             else:
                 res, _ = ex.train_run(

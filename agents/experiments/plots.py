@@ -1,5 +1,5 @@
-"""The experiments' pictures: sweeps (completion and cost against the swept value), learning
-curves with the reference lines, and bars per method."""
+"""The experiments' pictures: sweeps (completion and cost against the swept value) and bars per
+method."""
 
 from __future__ import annotations
 
@@ -7,8 +7,6 @@ import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from agents.experiments.core import REFERENCES
 
@@ -55,35 +53,6 @@ def plot_sweep(
         a.grid(alpha=0.3)
     ax[0].legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-
-
-def plot_curves(
-    curves: dict[str, list[tuple[list[float], list[float]]]],
-    refs: dict[str, dict[str, float]],
-    path: Path,
-    title: str,
-) -> None:
-    """Mean eval reward against env steps per learner (band = min..max over seeds) + ref lines."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for algo, runs in curves.items():
-        n = min(len(r[1]) for r in runs)
-        x = np.array(runs[0][0][:n])
-        y = np.array([r[1][:n] for r in runs])
-        ax.plot(x, y.mean(axis=0), marker="o", label=algo)
-        ax.fill_between(x, y.min(axis=0), y.max(axis=0), alpha=0.2)
-    styles = (
-        ":", (0, (1, 3)), (0, (5, 2, 1, 2)), (0, (2, 2)), (0, (4, 1, 1, 1)), (0, (3, 1)), "--", "-."
-    )  # fmt: skip
-    for name, style in zip(REFERENCES, styles, strict=True):
-        ax.axhline(refs[name]["reward"], color="k", linestyle=style, linewidth=1, label=name)
-    ax.set(xlabel="environment steps", ylabel="evaluation reward")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
