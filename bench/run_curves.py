@@ -22,12 +22,10 @@ from pathlib import Path
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parent.parent
-for path in (ROOT, ROOT / "bench"):
-    if str(path) not in sys.path:
-        sys.path.insert(0, str(path))
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
-from learning_curves import plot  # noqa: E402
-
+from agents.experiments.curves import plot  # noqa: E402
 from configs.run import load_config  # noqa: E402
 
 REFERENCES = ("nntm", "nntm_pays", "horizon_dp", "dp_reports", "planner")

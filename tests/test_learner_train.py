@@ -32,7 +32,12 @@ def _tiny(**train_fields: object):
 
 
 def test_registry_covers_every_algo() -> None:
-    assert set(ALGORITHMS) == set(ALGOS)
+    from configs.train import ABLATIONS, FLAT_ALGOS, HYBRID_ALGOS, LEARNERS
+    from learner.hamrl import VARIANTS
+
+    assert tuple(ALGORITHMS) == (*HYBRID_ALGOS, *FLAT_ALGOS) and set(ALGOS) == set(ALGORITHMS)
+    assert set(VARIANTS) == set(HYBRID_ALGOS) and set(ABLATIONS) < set(HYBRID_ALGOS)
+    assert set(LEARNERS) == {"hamrl", "hama", *FLAT_ALGOS}
 
 
 def test_cli_train_then_eval_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -1,3 +1,4 @@
-"""Experiment and ablation logic (what ``hamrl experiment`` and ``hamrl ablate`` run): ``core``
-(training a run, the references, tables), ``paper`` (the paper's figures), ``ablation`` (the
-bandwidth points), ``plots`` (the pictures)."""
+"""The experiments (what ``hamrl experiment`` runs) and the research corner's drivers: ``core``
+(training a run, the references, tables), ``paper`` (the sweeps, ablations and the bandwidth
+curve), ``curves`` (Fig. 2), ``ablation`` (the bandwidth points and the swarm run), ``plots``
+(the pictures). The research rules they compare against are ``sim.policies.research``."""
