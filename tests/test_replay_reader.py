@@ -115,14 +115,19 @@ def test_every_truncation_yields_a_prefix_and_only_replay_error(
 
 
 def _read_everything(path: Path) -> None:
-    """Everything a user can do with a file; only ReplayError may come out."""
+    """Everything a user can do with a file; only ReplayError may come out, and what recover
+    writes the ``mcap`` library reads whole."""
     try:
         log = McapLog(path)
         for m in log.messages():
             assert isinstance(m.data, bytes)
         summarise(path)
+        fixed = path.with_suffix(".fixed.mcap")
+        report = recover(path, fixed)
     except ReplayError:
-        pass
+        return
+    with open(fixed, "rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages()) == report.kept
 
 
 def _base(tmp_path_factory: pytest.TempPathFactory, compression: str) -> bytes:
@@ -480,4 +485,6 @@ def test_an_overwritten_span_costs_only_the_chunks_it_touches(
     assert len(everything) - len(got) <= log.loss.messages or not log.loss.exact
     if log.summary is not None:  # the index counts exactly what was lost
         assert log.loss.messages == len(everything) - len(got), log.loss.as_dict()
+    tail = summarise(target)["loss"]["tail"]
+    assert not tail.startswith("cut at"), f"overwrite at {at}+{span} is not a cut: {tail}"
     assert _recovered_by_the_mcap_library(target, tmp_path_factory.getbasetemp()) == got
