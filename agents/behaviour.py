@@ -47,4 +47,4 @@ class EpsilonGreedy:
 def behaviour_logp(action: int, decoded: int, n_legal: int, epsilon: float) -> float:
     """``log P(action)`` under ``epsilon``-uniform exploration over ``decoded``."""
     p = epsilon / n_legal + (1.0 - epsilon) * (action == decoded)
-    return math.log(p)
+    return math.log(p) if p > 0 else -math.inf

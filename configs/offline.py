@@ -19,20 +19,20 @@ class OfflineConfig:
         " hybrids' off-policy actor-critic update on the logged joint actions).",
         "awbc",
     )
-    epochs: int = doc("Passes over the recorded steps (bc, awbc).", 60)
+    epochs: int = doc("Passes over the recorded steps (bc, awbc).", 120)
     batch_steps: int = doc("Joint steps per gradient step (each holds all N agents).", 32)
     lr: float = doc("Adam learning rate of the actor.", 1e-3)
     beta: float = doc(
         "awbc: temperature of the weights exp(A / (beta * std A)), in standard deviations of"
         " the advantage (small: only the best actions; large: plain cloning).",
-        1.0,
+        0.1,
     )
     max_weight: float = doc("awbc: the weights' clip (AWAC, IQL: 20-100).", 20.0)
     critic_epochs: int = doc("awbc: passes of the critic's regression on the returns.", 30)
     select_every: int = doc(
         "Evaluate on the validation seeds (train.eval_seed ..) every this many epochs and keep"
         " the best actor (model selection).",
-        10,
+        20,
     )
     select_episodes: int = doc("Validation episodes per selection.", 16)
     test_episodes: int = doc("Held-out episodes of the final, paired evaluation.", 16)

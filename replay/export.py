@@ -200,6 +200,16 @@ def tables(
             step_cols[name].append(np.full(n, value))
         step_cols["agent"].append(np.arange(n))
         step_cols["action"].append(step.action.astype(np.int64))
+        # schema 2 (a schema-1 record: NaN rewards and logp, version NOT_RECORDED)
+        for name, fill in (("rewards", np.nan), ("handoff", np.nan), ("logp", np.nan)):
+            value = getattr(step, name)
+            step_cols[f"agent_{name}" if name == "rewards" else name].append(
+                value.astype(np.float32) if value.size else np.full(n, fill, np.float32)
+            )
+        step_cols["explore"].append(step.explore if step.explore.size else np.zeros(n, bool))
+        step_cols["version"].append(
+            step.version if step.version.size else np.full(n, messages.NOT_RECORDED, np.int64)
+        )
         step_cols["legal_actions"].append(step.mask.sum(axis=1))
         step_cols["mask"].append(_mask_strings(step.mask))
         step_cols["obs"].append(step.obs.astype(np.float32))
@@ -263,6 +273,11 @@ def _steps_frame(cols: dict[str, list[np.ndarray]]) -> pd.DataFrame:
         "done",
         "legal_actions",
         "mask",
+        "agent_rewards",
+        "handoff",
+        "logp",
+        "explore",
+        "version",
         "log_time_ns",
     ]
     frame = pd.DataFrame({name: data[name] for name in order})
