@@ -102,6 +102,7 @@ def _case(
     chunks: list[dict[str, Any]],
     episodes: set[tuple[str, int]],
     work: Path,
+    keep: Path | None,
 ) -> dict[str, Any]:
     """Run info, recover and verify on the damaged copy ``raw`` (damage at bytes lo..hi)."""
     damaged, fixed = work / f"{name}.mcap", work / f"{name}.fixed.mcap"
@@ -146,8 +147,9 @@ def _case(
             if rc not in (0, 1) and e.strip()
         ),
     }
-    damaged.unlink()
-    fixed.unlink(missing_ok=True)
+    if keep is None:
+        damaged.unlink()
+        fixed.unlink(missing_ok=True)
     return row
 
 
@@ -165,6 +167,13 @@ def main() -> int:
     p.add_argument("--flips", type=int, default=50, help="random bytes written into that chunk")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--csv", type=Path, default=CSV)
+    p.add_argument(
+        "--keep",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep the damaged and recovered copies",
+    )
     args = p.parse_args()
     raw = args.recording.read_bytes()
     chunks = _chunks(args.recording)
@@ -172,7 +181,8 @@ def main() -> int:
     rng = random.Random(args.seed)
     rows = []
     with tempfile.TemporaryDirectory(prefix="replay-damage-") as tmp:
-        work = Path(tmp)
+        work = args.keep or Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
         if args.chunk is None:
             args.chunk = next((i for i, c in enumerate(chunks) if c["messages"] >= 100), 0)
         chunk = chunks[args.chunk]
@@ -182,13 +192,24 @@ def main() -> int:
         data = bytearray(raw)
         for _ in range(args.flips):
             data[rng.randrange(first, chunk["end"])] = rng.randrange(256)
-        rows.append(_case("chunk", bytes(data), first, chunk["end"], chunks, episodes, work))
+        rows.append(
+            _case("chunk", bytes(data), first, chunk["end"], chunks, episodes, work, args.keep)
+        )
         for i in range(args.trials):
             at = rng.randrange(0, len(raw) - args.span + 1)
             data = bytearray(raw)
             data[at : at + args.span] = rng.randbytes(args.span)
             rows.append(
-                _case(f"overwrite-{i}", bytes(data), at, at + args.span, chunks, episodes, work)
+                _case(
+                    f"overwrite-{i}",
+                    bytes(data),
+                    at,
+                    at + args.span,
+                    chunks,
+                    episodes,
+                    work,
+                    args.keep,
+                )  # fmt: skip
             )
             print(_line(rows[-1]), flush=True)
     print(_line(rows[0]))
