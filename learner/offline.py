@@ -131,7 +131,11 @@ def build_steps(algo: Any, episodes: list[Episode], cfg: RunConfig) -> Steps:
     mask = np.concatenate([e.mask for e in episodes])
     version = np.concatenate([e.version for e in episodes])
     msg = np.concatenate([e.msg for e in episodes])
-    age = np.concatenate([e.msg_age for e in episodes])
+    # a behaviour that sent no messages (a rule): the learnt actor's leaders send its own,
+    # fresh every step, as they will when it runs; recorded deliveries are kept as they were
+    age = np.concatenate(
+        [np.zeros_like(e.msg_age) if (e.msg_age < 0).all() else e.msg_age for e in episodes]
+    )
     leader = leaders_from_obs(obs, algo.layout.queue_obs, algo.env.group_of, algo.M)
     snap = message_state(msg, age, algo.spec.msg_dim, algo.budget.bits)
     known = version != messages.NOT_RECORDED
@@ -165,7 +169,7 @@ def _value_inputs(
             " learn from a recording: its values need the simulator's state"
         )
     values = LocalValues(
-        cfg.env, cfg.risk, clip=spec.value_clip, log=spec.value_log,
+        cfg.env, cfg.risk, clip=spec.value_clip,
         neutral=spec.value_neutral, reports=spec.value_reports,
     )  # fmt: skip
     S, N = obs.shape[:2]
@@ -175,7 +179,8 @@ def _value_inputs(
     held = snap["held"]  # what each agent held after the step's deliveries: the messages read
     avail = snap["avail"] | snap["delivered"]
     msgs = np.broadcast_to(held[:, None], (S, N, *held.shape[1:]))
-    return values.rows(obs, ids, mask, msgs=msgs, avail=np.broadcast_to(avail[:, None], (S, N, -1)))
+    avail_rows = np.broadcast_to(avail[:, None], (S, N, avail.shape[-1]))
+    return values.rows(obs, ids, mask, msgs=msgs, avail=avail_rows)
 
 
 # ------------------------------------------------------------------------------ awbc weights
