@@ -84,7 +84,8 @@ class VerifyReport:
         return (
             f"verify {state}: {self.episodes} episodes, {self.steps} steps re-simulated, "
             f"{self.mismatch_count} mismatches, {self.obs_mismatch_steps} steps with other "
-            f"observations, {self.unverifiable_episodes} episodes not read whole{named}{extra}"
+            f"observations, {self.unverifiable_episodes} episode"
+            f"{'' if self.unverifiable_episodes == 1 else 's'} not read whole{named}{extra}"
         )
 
 
