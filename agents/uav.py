@@ -22,7 +22,7 @@ from agents.behaviour import EpsilonGreedy
 from agents.local_policy import LOCAL_POLICIES, LocalPolicy
 from agents.runtime import settle_gc
 from agents.swarm_core import RowCodec
-from bus import keys, messages
+from bus import keys, messages, quant
 from bus.errors import AuthError
 from bus.node import ALIVE, Node
 from bus.security import WeightsGuard, hmac_key_from_env
@@ -113,6 +113,9 @@ class Uav:
         self.reports: dict[tuple[int, int], dict[int, np.ndarray]] = {}
         self.msgs = np.zeros((self.M, cfg.budget.d_msg), np.float32)
         self.msg_t = np.full(self.M, -1, np.int64)
+        # the latest message of each group handled since ``msgs`` was last brought up to date:
+        # a step dequantises them in one call (``_receive``)
+        self.pending: dict[int, messages.GroupMsg] = {}
         self.msg_seen: dict[tuple[int, int], set[int]] = {}
         self.current: messages.Obs | None = None
         self.episode = -1
@@ -162,9 +165,7 @@ class Uav:
             self._enter_episode(msg.episode)
             self.msg_seen.setdefault((msg.episode, msg.t), set()).add(msg.group)
             if msg.n > 0:
-                values = msg.values()
-                self.msgs[msg.group] = 0.0
-                self.msgs[msg.group, : values.size] = values[: self.msgs.shape[1]]
+                self.pending[msg.group] = msg
                 self.msg_t[msg.group] = msg.t
         elif isinstance(msg, messages.Weights):
             self._weights(msg)
@@ -177,6 +178,26 @@ class Uav:
             self.episode = episode
             self.msgs[:] = 0.0
             self.msg_t[:] = -1
+            self.pending.clear()
+
+    def _receive(self) -> None:
+        """Write the pending group messages into ``msgs``: one dequantisation for all that share
+        a width (``GroupMsg.values``' floats, row by row)."""
+        got = list(self.pending.values())
+        self.pending.clear()
+        if not got:
+            return
+        d = self.msgs.shape[1]
+        if all(m.n == got[0].n for m in got):
+            codes = np.stack([quant.unpack_codes(m.codes, m.n, m.bits) for m in got])
+            lo = np.array([m.lo for m in got])
+            hi = np.array([m.hi for m in got])
+            values = list(quant.dequantise(codes, lo, hi, np.array([m.bits for m in got])))
+        else:
+            values = [m.values() for m in got]
+        for m, v in zip(got, values, strict=True):
+            self.msgs[m.group] = 0.0
+            self.msgs[m.group, : v.size] = v[:d]
 
     def _weights(self, msg: messages.Weights) -> None:
         ok, why = msg.version > self.weights_version, "not newer than the loaded version"
@@ -226,11 +247,13 @@ class Uav:
             self.counters["missed_reports"] += 1
         row = self.rows.assemble(self.uav, obs.obs, got)
         if self.policy.uses_messages:
+            self._receive()  # what arrived before, so that the leader's own message is last
             self._lead(ep, t, got, row)
             seen = self.msg_seen.setdefault((ep, t), set())
             missing_groups = lambda: len(self.groups_present - seen)  # noqa: E731 - re-read per item
             if not self._wait(time.monotonic() + phase, "msg", missing_groups):
                 self.counters["missed_msgs"] += 1
+            self._receive()
         ages = np.where(self.msg_t >= 0, t - self.msg_t, -1)
         action = self.policy.act(row, self.uav, self.msgs, ages, obs.mask)
         if not (0 <= action < obs.mask.size and obs.mask[action]):

@@ -6,6 +6,12 @@ deadline). A sampler thread reads ``/proc/<pid>/status`` (VmRSS) and ``/proc/<pi
 (utime + stime) of every UAV child; CPU is measured between the end of the first episode (after
 start-up and imports) and the end of the last. The world reports steps/s and missed deadlines.
 Prints a table, writes ``results/bench/swarm_rate.csv``; the last line is one JSON object.
+
+With ``--checkpoint models/NAME`` every UAV runs that shipped actor instead (``--policy actor
+--weights``), in the actor's own config (its swarm size, horizon, phase deadline and message
+width), as ``hamrl launch CONFIG --checkpoint models/NAME --no-learn`` does:
+
+    .venv/bin/python bench/swarm_rate.py --sizes 50 --checkpoint models/paper-hamrl-values
 """
 
 from __future__ import annotations
@@ -25,14 +31,17 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
+from decision_rows import actor_file, checkpoint_config  # noqa: E402
 from swarm_common import scaled_config  # noqa: E402
 
 from agents.launch import Launcher  # noqa: E402
+from configs.run import RunConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGET_STEPS_PER_S = 20.0  # at 50 UAVs, with no missed deadline
 TARGET_CPU_MS = 1.0  # UAV CPU per lock step at 50 UAV processes (issue 15)
 TARGET_RSS_MB = 60.0
+DEADLINE_MS = 100.0  # the rule's phase deadline; an actor runs under its config's
 TICK = os.sysconf("SC_CLK_TCK")
 
 
@@ -90,13 +99,28 @@ class Sampler(threading.Thread):
                     self.rss[name] = max(self.rss.get(name, 0.0), got[0])
 
 
-def run_size(n_uavs: int, episodes: int, horizon: int, deadline_ms: float) -> dict[str, Any]:
-    groups = max(2, n_uavs // 5)
-    cfg = scaled_config(
-        n_uavs,
-        [f"env.horizon={horizon}", f"swarm.episodes={episodes}",
-         f"swarm.phase_deadline_ms={deadline_ms}", f'bus.run="bench{n_uavs}"'],
-    )  # fmt: skip
+def size_config(n_uavs: int, episodes: int, horizon: int | None, deadline_ms: float | None,
+                checkpoint: str | None) -> RunConfig:  # fmt: skip
+    """The run of one size: configs/ci.toml scaled (the rule), or the actor's own config."""
+    over = [f"swarm.episodes={episodes}", f'bus.run="bench{n_uavs}"', "swarm.learn=false"]
+    if horizon is not None:
+        over.append(f"env.horizon={horizon}")
+    if checkpoint is None:
+        deadline = DEADLINE_MS if deadline_ms is None else deadline_ms
+        over.append(f"swarm.phase_deadline_ms={deadline}")
+        return scaled_config(n_uavs, over if horizon is not None else [*over, "env.horizon=40"])
+    if deadline_ms is not None:
+        over.append(f"swarm.phase_deadline_ms={deadline_ms}")
+    cfg = checkpoint_config(checkpoint, over)
+    if cfg.env.n_uavs != n_uavs:
+        raise SystemExit(f"--checkpoint {checkpoint} runs {cfg.env.n_uavs} UAVs, not {n_uavs}")
+    return cfg
+
+
+def run_size(cfg: RunConfig, checkpoint: str | None) -> dict[str, Any]:
+    n_uavs, groups, episodes = cfg.env.n_uavs, cfg.env.n_groups, cfg.swarm.episodes
+    policy = "nntm" if checkpoint is None else "actor"
+    weights = None if checkpoint is None else actor_file(checkpoint)
     with tempfile.TemporaryDirectory(prefix=f"swarm-rate-{n_uavs}-") as tmp:
         sampler: Sampler | None = None
 
@@ -105,7 +129,8 @@ def run_size(n_uavs: int, episodes: int, horizon: int, deadline_ms: float) -> di
             sampler.mark()
 
         t0 = time.monotonic()
-        launcher = Launcher(cfg, Path(tmp), policy="nntm", record=False, on_episode=on_episode)
+        launcher = Launcher(cfg, Path(tmp), policy=policy, weights=weights, record=False,
+                            on_episode=on_episode)  # fmt: skip
         sampler = Sampler(launcher)
         sampler.start()
         result = launcher.run()
@@ -145,19 +170,48 @@ def run_size(n_uavs: int, episodes: int, horizon: int, deadline_ms: float) -> di
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 50])
+    p.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=None,
+        help="UAV processes per run (default 10 20 50; with --checkpoint its own)",
+    )
     p.add_argument("--episodes", type=int, default=3)
-    p.add_argument("--horizon", type=int, default=40)
-    p.add_argument("--deadline-ms", type=float, default=100.0)
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=None,
+        help="env.horizon (default 40; with --checkpoint its config's)",
+    )
+    p.add_argument(
+        "--deadline-ms",
+        type=float,
+        default=None,
+        help=f"swarm.phase_deadline_ms (default {DEADLINE_MS:g}; with --checkpoint its config's)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        help="a shipped actor (models/NAME) every UAV runs, in its own config",
+    )
     p.add_argument("--out", default=str(ROOT / "results" / "bench" / "swarm_rate.csv"))
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    sizes = args.sizes
+    if sizes is None and args.checkpoint is not None:
+        sizes = [checkpoint_config(args.checkpoint).env.n_uavs]
+    elif sizes is None:
+        sizes = [10, 20, 50]
     results = []
-    for n in args.sizes:
-        res = run_size(n, args.episodes, args.horizon, args.deadline_ms)
+    configs = [size_config(n, args.episodes, args.horizon, args.deadline_ms, args.checkpoint)
+               for n in sizes]  # fmt: skip
+    for cfg in configs:
+        res = run_size(cfg, args.checkpoint)
         results.append(res)
         print(
-            f"{n:3d} UAVs: {res['steps_per_s']:7.1f} steps/s, missed {res['missed_deadlines']}, "
+            f"{res['n_uavs']:3d} UAVs: {res['steps_per_s']:7.1f} steps/s, "
+            f"missed {res['missed_deadlines']}, "
             f"UAV CPU {res['uav_cpu_pct_mean']:.1f}% (max {res['uav_cpu_pct_max']:.1f}%), "
             f"RSS {res['uav_rss_mb_mean']:.1f} MB (max {res['uav_rss_mb_max']:.1f} MB), "
             f"world CPU {res['world_cpu_pct']}%, router CPU {res['router_cpu_pct']}%",
@@ -172,7 +226,8 @@ def main() -> None:
     big = next((r for r in results if r["n_uavs"] == 50), None)
     summary: dict[str, Any] = {
         "bench": "swarm_rate",
-        "deadline_ms": args.deadline_ms,
+        "policy": args.checkpoint or "nntm",
+        "deadline_ms": configs[0].swarm.phase_deadline_ms,
         "cores": os.cpu_count(),
         "sizes": results,
         "csv": str(out),
@@ -181,12 +236,13 @@ def main() -> None:
         summary["targets"] = {
             f"steps_per_s_ge_{TARGET_STEPS_PER_S:g}": big["steps_per_s"] >= TARGET_STEPS_PER_S,
             "missed_deadlines_0": big["missed_deadlines"] == 0,
-            f"uav_cpu_ms_per_step_le_{TARGET_CPU_MS:g}": big["uav_cpu_ms_per_step"]
-            <= TARGET_CPU_MS,
             f"uav_rss_mb_lt_{TARGET_RSS_MB:g}": all(
                 r["uav_rss_mb_max"] < TARGET_RSS_MB for r in results
             ),
         }
+        if args.checkpoint is None:  # the rule's CPU budget; an actor's is reported only
+            key = f"uav_cpu_ms_per_step_le_{TARGET_CPU_MS:g}"
+            summary["targets"][key] = big["uav_cpu_ms_per_step"] <= TARGET_CPU_MS
         summary["target_met"] = all(summary["targets"].values())
     print(json.dumps(summary))
 

@@ -7,17 +7,27 @@ least disturbed). Run it on another checkout with ``PYTHONPATH=<checkout>`` for 
 (parts the checkout lacks are left out). Prints a table, writes ``results/bench/uav_parts.csv``
 and prints one JSON line.
 
+With ``--checkpoint models/NAME`` it also times a UAV's decision with that shipped actor on every
+agent's row of ``--episodes`` of its own episodes (its config; the messages as received): the
+decision (values + actor, ``ActorAdapter.act``) and its parts (the value inputs, the embedding,
+the inter-group attention, the head, the decoding), and beside them the batched code's decision
+on the same row (``LocalValues.rows``, ``NumpyActor.act``), interleaved row by row. Per part the
+p50 and p99 of wall and thread-CPU time per call; ``results/bench/uav_decision.csv``.
+
     .venv/bin/python bench/uav_parts.py
+    .venv/bin/python bench/uav_parts.py --checkpoint models/paper-hamrl-values --skip-codec
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import gc
 import json
 import sys
 import time
 import timeit
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -118,6 +128,60 @@ def paper_parts() -> dict[str, Any]:
     return out
 
 
+def decision_timings(checkpoint: str, episodes: int) -> dict[str, dict[str, float]]:
+    """part -> p50 / p99 of wall and thread-CPU microseconds per call, over every agent's row
+    of ``episodes`` episodes of the shipped actor (module docstring)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from decision_rows import BatchedDecision, actor_file, checkpoint_config, episode_rows
+
+    from agents.actor_adapter import ActorAdapter
+
+    cfg = checkpoint_config(checkpoint)
+    new = ActorAdapter(cfg, actor_file(checkpoint))
+    old = BatchedDecision(cfg, actor_file(checkpoint))
+    rows = list(episode_rows(checkpoint, episodes))
+    actor, values = new.row_actor, new.row_values
+    wall: dict[str, list[int]] = {}
+    cpu: dict[str, list[int]] = {}
+
+    def timed(name: str, call: Callable[..., Any], *args: Any) -> Any:
+        c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
+        got = call(*args)
+        t1, c1 = time.perf_counter_ns(), time.thread_time_ns()
+        wall.setdefault(name, []).append(t1 - t0)
+        cpu.setdefault(name, []).append(c1 - c0)
+        return got
+
+    gc.collect()
+    gc.freeze()  # as a UAV process runs (agents.runtime.settle_gc)
+    for j, r in enumerate(rows):
+        avail, held = r.ages >= 0, np.maximum(r.ages, 0)
+        args = (r.row, r.uav, r.msgs, r.ages, r.mask)
+        pair = [("decision, batched code", old.act), ("decision", new.act)]
+        for name, act in pair if j % 2 else pair[::-1]:  # neither always goes first
+            timed(name, act, *args)
+        vfeat = None
+        if values is not None:
+            vfeat = timed("value inputs", values, r.row, r.uav, r.mask, r.msgs, avail)
+        emb = timed("embedding", actor.embed, r.row)
+        att = timed("attention", actor.attend, emb, r.msgs, avail, held)
+        _, score = timed("head", actor.head, emb, att)
+        logits = timed("decoding: mask", actor.masked, emb, att, score, r.mask, vfeat)
+        timed("decoding: choice", actor.decode, logits, att.kinds)
+    gc.unfreeze()
+    out = {}
+    for name in wall:
+        w, c = np.asarray(wall[name]) / 1e3, np.asarray(cpu[name]) / 1e3
+        out[name] = {
+            "p50_us": round(float(np.percentile(w, 50)), 1),
+            "p99_us": round(float(np.percentile(w, 99)), 1),
+            "cpu_p50_us": round(float(np.percentile(c, 50)), 1),
+            "cpu_p99_us": round(float(np.percentile(c, 99)), 1),
+            "calls": len(w),
+        }
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Time every part; the last printed line is one JSON object."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -125,21 +189,43 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--number", type=int, default=200, help="calls per timed run")
     parser.add_argument("--repeats", type=int, default=200, help="timed runs; the best is kept")
     parser.add_argument("--out", default=str(ROOT / "results" / "bench"), help="CSV folder")
+    parser.add_argument(
+        "--checkpoint", default=None, help="a shipped actor (models/NAME): time its decision too"
+    )
+    parser.add_argument("--episodes", type=int, default=2, help="episodes of rows (--checkpoint)")
+    parser.add_argument(
+        "--skip-codec", action="store_true", help="only the decision (with --checkpoint)"
+    )
     args = parser.parse_args(argv)
-    table = parts(args.uavs)
-    result: dict[str, float] = {}
-    for name, call in table.items():
-        best = min(timeit.repeat(call, number=args.number, repeat=args.repeats))
-        result[name] = round(best / args.number * 1e6, 3)
-        print(f"{name:24s} {result[name]:8.2f} us", flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "uav_parts.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["part", "us"])
-        writer.writerows(result.items())
-    print(json.dumps({"bench": "uav_parts", "uavs": args.uavs, "us": result,
-                      "code": str(Path(codec.__file__).resolve().parent.parent)}))  # fmt: skip
+    summary: dict[str, Any] = {"bench": "uav_parts", "uavs": args.uavs}
+    if not args.skip_codec:
+        table = parts(args.uavs)
+        result: dict[str, float] = {}
+        for name, call in table.items():
+            best = min(timeit.repeat(call, number=args.number, repeat=args.repeats))
+            result[name] = round(best / args.number * 1e6, 3)
+            print(f"{name:24s} {result[name]:8.2f} us", flush=True)
+        with open(out / "uav_parts.csv", "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(["part", "us"])
+            writer.writerows(result.items())
+        summary["us"] = result
+    if args.checkpoint:
+        timing = decision_timings(args.checkpoint, args.episodes)
+        print(f"{args.checkpoint}, {next(iter(timing.values()))['calls']} rows, us per call:")
+        print(f"{'part':24s} {'p50':>8s} {'p99':>8s} {'cpu p50':>8s} {'cpu p99':>8s}")
+        for name, t in timing.items():
+            print(f"{name:24s} {t['p50_us']:8.1f} {t['p99_us']:8.1f} {t['cpu_p50_us']:8.1f} "
+                  f"{t['cpu_p99_us']:8.1f}")  # fmt: skip
+        with open(out / "uav_decision.csv", "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(["part", *next(iter(timing.values()))])
+            writer.writerows([name, *t.values()] for name, t in timing.items())
+        summary |= {"checkpoint": args.checkpoint, "decision": timing}
+    summary["code"] = str(Path(codec.__file__).resolve().parent.parent)
+    print(json.dumps(summary))
     return 0
 
 

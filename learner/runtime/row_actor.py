@@ -32,17 +32,22 @@ from learner.runtime.actor import (
 )
 
 F32_ZERO = np.float32(0.0)
+_sum, _max = np.add.reduce, np.maximum.reduce  # ``ndarray.sum`` and ``max`` without the wrapper
 
 
 class Kinds(NamedTuple):
     """What depends on an agent's place alone: each action's type (0 standby, 1 execute, 2
     intra-, 3 inter-group) [N + 1], one row per type of whether an action has it [4, N + 1],
-    whether each is a send [N + 1], and the own group's mask [M]."""
+    whether each is a send [N + 1], the own group's mask [M], each action's ``value_gain *
+    slope`` [N + 1] (``train.value_features``), and the type prior per count of legal actions
+    of each type."""
 
     kind: np.ndarray
     onehot: np.ndarray
     send: np.ndarray
     own_group: np.ndarray
+    value_gain: np.ndarray | None
+    priors: dict[tuple[int, ...], np.ndarray]
 
 
 class Embedded(NamedTuple):
@@ -73,8 +78,8 @@ def _relu(x: np.ndarray) -> np.ndarray:
 
 
 def _softmax(s: np.ndarray) -> np.ndarray:
-    z = np.exp(s - s.max(axis=-1, keepdims=True))
-    return z / z.sum(axis=-1, keepdims=True)
+    z = np.exp(s - _max(s, axis=-1, keepdims=True))
+    return z / _sum(z, axis=-1, keepdims=True)
 
 
 class RowActor:
@@ -101,7 +106,7 @@ class RowActor:
             self.rep_w = w[:, self.rep_cols].T
             self.rep_b = w[:, MATE_ALIVE] + p["mate_enc.bias"]
         self._kinds: dict[bytes, Kinds] = {}
-        self._last: tuple[np.ndarray, Embedded] | None = None  # a leader's row, for its action
+        self._held: tuple[np.ndarray, Embedded] | None = None  # a leader's row, for its action
 
     # ------------------------------------------------------------------ pieces
     def _lin(self, name: str, x: np.ndarray) -> np.ndarray:
@@ -114,17 +119,16 @@ class RowActor:
         key = is_own.tobytes() + is_self.tobytes()
         got = self._kinds.get(key)
         if got is None:
-            kind = self.actor.action_kinds({"groups": groups, "mates": mates})
+            a = self.actor
+            kind = a.action_kinds({"groups": groups, "mates": mates})
             onehot = kind[None, :] == np.arange(4)[:, None]
-            got = Kinds(kind, onehot, kind >= 2, is_own)
+            gain = a.value_gain * a.p["value_slope"][kind] if a.value_features else None
+            got = Kinds(kind, onehot, kind >= 2, is_own, gain, {})
             self._kinds[key] = got
         return got
 
     def embed(self, row: np.ndarray) -> Embedded:
         """``NumpyActor.embed`` and ``own_summary`` of one row (the raw message closes it)."""
-        last = self._last
-        if last is not None and (last[0] is row or np.array_equal(last[0], row)):
-            return last[1]
         a, w, b, cols = self.actor, self.w, self.b, self.cols
         x = np.asarray(row, dtype=np.float32)
         if x.shape != (a.obs_dim,):
@@ -135,8 +139,8 @@ class RowActor:
         if a.temporal:
             r = _relu(risk[:, None] @ w["risk_in"] + b["risk_in"] + a.p["risk_pos"])
             q = r[-1] @ w["risk_q"]
-            s = (q[None, :] * (r @ w["risk_k"])).sum(-1) * a.scale
-            z = (_softmax(s)[:, None] * self._lin("risk_v", r)).sum(-2)
+            s = _sum(q[None, :] * (r @ w["risk_k"]), -1) * a.scale
+            z = _sum(_softmax(s)[:, None] * self._lin("risk_v", r), -2)
         else:
             z = risk
         e = _relu(self._lin("embed", np.concatenate([x[self.before_risk], z])))
@@ -144,25 +148,33 @@ class RowActor:
         valid = x[cols["mate_mask"]] > 0.5
         if a.leader_attention:
             q = e @ w["group_q"]
-            s = (q[None, :] * (m @ w["group_k"])).sum(-1) * a.scale
+            s = _sum(q[None, :] * (m @ w["group_k"]), -1) * a.scale
             wt = _softmax(np.where(valid, s, MASKED_SCORE)) * valid.astype(np.float32)
         else:
             wt = valid.astype(np.float32) / np.maximum(valid.sum(-1, keepdims=True), 1)
-        pooled = (wt[:, None] * m).sum(-2)
+        pooled = _sum(wt[:, None] * m, -2)
         group = np.argmax(groups[:, GROUP_IS_OWN]) if a.per_group_values else 0
         own = self._lin("proj", np.einsum("...h,...jh->...j", pooled, a.p["values"][group]))
         if "slot_in" in w:
             own = own + mates.reshape(-1) @ w["slot_in"]
         if a.reports:
             own = np.concatenate([own, mates[:, self.rep_cols].reshape(-1)])
-        done = Embedded(x, mates, groups, e, m, own)
-        self._last = (x.copy(), done)
-        return done
+        return Embedded(x, mates, groups, e, m, own)
+
+    def _embedded(self, row: np.ndarray) -> Embedded:
+        """``embed(row)``, or the one ``message`` computed from this row (a leader acts on the
+        row it sent its message from)."""
+        held, self._held = self._held, None
+        if held is not None and np.array_equal(held[0], row):
+            return held[1]
+        return self.embed(row)
 
     # ------------------------------------------------------------------ the two halves
     def message(self, row: np.ndarray, bits: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(raw, as received) group message [d] from the leader's row (``leader_message``)."""
-        raw = self.embed(row).own.astype(np.float32)
+        emb = self.embed(row)
+        self._held = (emb.x.copy(), emb)
+        raw = emb.own.astype(np.float32)
         if not self.actor.quantise:
             return raw, raw
         return raw, quantise_roundtrip(raw, self.actor.bits if bits is None else bits)
@@ -188,9 +200,9 @@ class RowActor:
         u = _relu(self._lin("tok_enc", tok))
         seen = have | own_group
         qx = emb.e @ w["inter_q"]
-        s = (qx[None, :] * (u @ w["inter_k"])).sum(-1) * a.scale
+        s = _sum(qx[None, :] * (u @ w["inter_k"]), -1) * a.scale
         attn = _softmax(np.where(seen, s, MASKED_SCORE)) * seen.astype(np.float32)
-        ctx = (attn[:, None] * self._lin("inter_v", u)).sum(-2)
+        ctx = _sum(attn[:, None] * self._lin("inter_v", u), -2)
         return Attended(k, msgs, u, ctx)
 
     def head(self, emb: Embedded, att: Attended) -> tuple[np.ndarray, np.ndarray]:
@@ -200,8 +212,8 @@ class RowActor:
         own_group, msgs, u = att.kinds.own_group, att.msgs, att.u
         h = _relu(self._lin("head", np.concatenate([emb.e, att.ctx], -1)))
         q = h @ w["act_q"]
-        own_slot = (q[None, :] * (emb.m @ w["key_own"])).sum(-1) * a.scale
-        grp = (q[None, :] * (u @ w["key_group"])).sum(-1) * a.scale
+        own_slot = _sum(q[None, :] * (emb.m @ w["key_own"]), -1) * a.scale
+        grp = _sum(q[None, :] * (u @ w["key_group"]), -1) * a.scale
         slot = (q @ a.p["slot_emb"].T) * a.scale
         other = grp[:, None] + slot[None, :]
         if "slot_dec" in w:  # slot keys decoded from each group's message
@@ -229,14 +241,20 @@ class RowActor:
         out = score
         legal = np.asarray(action_mask, bool)
         if "type_bias" in a.p:
-            counts = np.maximum((k.onehot & legal[None, :]).sum(-1), 1).astype(np.float32)
-            prior = -np.log(counts[k.kind])
-            out = out + (prior + a.p["type_bias"][k.kind]).astype(np.float32)
-        if a.value_features:  # + value_gain slope_type f_a (train.value_features)
+            counts = _sum(k.onehot & legal[None, :], -1)
+            key = tuple(counts.tolist())
+            prior = k.priors.get(key)
+            if prior is None:  # -log(#legal actions of the type) + b_type
+                legal_of_type = np.maximum(counts, 1).astype(np.float32)
+                prior = (-np.log(legal_of_type[k.kind]) + a.p["type_bias"][k.kind]).astype(
+                    np.float32
+                )
+                k.priors[key] = prior
+            out = out + prior
+        if k.value_gain is not None:  # + value_gain slope_type f_a (train.value_features)
             if vfeat is None:
                 raise ValueError("this actor reads the actions' values (train.value_features)")
-            gain = a.value_gain * a.p["value_slope"][k.kind]
-            out = out + (gain * np.asarray(vfeat, np.float32)).astype(np.float32)
+            out = out + (k.value_gain * np.asarray(vfeat, np.float32)).astype(np.float32)
         if a.skip_full:
             legal = legal & ~self.full_sends(emb.mates, att.msgs, k)
         return np.where(legal, out, ILLEGAL_LOGIT)
@@ -249,16 +267,16 @@ class RowActor:
             return int(np.argmax(logits))
         z = np.asarray(logits, np.float64) / temperature
         prob = np.exp(z - z.max())
-        mass = np.where(k.onehot, prob[None, :], 0.0).sum(-1)
+        mass = _sum(np.where(k.onehot, prob[None, :], 0.0), -1)
         best = np.argmax(mass)
-        return int(np.argmax(np.where(k.kind == best, logits, -np.inf)))
+        return int(np.argmax(np.where(k.onehot[best], logits, -np.inf)))
 
     def logits(self, row: np.ndarray, action_mask: np.ndarray, messages: np.ndarray,
                avail: np.ndarray, ages: np.ndarray | None = None,
                vfeat: np.ndarray | None = None) -> tuple[np.ndarray, Kinds]:  # fmt: skip
         """(``NumpyActor.logits`` [N + 1] of one row, the row's action types); ``messages``
         [M, d], ``avail`` [M], ``ages`` [M] and ``vfeat`` [N + 1] as there."""
-        emb = self.embed(row)
+        emb = self._embedded(row)
         att = self.attend(emb, messages, avail, ages)
         _, score = self.head(emb, att)
         return self.masked(emb, att, score, action_mask, vfeat), att.kinds
