@@ -35,7 +35,7 @@ from agents.run_swarm import initial_actor  # noqa: E402
 from configs.run import load_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-TARGET_UAV_GROWTH_MB = 5.0  # per UAV process over 30 minutes (issue 14)
+TARGET_UAV_GROWTH_MB = 5.0  # the most a UAV process may grow over 30 minutes
 
 
 def rss_mb(pid: int) -> float | None:

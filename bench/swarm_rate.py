@@ -39,7 +39,7 @@ from configs.run import RunConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGET_STEPS_PER_S = 20.0  # at 50 UAVs, with no missed deadline
-TARGET_CPU_MS = 1.0  # UAV CPU per lock step at 50 UAV processes (issue 15)
+TARGET_CPU_MS = 1.0  # the most UAV CPU per lock step at 50 UAV processes
 TARGET_RSS_MB = 60.0
 DEADLINE_MS = 100.0  # the rule's phase deadline; an actor runs under its config's
 TICK = os.sysconf("SC_CLK_TCK")
