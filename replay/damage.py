@@ -16,6 +16,7 @@ import enum
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from replay.records import MessageIndex
 from replay.summary import ChunkEntry
 
 
@@ -295,13 +296,14 @@ class Ledger:
         """Nothing readable from ``offset`` to the end of the file (``size``)."""
         self.spans.append(Damage(offset=offset, end=size, reason=reason, kind=kind))
 
-    def message_index(self, offset: int, channel_id: int, log_times: list[int]) -> None:
+    def message_index(self, offset: int, index: MessageIndex) -> None:
         """A Message Index record at ``offset``."""
-        if self._pending.get(channel_id) == len(log_times):
-            del self._pending[channel_id]  # the index of the intact chunk before it
-            return
         if self.indexed:
             return  # the chunk index counts lost chunks
+        channel_id = index.channel_id
+        if self._pending.get(channel_id) == index.count:
+            del self._pending[channel_id]  # the index of the intact chunk before it
+            return
         owner = self._owner
         if owner is None:  # the index of a chunk this read never met
             owner = Damage(
@@ -315,8 +317,8 @@ class Ledger:
         if self._owner_counts_chunk:
             owner.chunks += 1
             self._owner_counts_chunk = False
-        if log_times:
-            owner.lose(channel_id, len(log_times), min(log_times), max(log_times))
+        if index.count:
+            owner.lose(channel_id, index.count, *index.time_range())
 
     def account(self, chunks: Sequence[ChunkEntry]) -> None:
         """Every indexed chunk not read intact is lost, with the counts its index gives."""

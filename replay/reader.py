@@ -335,8 +335,7 @@ class McapLog:
         wanted: dict[int, bool],
     ) -> list[RecordedMessage]:
         if opcode == OP_MESSAGE_INDEX:
-            index = message_index(body)
-            self.ledger.message_index(pos, index.channel_id, index.log_times)
+            self.ledger.message_index(pos, message_index(body))
             return []
         self.ledger.other_record()
         out: list[RecordedMessage] = []
@@ -379,7 +378,7 @@ class McapLog:
     ) -> RecordedMessage | None:
         cid, seq, log_time, publish_time = MESSAGE_HEAD.unpack(cur.take(MESSAGE_HEAD.size))
         channel_info = self.channels.get(cid)
-        data = cur.take(cur.left)
+        data = cur.take(len(cur.buf) - cur.pos)
         if channel_info is None:
             # its channel record was in a lost chunk: the message cannot be named
             self.ledger.undeclared[cid] = self.ledger.undeclared.get(cid, 0) + 1
@@ -409,14 +408,17 @@ class McapLog:
         # parse the whole chunk before yielding, so a damaged chunk yields nothing
         out: list[RecordedMessage] = []
         counts: dict[int, int] = {}
+        count = self.summary is None  # without the index, its message indexes are matched
         read_before, undeclared_before = self.messages_read, dict(self.ledger.undeclared)
+        size = len(data)
         try:
-            while inner.left:
+            while inner.pos < size:
                 opcode, length = RECORD_HEAD.unpack(inner.take(RECORD_HEAD.size))
                 rec = Cursor(inner.take(length))
                 if opcode == OP_MESSAGE:
-                    cid = int.from_bytes(rec.buf[:2], "little")
-                    counts[cid] = counts.get(cid, 0) + 1
+                    if count:
+                        cid = int.from_bytes(rec.buf[:2], "little")
+                        counts[cid] = counts.get(cid, 0) + 1
                     message = self._message(rec, topics, wanted)
                     if message is not None:
                         out.append(message)

@@ -227,10 +227,19 @@ def schema(cur: Cursor) -> SchemaInfo:
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class MessageIndex:
-    """A Message Index record: the log times of one channel's messages in the chunk before it."""
+    """A Message Index record: one channel's messages in the chunk before it."""
 
     channel_id: int
-    log_times: list[int]
+    count: int
+    entries: memoryview
+    """(log time, offset) pairs, 16 bytes each."""
+
+    def time_range(self) -> tuple[int, int]:
+        """The first and last log time it lists (of a non-empty index)."""
+        times = [
+            int.from_bytes(self.entries[i : i + 8], "little") for i in range(0, 16 * self.count, 16)
+        ]
+        return min(times), max(times)
 
 
 def message_index(body: bytes | memoryview) -> MessageIndex:
@@ -239,9 +248,7 @@ def message_index(body: bytes | memoryview) -> MessageIndex:
     channel_id, length = cur.u16(), cur.u32()
     if length % 16 or length != cur.left:
         raise Malformed(f"message index of {length} bytes in a record of {len(body)}")
-    entries = cur.take(length)
-    times = [int.from_bytes(entries[i : i + 8], "little") for i in range(0, length, 16)]
-    return MessageIndex(channel_id, times)
+    return MessageIndex(channel_id, length // 16, cur.take(length))
 
 
 def metadata(body: bytes | memoryview) -> tuple[str, dict[str, str]]:
