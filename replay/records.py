@@ -281,12 +281,17 @@ def _summary_record(opcode: int, body: bytes) -> None:
 
 RESYNC_OPCODES = frozenset(
     {
-        OP_FOOTER, OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT_INDEX, OP_STATISTICS,
-        OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END,
+        OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX,
+        OP_ATTACHMENT_INDEX, OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET,
+        OP_DATA_END,
     }
 )  # fmt: skip
-"""Records a reader that lost its place may land on. Messages, channels and schemas are not
-among them: inside an uncompressed chunk they are real records, but not top-level ones."""
+"""Records a reader that lost its place may land on. Messages are not among them: inside an
+uncompressed chunk they are real records, but not top-level ones; a channel or schema record
+counts only when the declarations that start there end in a record that counts on its own
+(inside a chunk, a message follows them)."""
+MAX_DECLARATIONS = 65536
+"""Consecutive channel and schema records a resynchronising reader follows at most."""
 
 
 def plausible_at(stream: BinaryIO, offset: int, limit: int, size: int) -> bool:
@@ -304,6 +309,8 @@ def plausible_at(stream: BinaryIO, offset: int, limit: int, size: int) -> bool:
     if opcode not in RESYNC_OPCODES or length > MAX_RECORD_BYTES or end > limit:
         return False
     try:
+        if opcode in (OP_CHANNEL, OP_SCHEMA):
+            return _declarations_at(stream, offset, limit, size)
         if opcode == OP_FOOTER:
             return length == 20 and end + len(MAGIC) == size and _tail_magic(stream, end)
         if opcode == OP_DATA_END:
@@ -351,6 +358,31 @@ def _summary_follows(stream: BinaryIO, offset: int, size: int) -> bool:
     return opcode in _AFTER_DATA_END and offset + RECORD_HEAD.size + length <= size
 
 
+def _declarations_at(stream: BinaryIO, offset: int, limit: int, size: int) -> bool:
+    """Channel and schema records from ``offset`` that parse exactly, followed by a record that
+    ``plausible_at`` accepts on its own (or by ``limit``)."""
+    for _ in range(MAX_DECLARATIONS):
+        if offset == limit:
+            return True
+        stream.seek(offset)
+        head = stream.read(RECORD_HEAD.size)
+        if len(head) < RECORD_HEAD.size:
+            return False
+        opcode, length = RECORD_HEAD.unpack(head)
+        if opcode not in (OP_CHANNEL, OP_SCHEMA):
+            return plausible_at(stream, offset, limit, size)
+        if length > MAX_SMALL_RECORD_BYTES or offset + RECORD_HEAD.size + length > limit:
+            return False
+        cur = Cursor(stream.read(length))
+        if opcode == OP_CHANNEL:
+            channel(cur)
+        else:
+            schema(cur)
+        cur.end()
+        offset += RECORD_HEAD.size + length
+    return False
+
+
 def _tail_magic(stream: BinaryIO, end: int) -> bool:
     stream.seek(end)
     return stream.read(len(MAGIC)) == MAGIC
@@ -372,7 +404,7 @@ def _chunk_head_fits(prefix: bytes, length: int) -> bool:
 
 SCAN_WINDOW_BYTES = 1024 * 1024
 """A resynchronising reader searches the file this much at a time."""
-_CANDIDATE = re.compile(rb"(?=[\x02\x06-\x0f][\x00-\xff]{4}\x00\x00\x00\x00)", re.DOTALL)
+_CANDIDATE = re.compile(rb"(?=[\x02-\x04\x06-\x0f][\x00-\xff]{4}\x00\x00\x00\x00)", re.DOTALL)
 """Where a record may start: a resynchronisation opcode and a length under 4 GiB."""
 
 

@@ -153,6 +153,8 @@ class McapSink:
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self._stats_channel = 0
+        self._repeated: set[int] = set()
+        """Channels whose declaration this file repeats outside the chunks (see ``flush``)."""
         self._file_start_ns = 0
         self._since_size_check = 0
         self.good_offset = 0
@@ -184,6 +186,7 @@ class McapSink:
         self._writer = writer
         self._fast = _FastAppend(writer) if _FastAppend.usable() else None
         self._channels = {}
+        self._repeated = set()
         self._file_start_ns = 0
         self.messages_in_file = 0
         self._stream.flush()
@@ -279,9 +282,35 @@ class McapSink:
         if stats is not None:
             writer.add_message(self._stats_channel, log_time, json.dumps(stats).encode(), log_time)
         writer.flush()
+        self._repeat_declarations(stream)
         stream.flush()
         self.good_offset = stream.tell()
         self.messages_safe = self.messages_written
+
+    def _repeat_declarations(self, stream: BinaryIO) -> None:
+        """Channel records declared since the last flush, again, outside any chunk.
+
+        The writer declares a channel once, inside the chunk of its first message; a file
+        without its summary (a killed recorder's) whose early chunk is damaged would otherwise
+        lose every later message on the channels that chunk declared. The copies follow the
+        chunk they repeat (at most one flush interval later), are identical to it, and cost
+        some 60 bytes per channel per file. Written between chunks, after the writer flushed:
+        its offsets come from the stream's position, so its index stays right.
+        """
+        named = {STATS_TOPIC: self._stats_channel, **self._channels}
+        fresh = [(topic, cid) for topic, cid in named.items() if cid not in self._repeated]
+        if not fresh:
+            return
+        stream.write(
+            b"".join(
+                _record(
+                    0x04,
+                    _channel_body(cid, topic, "json" if topic == STATS_TOPIC else MESSAGE_ENCODING),
+                )
+                for topic, cid in fresh
+            )
+        )
+        self._repeated.update(cid for _, cid in fresh)
 
     def close(self, final: dict[str, str] | None = None) -> list[Path]:
         """Finish the last file with its summary; returns every file written."""
@@ -332,15 +361,21 @@ def _record(opcode: int, body: bytes) -> bytes:
     return struct.pack("<BQ", opcode, len(body)) + body
 
 
+def _string(text: str) -> bytes:
+    raw = text.encode()
+    return struct.pack("<I", len(raw)) + raw
+
+
+def _channel_body(cid: int, topic: str, encoding: str) -> bytes:
+    """A Channel record's body as the ``mcap`` writer writes it (no schema, no metadata)."""
+    return struct.pack("<HH", cid, 0) + _string(topic) + _string(encoding) + struct.pack("<I", 0)
+
+
 def _unsummarised_end(final: dict[str, str]) -> bytes:
     """Metadata ``hamrl.recorder``, a data end and a footer that says there is no summary."""
 
-    def string(text: str) -> bytes:
-        raw = text.encode()
-        return struct.pack("<I", len(raw)) + raw
-
-    entries = b"".join(string(k) + string(v) for k, v in final.items())
-    metadata = string("hamrl.recorder") + struct.pack("<I", len(entries)) + entries
+    entries = b"".join(_string(k) + _string(v) for k, v in final.items())
+    metadata = _string("hamrl.recorder") + struct.pack("<I", len(entries)) + entries
     return (
         _record(0x0C, metadata)
         + _record(0x0F, struct.pack("<I", 0))  # data end, no data section CRC

@@ -14,6 +14,7 @@ import dataclasses
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -134,6 +135,21 @@ def chunks_of(path: Path) -> list[ChunkContents]:
                     uses={m.channel_id for m in found},
                 )
             )
+    return out
+
+
+def declared_outside_chunks(path: Path) -> dict[int, int]:
+    """Channel id -> offset of its first Channel record outside any chunk (a complete file)."""
+    raw = path.read_bytes()
+    out: dict[int, int] = {}
+    offset = 8
+    while offset + 9 <= len(raw):
+        opcode, length = struct.unpack_from("<BQ", raw, offset)
+        if opcode == 0x02:  # footer
+            break
+        if opcode == 0x04:
+            out.setdefault(struct.unpack_from("<H", raw, offset + 9)[0], offset)
+        offset += 9 + length
     return out
 
 

@@ -12,10 +12,17 @@ import random
 from pathlib import Path
 
 import pytest
-from replay_fixtures import ChunkContents, chunks_of
+from replay_fixtures import (
+    ChunkContents,
+    act_payload,
+    chunks_of,
+    declared_outside_chunks,
+    step_payload,
+)
 
 from agents.cli.replay import main as replay_main
 from bus import codec, keys, messages
+from configs.record import RecordConfig
 from configs.run import load_config
 from replay.damage import DamageKind
 from replay.dataset import DatasetCounts, load
@@ -24,6 +31,7 @@ from replay.info import render, summarise
 from replay.reader import MAGIC, McapLog
 from replay.recover import recover
 from replay.sim_log import write_sim_log
+from replay.sink import McapSink
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "demo.toml"
 EPISODES = 6
@@ -194,3 +202,32 @@ def test_a_damaged_summary_or_magic_costs_nothing(recording: Path, tmp_path: Pat
     bad.write_bytes(b"JUNK" + raw[4:8] + bytes(64))  # neither a footer nor a header: not MCAP
     with pytest.raises(ReplayError, match="is not an MCAP file"):
         McapLog(bad).scan()
+
+
+def test_a_killed_recorders_file_names_its_channels_after_the_chunk_declaring_them_is_lost(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "rec.mcap"
+    sink = McapSink(path, RecordConfig(chunk_size=4096), {})
+    for i in range(400):
+        key = keys.step("dmg") if i % 10 == 9 else keys.act("dmg", i % 3)
+        data = step_payload(i, "dmg") if i % 10 == 9 else act_payload(i, uav=i % 3)
+        sink.write(key, 10**9 + i, 10**9 + i, i, data)
+        if i % 40 == 39:  # the recorder's timed flush
+            sink.flush({"received": i + 1, "written": i + 1, "dropped": 0}, 10**9 + i)
+    sink.close({"received": "400", "written": "400", "dropped": "0"})
+    chunks = chunks_of(path)
+    copies = declared_outside_chunks(path)
+    first = chunks[0]
+    assert first.declares and first.declares <= set(copies), "each channel is declared again"
+    raw = bytearray(path.read_bytes())
+    _flip(raw, first)
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(bytes(raw[: int.from_bytes(raw[-28:-20], "little")]))  # no summary
+    log = McapLog(killed)
+    got = [(m.topic, m.data) for m in log.messages()]
+    repeated = max(copies[cid] for cid in first.declares)
+    after = [(t, d) for c in chunks if c.start > repeated for _, t, d in c.messages]
+    assert got[-len(after) :] == after, "every chunk after the repeated declarations is read"
+    before = sum(len(c.messages) for c in chunks[1:] if c.start < repeated)
+    assert log.loss.undeclared == before and log.loss.chunks == 1, log.loss.as_dict()

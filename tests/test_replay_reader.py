@@ -18,7 +18,13 @@ from fuzzing import examples
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
-from replay_fixtures import ChunkContents, act_payload, chunks_of, step_payload
+from replay_fixtures import (
+    ChunkContents,
+    act_payload,
+    chunks_of,
+    declared_outside_chunks,
+    step_payload,
+)
 
 from bus import keys
 from configs.record import RecordConfig
@@ -438,13 +444,18 @@ def test_a_damaged_chunk_costs_that_chunk_and_nothing_else(
         assert got == everything and not log.loss.damaged
         return
     declared_elsewhere = set().union(*(c.declares for c in chunks if c is not hit))
+    # without the summary, a channel declared only in the lost chunk is named again by the
+    # recorder's copy of its declaration outside the chunks, from where that copy is on
     unnamed = set() if indexed else hit.declares - declared_elsewhere
-    expected = [
-        (t, d) for c in chunks if c is not hit for cid, t, d in c.messages if cid not in unnamed
-    ]
+    copies = declared_outside_chunks(source)
+
+    def named(cid: int, chunk: ChunkContents) -> bool:
+        return cid not in unnamed or copies.get(cid, len(raw)) < chunk.start
+
+    expected = [(t, d) for c in chunks if c is not hit for cid, t, d in c.messages if named(cid, c)]
     assert got == expected, f"chunk at {hit.start}: other chunks' messages were lost"
     loss = log.loss
-    undeclared = sum(cid in unnamed for c in chunks if c is not hit for cid, _, _ in c.messages)
+    undeclared = sum(not named(cid, c) for c in chunks if c is not hit for cid, _, _ in c.messages)
     assert (loss.chunks, loss.undeclared) == (1, undeclared), loss.as_dict()
     assert loss.messages == len(hit.messages) + undeclared, loss.as_dict()
     assert loss.exact == indexed and [d.offset for d in loss.damaged] == [hit.start]
