@@ -42,11 +42,12 @@ from bus import messages
 from configs.errors import ConfigError
 from configs.run import RunConfig
 from configs.schema import dump_toml
+from configs.train import HYBRID_ALGOS
 from learner.policy_ops import credit_mix, group_mean_matrix
 from replay.episodes import Dataset, Episode
 from sim.obs import OwnField
 
-OFFLINE_ALGOS = ("hamrl", "hama", "hamrl_nomsg", "hamrl_notemporal", "hamrl_noleader")
+OFFLINE_ALGOS = HYBRID_ALGOS  # the hybrids (HAMRL, HAMA, the ablations): one actor class
 ACTOR_FILE, CONFIG_FILE, TRAIN_FILE = "actor.npz", "config.toml", "train.json"
 
 
@@ -274,7 +275,9 @@ def offline_config(data: Dataset, overrides: list[str] | tuple[str, ...] = ()) -
         raise ConfigError(
             "the recording carries no hamrl.config metadata: pass its config with --config"
         )
-    return config_from_data(data.config, overrides)
+    # how to learn is this command's choice, not the recording's: its offline section is dropped
+    recorded = {k: v for k, v in data.config.items() if k != "offline"}
+    return config_from_data(recorded, overrides)
 
 
 def clone(
@@ -453,8 +456,9 @@ def fit(
     if out is not None:
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
+        payload: dict[str, Any] = dict(arrays)  # savez's keywords are arrays of any dtype
         with open(folder / ACTOR_FILE, "wb") as fh:
-            np.savez(fh, **arrays)
+            np.savez(fh, **payload)
         (folder / CONFIG_FILE).write_text(dump_toml(cfg), encoding="utf-8")
         text = json.dumps(record, indent=2, default=float, allow_nan=True)
         (folder / TRAIN_FILE).write_text(text + "\n", encoding="utf-8")

@@ -34,10 +34,12 @@ def write_sim_log(
     step records written.
     """
     from sim.policies import POLICIES, make_policy
+    from sim.policies.research import RESEARCH_POLICIES
 
     rng = np.random.default_rng(seed)
     run = cfg.bus.run
-    rule = make_policy(policy, seed) if policy in POLICIES and policy != "random" else None
+    named = policy in POLICIES or (policy in RESEARCH_POLICIES and policy != "standby")
+    rule = make_policy(policy, seed) if named and policy != "random" else None
     behaviour = {"policy": policy if policy != "standby" else "standby"}
     sink = McapSink(path, cfg.record, run_metadata(cfg, behaviour))
     written = 0
@@ -65,8 +67,8 @@ def write_sim_log(
                 run=run, episode=e, seed=seed + e, t=t, obs=flat, mask=mask.copy(),
                 action=action.astype(np.int64), reward=float(reward[0]), done=done,
                 msg=np.zeros((n_groups, d_msg), np.float32),
-                msg_age=np.zeros(n_groups, np.int64), metrics=metrics,
-                rewards=info["reward_agent"][0].astype(np.float32),
+                msg_age=np.full(n_groups, -1 if rule is not None else 0, np.int64),
+                metrics=metrics, rewards=info["reward_agent"][0].astype(np.float32),
                 handoff=info["handoff"][0].astype(np.float32), logp=logp,
                 explore=np.zeros(env.N, np.bool_), version=np.zeros(env.N, np.int64),
             )  # fmt: skip
