@@ -2,7 +2,8 @@
 
 A UAV decides on one row per step: the actor runs as ``learner.runtime.row_actor.RowActor`` and
 the values it reads as ``sim.values.row_values.RowValues``, both with the floats (and so the
-actions) of the batched ``NumpyActor`` and ``LocalValues`` that ``hamrl eval`` runs.
+actions) of the batched ``NumpyActor`` and ``LocalValues`` that ``hamrl eval`` runs; the values'
+risk forecast is read from ``sim.values.forecast_store`` (fitted once, not in every UAV).
 """
 
 from __future__ import annotations
@@ -15,8 +16,10 @@ from configs.errors import ConfigError
 from configs.run import RunConfig
 from learner.runtime.actor import NumpyActor
 from learner.runtime.row_actor import RowActor
+from sim.values.forecast_store import stored_forecast
 from sim.values.local_values import LocalValues
 from sim.values.row_values import RowValues
+from sim.values.value_sends import SHIFT
 
 log = logging.getLogger(__name__)
 
@@ -62,9 +65,11 @@ class ActorAdapter:
             v = self.values
             want = (actor.value_clip, actor.value_log, actor.value_neutral, actor.value_reports)
             if v is None or (v.clip, v.log, v.neutral, v.reports) != want:
+                env, risk = self.cfg.env, self.cfg.risk
+                forecast = stored_forecast(risk, env.risk_history, env.horizon, SHIFT)
                 self.values = LocalValues(
-                    self.cfg.env, self.cfg.risk, clip=actor.value_clip, log=actor.value_log,
-                    neutral=actor.value_neutral, reports=actor.value_reports,
+                    env, risk, clip=actor.value_clip, log=actor.value_log,
+                    neutral=actor.value_neutral, reports=actor.value_reports, forecast=forecast,
                 )  # fmt: skip
                 self.row_values = RowValues(self.values)
 
@@ -91,6 +96,18 @@ class ActorAdapter:
         if self.row_values is not None:  # once per step, from the messages as received
             vfeat = self.row_values(row, uav, mask, msgs, avail)
         return self.row_actor.act(row, mask, msgs, avail, np.maximum(ages, 0), vfeat)
+
+    def logits(
+        self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
+    ) -> np.ndarray:
+        """The logits ``[N+1]`` that ``act`` decodes (illegal actions at ``ILLEGAL_LOGIT``): a
+        sampling UAV draws from their softmax (``swarm.behaviour``)."""
+        avail = ages >= 0
+        vfeat = None
+        if self.row_values is not None:
+            vfeat = self.row_values(row, uav, mask, msgs, avail)
+        logits, _ = self.row_actor.logits(row, mask, msgs, avail, np.maximum(ages, 0), vfeat)
+        return logits
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:
         actor = NumpyActor(arrays)

@@ -30,11 +30,15 @@ def scaled_config(n_uavs: int, extra: Sequence[str] = ()) -> RunConfig:
 
 @contextlib.contextmanager
 def warm_swarm(
-    cfg: RunConfig, sample: int, on_episode: Callable[[dict[str, Any]], None] | None = None
+    cfg: RunConfig,
+    sample: int,
+    on_episode: Callable[[dict[str, Any]], None] | None = None,
+    policy: str = "nntm",
+    weights: str | None = None,
 ) -> Iterator[tuple[threading.Thread, list[int], Path]]:
-    """A running lock-step swarm (NNTM, no recorder) past its first episode: yields the thread
-    running the launcher, the pids of the first ``sample`` live UAV processes and a scratch
-    folder; ``on_episode`` gets every episode's row."""
+    """A running lock-step swarm (NNTM, or ``policy`` with ``weights``; no recorder) past its
+    first episode: yields the thread running the launcher, the pids of the first ``sample``
+    live UAV processes and a scratch folder; ``on_episode`` gets every episode's row."""
     warm = threading.Event()
 
     def episode(row: dict[str, Any]) -> None:
@@ -43,7 +47,8 @@ def warm_swarm(
         warm.set()
 
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
-        launcher = Launcher(cfg, Path(tmp), policy="nntm", record=False, on_episode=episode)
+        launcher = Launcher(cfg, Path(tmp), policy=policy, weights=weights, record=False,
+                            on_episode=episode)  # fmt: skip
         runner = threading.Thread(target=launcher.run, daemon=True)
         runner.start()
         if not warm.wait(timeout=300):

@@ -61,6 +61,18 @@ class RiskForecast:
         self.sigma = np.concatenate([[0.0], (Y - X @ fitted).std(axis=0)])  # [H + 1]
         self.history, self.horizon, self.shift = L, H, float(shift)
 
+    @classmethod
+    def from_fit(cls, coef: np.ndarray, sigma: np.ndarray, shift: float = 0.0) -> RiskForecast:
+        """The forecast of a fit made before (``coef`` [H + 1, L + 1], ``sigma`` [H + 1], as
+        ``sim.values.forecast_store`` keeps them), without the series."""
+        out = cls.__new__(cls)
+        out.coef, out.sigma = np.asarray(coef, dtype=float), np.asarray(sigma, dtype=float)
+        H, L1 = out.coef.shape
+        if out.sigma.shape != (H,) or L1 < 2:
+            raise SimError(f"a forecast fit of shape {out.coef.shape} and {out.sigma.shape}")
+        out.history, out.horizon, out.shift = L1 - 1, H - 1, float(shift)
+        return out
+
     def predict(self, history: np.ndarray) -> np.ndarray:
         """[..., L] past values (oldest first) -> [..., horizon + 1] forecasts for k = 0..H."""
         h = np.asarray(history, dtype=float)

@@ -130,6 +130,7 @@ class LocalValues:
         series: np.ndarray | None = None,
         neutral: bool = False,
         reports: bool = False,
+        forecast: RiskForecast | None = None,
     ) -> None:
         self.cfg, self.margin, self.clip, self.log = env, margin, clip, log
         self.neutral = neutral  # another group's member: 0 in ``rows``, not -clip
@@ -139,9 +140,11 @@ class LocalValues:
         self.group_of = np.repeat(np.arange(len(sizes)), sizes)
         self.mate_ids = static_parts(sizes, self.group_of)[0]
         self.members = member_table(sizes)  # [M, G]
-        self.forecast = RiskForecast(
-            fit_series(risk, series), risk.stride, env.risk_history, env.horizon, shift
-        )
+        if forecast is None:  # a fit made before (sim.values.forecast_store), or fitted here
+            forecast = RiskForecast(
+                fit_series(risk, series), risk.stride, env.risk_history, env.horizon, shift
+            )
+        self.forecast = forecast
 
     # ------------------------------------------------------------------ the values
     def choices(self, flat: np.ndarray, ids: np.ndarray, mask: np.ndarray,
