@@ -1,11 +1,11 @@
 """The queue DP's speed, where the value inputs and the planner spend their time.
 
 ``sim.values.queue_dp.queue_values`` runs under every DP rule (``dp_local``, ``dp_reports``, the
-planner) and under the value inputs of ``train.value_features``. Since 24 Dec it updates only the
+planner) and under the value inputs of ``train.value_features``. It updates only the
 states a schedule can reach (by step t at most t executions, no more than the longest queue
 holds), execution-first so that each step's slices are contiguous. The baseline measured in the
-same run is the square DP on row-major arrays it replaced (``square_queue_values`` below, the code
-of 23 Dec). Workloads at the paper setting, each with the baseline then the current DP:
+same run is the square DP on row-major arrays (``square_queue_values`` below, every step by
+every execution count). Workloads at the paper setting, each with the baseline then the current DP:
 
 - ``dp_reports``: the rule on ``--episodes`` episodes from ``--seed`` (its values are the ones
   ``train.value_source = "reports"`` feeds the actor), env steps/s; the rewards must be equal;
@@ -138,7 +138,7 @@ def main() -> None:
         work["train"] = lambda: second_iteration(cfg)
     for name, fn in work.items():
         out = []
-        for label, impl in (("square (23 Dec)", square_queue_values), ("reachable", queue_values)):
+        for label, impl in (("square", square_queue_values), ("reachable", queue_values)):
             with dp(impl):
                 seconds, n, result = fn()
             out.append(result)

@@ -17,7 +17,7 @@ to what an agent knows (docs/model.md, "Reference policies"):
 
 The senders do not see each other's choices, so several may send to one receiver in a step.
 
-``dp_sends_all`` (added 21 Dec) is the same rule with two changes chosen on the validation seeds:
+``dp_sends_all`` is the same rule with two changes chosen on the validation seeds:
 every member of another group is a candidate receiver, valued on its report (each leader
 announces its members' speed, load and queue length, not only its offer), and the forecast is
 cautious, raised by ``SHIFT`` of its error's standard deviation at each horizon
