@@ -53,8 +53,9 @@ def execution_works(works: np.ndarray, speed: np.ndarray, steps: int) -> np.ndar
     task = np.minimum(np.cumsum(ends[:, :steps], axis=1), Q - 1)
     k = np.arange(steps, dtype=float)
     valid = k[None, :] < cum[:, -1:]
-    head = np.take_along_axis(h, task, 1)
-    done_before = np.take_along_axis(start, task, 1)
+    rows = np.arange(V)[:, None]
+    head = h[rows, task]
+    done_before = start[rows, task]
     w = execution_work(s, head - s * (k[None, :] - done_before))
     return np.where(valid, w, 0.0)
 
