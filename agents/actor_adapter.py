@@ -91,6 +91,9 @@ class ActorAdapter:
     def act(
         self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
     ) -> int:
+        legal = np.flatnonzero(mask)
+        if legal.size == 1:  # the greedy decoding's choice whatever the logits: no forward pass
+            return int(legal[0])
         avail = ages >= 0
         vfeat = None
         if self.row_values is not None:  # once per step, from the messages as received
