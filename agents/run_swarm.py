@@ -105,16 +105,36 @@ def summary_line(summary: dict[str, Any]) -> str:
     )
 
 
-def _learner_counts(out: Path) -> dict[str, int]:
-    """The online learner's promotions and rejections so far (its ``learner.json``), if any."""
+def _learner_counts(out: Path) -> dict[str, Any]:
+    """The online learner's promotions, rejections and step counts so far (its
+    ``learner.json``), if any: ``used=`` steps learnt from of those received, ``dropped=``,
+    ``lag=`` p50/p99 in weights versions."""
     try:
         stats = json.loads((out / "learner.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return {}
-    return {
+    out_counts: dict[str, Any] = {
         "promoted": int(stats.get("promotions", 0)),
         "rejected": int(stats.get("rejections", 0)),
     }
+    if stats.get("mode") != "simulator" and "received" in stats:
+        out_counts["used"] = f"{stats.get('used', 0)}/{stats['received']}"
+        out_counts["dropped"] = sum(stats.get("dropped", {}).values())
+        if stats.get("lag_p50") is not None:
+            out_counts["lag"] = f"{stats['lag_p50']}/{stats['lag_p99']}"
+    return out_counts
+
+
+def learner_summary(stats: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The learner's ``learner.json`` with the steps the world published beside its counts:
+    ``published`` (from the episode rows), ``not_received`` (published, never received: the
+    learner was down or a record was lost on the way)."""
+    published = sum(int(r.get("steps", 0)) for r in rows)
+    out = dict(stats)
+    out["published"] = published
+    if "received" in stats:
+        out["not_received"] = published - int(stats["received"])
+    return out
 
 
 def initial_actor(cfg: RunConfig, path: Path) -> Path:
@@ -130,9 +150,9 @@ def check_actor_shape(cfg: RunConfig, weights: str) -> None:
     (``agents.actor_adapter.ActorAdapter``: its shape check, its values), built once here so
     its one-line error comes before any process starts (each would otherwise fail at its
     start, again and again)."""
-    from agents.actor_adapter import ActorAdapter
+    from agents.uav import make_uav_policy
 
-    ActorAdapter(cfg, weights)
+    make_uav_policy(cfg, "actor", weights)
 
 
 def check_learner_start(cfg: RunConfig, init: str) -> None:
@@ -163,6 +183,21 @@ def check_learner_start(cfg: RunConfig, init: str) -> None:
     )
 
 
+def check_replay(cfg: RunConfig, policy: str, files: list[str]) -> None:
+    """``--replay`` seeds the traffic learner: a one-line error where there is none, or a file
+    is missing, before any process starts."""
+    if policy != "actor" or not cfg.swarm.learn:
+        raise ConfigError("--replay seeds the online learner: launch an actor swarm that learns")
+    if cfg.swarm.online != "traffic":
+        raise ConfigError(
+            f"--replay seeds the traffic learner: swarm.online={cfg.swarm.online!r} is not"
+            ' allowed (use --set swarm.online="traffic")'
+        )
+    missing = [f for f in files if not Path(f).is_file()]
+    if missing:
+        raise ConfigError(f"--replay: no such recording {missing[0]!r}")
+
+
 def resolve_checkpoint(path: str | None) -> tuple[str | None, str | None]:
     """(actor .npz, what the learner starts from) of ``--checkpoint``: an .npz, a shipped model
     folder (``models/NAME``: the learner continues from its actor) or a training run folder
@@ -187,10 +222,9 @@ def resolve_checkpoint(path: str | None) -> tuple[str | None, str | None]:
 
 
 def _check_swarm_actor(path: str, actor: Path) -> None:
-    """The UAV processes run the hybrid actors (HAMRL, HAMA, ablations) only: a MAPPO or MAAC
-    export (``learner.runtime.flat``, evaluated by ``hamrl eval``) is refused here in one line."""
-    from learner.runtime.actor import FORMAT
-    from learner.runtime.flat import FORMAT as FLAT_FORMAT
+    """An actor the UAV processes can run: a hybrid (HAMRL, HAMA, ablations) or a flat MAPPO or
+    MAAC export (``agents.flat_adapter``; no messages); one reading the ``dp_sends_all`` rule's
+    values is refused here in one line."""
     from learner.runtime.flat import FlatActor
     from learner.runtime.policy import load_actor
 
@@ -199,11 +233,7 @@ def _check_swarm_actor(path: str, actor: Path) -> None:
     except (OSError, KeyError, ValueError) as exc:
         raise ConfigError(f"--checkpoint {path!r}: cannot read {actor}: {exc}") from None
     if isinstance(loaded, FlatActor):
-        raise ConfigError(
-            f"--checkpoint {path!r}: a {loaded.algo} actor (format {FLAT_FORMAT}) cannot run in "
-            f"the swarm: its UAV processes run hybrid actors (format {FORMAT}: hamrl, hama, "
-            "hamrl_*); evaluate it with hamrl eval --checkpoint"
-        )
+        return
     if loaded.value_features and not loaded.value_local:
         raise ConfigError(
             f"--checkpoint {path!r}: this actor reads the dp_sends_all rule's values"
@@ -220,13 +250,23 @@ def run_swarm(
     record: bool = True,
     learner_init: str | None = None,
     view_port: int | None = None,
+    learner_replay: list[str] | None = None,
 ) -> dict[str, Any]:
     """Launch the swarm, show progress, and write the run folder; return the summary.
 
     ``view_port``: also start ``hamrl view`` on this port (0 = a free one) beside the swarm."""
     check_launch(cfg)  # sizes, ports, a live run: before anything is started or exported
+    if learner_replay:
+        check_replay(cfg, policy, learner_replay)
     if policy == "actor" and weights:
         check_actor_shape(cfg, weights)
+        from agents.flat_adapter import is_flat
+
+        if cfg.swarm.learn and is_flat(weights):
+            raise ConfigError(
+                f"--checkpoint {weights!r}: a MAPPO or MAAC actor runs in the swarm with"
+                " --no-learn only (the online learner trains the hybrid actors)"
+            )
     if policy == "actor" and cfg.swarm.learn and learner_init:
         check_learner_start(cfg, learner_init)
     if policy == "actor" and (cfg.swarm.learn or not weights):
@@ -267,6 +307,7 @@ def run_swarm(
         weights=weights,
         record=record,
         learner_init=learner_init,
+        learner_replay=learner_replay or [],
         on_episode=on_episode,
         view_port=view_port,
     )
@@ -288,6 +329,8 @@ def run_swarm(
             extra |= compare_to_references(result.episodes, refs)
     stats = out / "learner.json"
     if stats.is_file():
-        extra["learner"] = json.loads(stats.read_text(encoding="utf-8"))
+        extra["learner"] = learner_summary(
+            json.loads(stats.read_text(encoding="utf-8")), result.episodes
+        )
     path = write_summary(result, extra)
     return dict(json.loads(path.read_text()))

@@ -58,6 +58,12 @@ class UavPolicy(Protocol):
         """Swap in new weights."""
         ...
 
+    def logits(
+        self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
+    ) -> np.ndarray | None:
+        """The actor's logits ``[N+1]`` that ``act`` decodes (None: a rule, which has none)."""
+        ...
+
 
 class LocalAdapter:
     """A heuristic of ``agents.local_policy`` as a UAV policy (no messages, no weights)."""
@@ -82,13 +88,21 @@ class LocalAdapter:
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:
         log.info("heuristic policy ignores weights version %d", version)
 
+    def logits(
+        self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
+    ) -> np.ndarray | None:
+        return None
+
 
 def make_uav_policy(cfg: RunConfig, policy: str, weights: str | None) -> UavPolicy:
     """A heuristic by name, or the exported actor (``weights`` = .npz from ``hamrl train``)."""
     if policy in LOCAL_POLICIES:
         return LocalAdapter(LOCAL_POLICIES[policy](cfg.env))
     from agents.actor_adapter import ActorAdapter  # numpy only
+    from agents.flat_adapter import FlatAdapter, is_flat
 
+    if weights and is_flat(weights):
+        return FlatAdapter(cfg, weights)
     return ActorAdapter(cfg, weights)
 
 
@@ -122,6 +136,7 @@ class Uav:
         self.steps_taken = 0
         self.weights_version = -1
         self.explorer = EpsilonGreedy(cfg.swarm.epsilon, [cfg.swarm.seed, uav, 0x5EED])
+        self.sampling = cfg.swarm.samples()
         key = hmac_key_from_env(cfg.bus.hmac_key_env)  # set: only weights signed with it load
         self.guard = WeightsGuard(key) if key is not None else None
         self.stop = False
@@ -255,10 +270,16 @@ class Uav:
                 self.counters["missed_msgs"] += 1
             self._receive()
         ages = np.where(self.msg_t >= 0, t - self.msg_t, -1)
-        action = self.policy.act(row, self.uav, self.msgs, ages, obs.mask)
-        if not (0 <= action < obs.mask.size and obs.mask[action]):
-            action = 0
-        choice = self.explorer.choose(int(action), obs.mask)
+        logits = None
+        if self.sampling:  # swarm.behaviour: draw from the actor's softmax
+            logits = self.policy.logits(row, self.uav, self.msgs, ages, obs.mask)
+        if logits is not None:
+            choice = self.explorer.sample(logits, obs.mask)
+        else:
+            action = self.policy.act(row, self.uav, self.msgs, ages, obs.mask)
+            if not (0 <= action < obs.mask.size and obs.mask[action]):
+                action = 0
+            choice = self.explorer.choose(int(action), obs.mask)
         act = messages.Act(
             uav=self.uav, episode=ep, t=t, action=choice.action, logp=choice.logp,
             explore=choice.explore, version=max(self.weights_version, 0),
