@@ -1,9 +1,11 @@
 """What a UAV records of its choice: the behaviour's probability of the action it took.
 
-A UAV's policy decodes one action (the actor's argmax or type-first decoding, or a rule).
-With ``swarm.epsilon`` the UAV takes, with that probability, a uniformly random legal action
-instead, so a recording covers more than the policy's own choices. The behaviour policy is
-then ``(1 - epsilon) [a = decoded] + epsilon / #legal``, and its log-probability of the action
+A UAV's policy decodes one action (the actor's argmax or type-first decoding, or a rule), or,
+with ``swarm.behaviour = sample`` (the default while the learner learns from the traffic), an
+actor UAV draws it from the actor's softmax ``p``. With ``swarm.epsilon`` the UAV takes, with
+that probability, a uniformly random legal action instead, so a recording covers more than the
+policy's own choices. The behaviour policy is then ``(1 - epsilon) [a = decoded] + epsilon /
+#legal`` (or ``(1 - epsilon) p(a) + epsilon / #legal``), and its log-probability of the action
 taken travels in the ``act`` message (``bus.messages.Act.logp``) for off-policy learning.
 """
 
@@ -42,6 +44,22 @@ class EpsilonGreedy:
         explore = bool(self.rng.random() < eps)
         action = int(legal[self.rng.integers(legal.size)]) if explore else decoded
         return Choice(action, behaviour_logp(action, decoded, legal.size, eps), explore)
+
+    def sample(self, logits: np.ndarray, mask: np.ndarray) -> Choice:
+        """An action drawn from ``softmax(logits)`` (``[N+1]``, illegal ones at a large negative
+        logit), or with ``epsilon`` uniformly among the legal ``mask``, and its log-probability."""
+        z = np.asarray(logits, np.float64)
+        p = np.exp(z - z.max())
+        p /= p.sum()
+        legal = np.flatnonzero(mask)
+        eps = self.epsilon
+        explore = eps > 0.0 and bool(self.rng.random() < eps)
+        if explore:
+            action = int(legal[self.rng.integers(legal.size)])
+        else:
+            action = min(int(np.searchsorted(np.cumsum(p), self.rng.random(), "right")), p.size - 1)
+        prob = (1.0 - eps) * p[action] + (eps / legal.size if mask[action] else 0.0)
+        return Choice(action, math.log(prob) if prob > 0 else -math.inf, explore)
 
 
 def behaviour_logp(action: int, decoded: int, n_legal: int, epsilon: float) -> float:

@@ -148,6 +148,7 @@ class Launcher:
         weights: str | None = None,
         record: bool = True,
         learner_init: str | None = None,
+        learner_replay: list[str] | None = None,
         on_episode: Callable[[dict[str, Any]], None] | None = None,
         view_port: int | None = None,
     ) -> None:
@@ -169,6 +170,7 @@ class Launcher:
         self.config_path.write_text(dump_toml(self.cfg))
         self.policy, self.weights, self.record = policy, weights, record
         self.learner_init = learner_init
+        self.learner_replay = list(learner_replay or [])  # recordings the learner seeds from
         self.on_episode = on_episode
         self.children: dict[str, Child] = {}
         self.episodes: list[dict[str, Any]] = []
@@ -195,6 +197,8 @@ class Launcher:
             )
         if self.cfg.swarm.learn:
             init = ["--init", self.learner_init] if self.learner_init else []
+            if self.learner_replay:
+                init += ["--replay", *self.learner_replay]
             self.children["learner"] = Child(
                 "learner",
                 _proc_argv("learner", cfgp, "--out", str(self.run_dir), *init),

@@ -1,39 +1,53 @@
 """The learner process: trains online beside the swarm and promotes weights that are no worse.
 
-Two ways to learn (``swarm.online``):
-- ``simulator`` (default, with ``train.update = "ppo"``): after every swarm episode (a ``step``
-  record with ``done``) the learner runs ``swarm.online_iters`` PPO iterations on simulator
-  episodes seeded with that swarm episode's seed (``train.n_envs`` of them: the seed and its
-  neighbours), continuing from the UAVs' actor;
+Three ways to learn (``swarm.online``):
+- ``traffic`` (default): the world's step records, as they arrive, become episodes with the
+  behaviour's log-probability and weights version of every action, each agent's reward and the
+  messages as delivered (``learner.online.StepAssembler``); after each completed episode a round
+  of V-trace value targets and PPO's clipped surrogate on the recorded probabilities
+  (``learner.online.TrafficLearner``) on it and the most recent earlier episodes. No simulator
+  rollout feeds it; the UAVs sample their actions (``swarm.behaviour = auto``) so that every
+  action has its probability. ``--replay FILE...`` trains a first round on recordings.
+- ``simulator`` (``train.update = "ppo"``): after every swarm episode ``swarm.online_iters`` PPO
+  iterations on simulator episodes seeded with that swarm episode's seed (``train.n_envs`` of
+  them: the seed and its neighbours); the step records are only counted.
 - ``log``: consecutive step records become joint transitions (with the group messages and ages
   as delivered) in an off-policy replay buffer, ``train.updates_per_step`` MADDPG-style updates
-  per transition once ``train.warmup_steps`` agent-steps are in.
+  per transition once ``train.warmup_steps`` agent-steps are in (updates owed beyond one
+  episode's worth are skipped and counted, so the learner keeps up).
+
+Every step record is counted: received, used, dropped by reason, pending; the lag of each use in
+weights versions (``learner.online.TrafficCounts``). The process drains its whole inbox before
+each unit of training, so nothing waits behind a round, and at the stop it trains on what it
+holds before it writes its counts.
 
 Either way new weights reach the UAVs only through the **gate**: every ``swarm.weights_every``
 updates the candidate actor and the UAVs' current one are evaluated on the same
 ``swarm.gate_episodes`` validation episodes (seeds ``train.eval_seed ..``, paired); the candidate
 is promoted (signed, versioned, published) when its mean reward is no lower, otherwise it is
 rejected and the learner goes back to the current weights. Promotions and rejections are counted
-in the log, TensorBoard and ``<out>/learner.json`` (read into the run's ``summary.json``). The
-learner checkpoints to ``<out>/learner.pt`` so that a restarted learner resumes where it stopped.
+in the log, TensorBoard and ``<out>/learner.json`` (read into the run's ``summary.json``); the
+weights the UAVs run are in ``<out>/learner_actor.npz``. The learner checkpoints to
+``<out>/learner.pt`` so that a restarted learner resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
-from bus import keys, messages
-from bus.node import Node
+from bus import messages
 from configs.errors import ConfigError
 from configs.run import RunConfig
 from learner.checkpoint import actor_state
 from learner.offline import OFFLINE_ALGOS
+from learner.online import StepAssembler, TrafficCounts, TrafficLearner
 
 log = logging.getLogger(__name__)
 
@@ -41,12 +55,19 @@ log = logging.getLogger(__name__)
 ONLINE_ALGOS = OFFLINE_ALGOS
 CHECKPOINT = "learner.pt"
 STATS = "learner.json"
+ACTOR = "learner_actor.npz"  # the weights the UAVs run (the last promoted)
 
 
 class OnlineLearner:
-    """Transitions from step records into an off-policy algorithm."""
+    """Step records into the chosen mode's training, the gate, counts and checkpoints."""
 
-    def __init__(self, cfg: RunConfig, out: Path, init: Path | None = None) -> None:
+    def __init__(
+        self,
+        cfg: RunConfig,
+        out: Path,
+        init: Path | None = None,
+        replay: Sequence[str] = (),
+    ) -> None:
         if cfg.train.algo not in ONLINE_ALGOS:
             raise ConfigError(
                 f"train.algo={cfg.train.algo!r} cannot learn online in the swarm: "
@@ -55,21 +76,41 @@ class OnlineLearner:
         from configs.run import replace
         from learner.train import make_algorithm
 
-        self.simulator = cfg.swarm.online == "simulator" and cfg.train.update == "ppo"
-        if not self.simulator:  # learning from logged transitions is off-policy (MADDPG-style)
+        mode = cfg.swarm.online
+        if mode == "traffic" and cfg.train.update != "ppo":
+            raise ConfigError(
+                f'swarm.online="traffic" trains the hybrids by PPO: train.update='
+                f'{cfg.train.update!r} is not allowed (use train.update="ppo", or'
+                ' swarm.online="log")'
+            )
+        if mode == "simulator" and cfg.train.update != "ppo":
+            mode = "log"  # the simulator's rollouts are PPO's; an off-policy trainer reads logs
+        if replay and mode != "traffic":
+            raise ConfigError(
+                f"--replay seeds the traffic learner: swarm.online={cfg.swarm.online!r} is not"
+                ' allowed (use swarm.online="traffic")'
+            )
+        if mode == "log":  # learning from logged transitions is off-policy (MADDPG-style)
             cfg = replace(cfg, train={"update": "maddpg"})
+        self.mode = mode
+        self.simulator = mode == "simulator"
         self.cfg = cfg
         algo: Any = make_algorithm(cfg)
         self.algo = algo
         self.out = out
         self.path = out / CHECKPOINT
         self.updates = 0
-        self.transitions = 0
         self.version = 0
         self.promotions = self.rejections = 0
+        self.owed = 0  # log mode: updates due for transitions in, not done yet
+        self.updates_skipped = 0  # log mode: owed beyond one episode's worth (to keep up)
         self.last_gate: dict[str, float] = {}
         self.current: dict[str, np.ndarray] = algo.export_actor()  # what the UAVs run
         self.prev: messages.Step | None = None
+        self.counts = TrafficCounts()
+        self.assembler = StepAssembler(cfg.env.n_uavs, algo.layout.flat_dim, self.counts)
+        self.traffic = TrafficLearner(algo, cfg, self.counts) if mode == "traffic" else None
+        self.inbox_dropped = 0
         from learner.tensorboard import TB_DIR, OnlineBoard
 
         self.board = OnlineBoard(out / TB_DIR / "learner")  # beside the run's metrics.csv
@@ -77,6 +118,13 @@ class OnlineLearner:
             self.resume()
         elif init is not None:
             self.start_from(init)
+        if replay:
+            self.seed_from(replay)
+
+    @property
+    def transitions(self) -> int:
+        """Steps learnt from (traffic, log); the simulator mode learns from none of them."""
+        return self.counts.used
 
     def start_from(self, init: Path) -> None:
         """Begin from a shipped actor (``actor.npz``) or a training run's checkpoint.pt."""
@@ -98,14 +146,38 @@ class OnlineLearner:
                 f"train.algo={self.cfg.train.algo!r}"
             )
         state = payload["state"]
-        if "critic" in state:
+        same_trainer = all((net in state) == hasattr(self.algo, net) for net in ("critic", "value"))
+        if same_trainer:  # its actor, critic or value net, optimiser and counters
             self.algo.load_state_dict(state)
-        else:  # an on-policy (PPO) run: its actor, with a fresh critic and buffer
+        else:  # a run of the other trainer (PPO <-> MADDPG-style): its actor alone
             self.algo.actor.load_state_dict(state["actor"])
             if hasattr(self.algo, "target_actor"):
                 self.algo.target_actor.load_state_dict(state["actor"])
         self.current = self.algo.export_actor()
         log.info("learner starts from %s", init)
+
+    def seed_from(self, files: Sequence[str]) -> None:
+        """A first round on the recordings ``files`` (``hamrl launch --replay``)."""
+        from replay.episodes import Dataset
+
+        assert self.traffic is not None
+        data = Dataset.load(files)
+        shape = data.episodes[0].obs.shape[1:]
+        if shape != (self.algo.N, self.algo.layout.flat_dim):
+            raise ConfigError(
+                f"--replay: the recordings' observations are {list(shape)}; this swarm's are"
+                f" [{self.algo.N}, {self.algo.layout.flat_dim}] (record with this config)"
+            )
+        if not any(e.per_agent for e in data.episodes):
+            raise ConfigError("--replay needs schema-2 recordings (per-agent rewards): none here")
+        stats = self.traffic.seed(data.episodes, self.version)
+        self.updates += int(stats.get("updates", 0))
+        log.info(
+            "learner seeded from %d recording(s): %d episodes, %d steps trained on",
+            len(files),
+            len(data.episodes),
+            self.counts.seeded,
+        )
 
     def load_actor(self, arrays: dict[str, np.ndarray]) -> None:
         """Put exported actor arrays into the algorithm's actor (and its target, if any)."""
@@ -145,31 +217,70 @@ class OnlineLearner:
         log.info("gate: rejected (validation reward %.2f < %.2f)", new, old)
         return False
 
+    def save_actor(self) -> None:
+        """Write the weights the UAVs run to ``<out>/learner_actor.npz`` (atomically)."""
+        tmp = self.out / (ACTOR + ".tmp")
+        arrays: dict[str, Any] = self.current
+        with tmp.open("wb") as f:
+            np.savez(f, **arrays)
+        tmp.replace(self.out / ACTOR)
+
+    # ----------------------------------------------------------------------------- counts
     def stats(self) -> dict[str, Any]:
+        pending = self.assembler.pending + (self.traffic.pending if self.traffic else 0)
         return {
+            "mode": self.mode,
             "version": self.version,
             "updates": self.updates,
             "transitions": self.transitions,
+            "samples": self.samples(),
             "promotions": self.promotions,
             "rejections": self.rejections,
-            "mode": "simulator" if self.simulator else "log",
+            **self.counts.as_dict(pending),
+            "updates_skipped": self.updates_skipped,
             **self.last_gate,
         }
 
-    def write_stats(self) -> None:
-        (self.out / STATS).write_text(json.dumps(self.stats()) + "\n", encoding="utf-8")
+    def samples(self) -> int:
+        """Joint steps the learner learnt from: its own rollouts' (simulator) or the swarm's."""
+        if self.mode == "simulator":
+            return int(self.algo.total_env_steps)
+        return self.counts.used + self.counts.seeded
 
+    def write_stats(self) -> None:
+        tmp = self.out / (STATS + ".tmp")
+        tmp.write_text(json.dumps(self.stats()) + "\n", encoding="utf-8")
+        tmp.replace(self.out / STATS)
+
+    def note_inbox(self, dropped: int) -> None:
+        """The node's count of step records its full inbox dropped (received, never read)."""
+        new = dropped - self.inbox_dropped
+        if new > 0:
+            self.counts.received += new
+            self.counts.drop("inbox full", new)
+            self.inbox_dropped = dropped
+
+    # ----------------------------------------------------------------------------- checkpoints
     def resume(self) -> None:
         from learner.checkpoint import load_checkpoint
 
         payload = load_checkpoint(self.path)
         self.algo.load_state_dict(payload["state"])
         extra = payload["extra"]
-        self.updates, self.transitions = int(extra["updates"]), int(extra["transitions"])
+        self.updates = int(extra["updates"])
         self.version = int(extra["version"])
         self.promotions = int(extra.get("promotions", 0))
         self.rejections = int(extra.get("rejections", 0))
+        saved = json.loads(str(extra.get("counts", "{}")))
+        self.counts = TrafficCounts.from_dict(saved)
+        self.counts.drop("learner restart", int(saved.get("pending", 0)))  # held, then lost
+        self.assembler.counts = self.counts
+        if self.traffic is not None:
+            self.traffic.counts = self.counts
         self.current = self.algo.export_actor()
+        if (self.out / ACTOR).is_file():  # what the UAVs run (the learner may have been ahead)
+            with np.load(self.out / ACTOR) as f:
+                self.current = {k: f[k] for k in f.files}
         log.info(
             "learner resumed from %s: %d updates, version %d", self.path, self.updates, self.version
         )
@@ -177,25 +288,40 @@ class OnlineLearner:
     def checkpoint(self) -> None:
         from learner.checkpoint import save_checkpoint
 
+        pending = self.assembler.pending + (self.traffic.pending if self.traffic else 0)
         save_checkpoint(
             self.path,
             self.algo,
             self.cfg,
             {
                 "updates": self.updates,
-                "transitions": self.transitions,
                 "version": self.version,
                 "promotions": self.promotions,
                 "rejections": self.rejections,
+                "counts": json.dumps(self.counts.as_dict(pending)),
             },
         )
 
+    # ----------------------------------------------------------------------------- the steps
     def add(self, step: messages.Step) -> int:
-        """Add the transition that ``step`` completes; return the number added (0 or 1 or 2).
+        """Take one step record; return the transitions it adds to the log mode's buffer."""
+        match self.mode:
+            case "traffic":
+                assert self.traffic is not None
+                for episode in self.assembler.add(step):
+                    self.traffic.add(episode)
+                return 0
+            case "simulator":  # only its seed counts (at the episode's end)
+                self.counts.received += 1
+                self.counts.drop("simulator mode")
+                return 0
+            case _:
+                return self._add_log(step)
 
-        In the simulator mode nothing is buffered: a finished episode's seed is what counts."""
-        if self.simulator:
-            self.transitions += 1
+    def _add_log(self, step: messages.Step) -> int:
+        self.counts.received += 1
+        if step.obs.shape != (self.algo.N, self.algo.layout.flat_dim):
+            self.counts.drop("malformed")
             return 0
         added = 0
         prev = self.prev
@@ -206,7 +332,10 @@ class OnlineLearner:
         if step.done:
             self._push(step, step)
             added += 1
+        elif not follows and prev is not None and not prev.done:
+            self.counts.drop("no successor")  # the one before a gap: no next observation
         self.prev = step
+        self.owed += added * self.cfg.train.updates_per_step
         return added
 
     def _push(self, cur: messages.Step, nxt: messages.Step) -> None:
@@ -227,7 +356,27 @@ class OnlineLearner:
             next_msg_age=nxt.msg_age[None],
         )
         self.algo.buffer.add(transition_rows(self.algo, pair))
-        self.transitions += 1
+        self.counts.used += 1
+
+    def finish(self) -> None:
+        """At the stop: the traffic held (an open episode, cut) trained on in a last round."""
+        if self.traffic is None:
+            return
+        for episode in self.assembler.flush():
+            self.traffic.add(episode)
+        self.train_traffic()
+
+    # ----------------------------------------------------------------------------- training
+    def train_traffic(self) -> int:
+        """Traffic mode: one round on the episodes completed since the last; updates done."""
+        assert self.traffic is not None
+        stats = self.traffic.round(self.version)
+        if not stats:
+            return 0
+        self.board.iteration(stats)
+        done = int(stats["updates"])
+        self.updates += done
+        return done
 
     def train_episode(self, seed: int, iterations: int | None = None) -> int:
         """Simulator mode: PPO iterations (default ``swarm.online_iters``) on episodes seeded
@@ -242,91 +391,20 @@ class OnlineLearner:
         self.updates += done
         return done
 
-    def train(self, n_new: int) -> int:
-        """Updates for ``n_new`` new transitions once warm; return updates done."""
-        agent_steps = self.transitions * self.cfg.env.n_uavs
-        if n_new == 0 or agent_steps < self.cfg.train.warmup_steps:
+    def train(self, n_new: int = 0, most: int = 8) -> int:
+        """Log mode: up to ``most`` of the updates owed for the transitions in, once warm;
+        updates owed beyond one episode's worth are skipped and counted (never a backlog)."""
+        agent_steps = self.counts.used * self.cfg.env.n_uavs
+        if self.owed == 0 or agent_steps < self.cfg.train.warmup_steps:
+            self.owed = 0 if agent_steps < self.cfg.train.warmup_steps else self.owed
             return 0
-        n = n_new * self.cfg.train.updates_per_step
+        cap = self.cfg.env.horizon * self.cfg.train.updates_per_step
+        if self.owed > cap:
+            self.updates_skipped += self.owed - cap
+            self.owed = cap
+        n = min(self.owed, most)
         for _ in range(n):  # one at a time, so each update's losses reach TensorBoard
             self.board.iteration(self.algo.run_updates(1))  # the algorithm's update (Eqs. 19-20)
+        self.owed -= n
         self.updates += n
         return n
-
-
-def main(cfg: RunConfig, out: str, init: str | None = None) -> int:
-    """Run the learner until the world says stop (``init``: an actor .npz or a checkpoint.pt).
-
-    Messages are drained before every unit of training (one PPO iteration in the simulator
-    mode), so a stop is seen within one unit; SIGTERM ends the process the same clean way."""
-    import signal
-
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    learner = OnlineLearner(cfg, out_dir, Path(init) if init else None)
-    learner.write_stats()
-    run = cfg.bus.run
-
-    def on_term(signum: int, frame: object) -> None:
-        raise SystemExit(0)
-
-    signal.signal(signal.SIGTERM, on_term)
-    pending: list[int] = []  # simulator mode: episode seeds, one entry per PPO iteration to do
-    try:
-        with Node(cfg.bus, "learner") as node:
-            node.subscribe(keys.step(run), "step")
-            node.subscribe(keys.ctl(run, "stop"), "ctl")
-            node.prepare(keys.weights(run), "weights", 0.0)  # known to the UAVs by the first put
-            node.token(keys.alive(run, "learner", "0"))
-            last_pub = learner.updates
-            stop = False
-            while not stop:
-                item = node.next(0.0 if pending else 0.5)
-                if item is not None:
-                    msg = node.decode(item[1], item[2])
-                    if isinstance(msg, messages.Ctl) and msg.command == "stop":
-                        stop = True
-                    elif isinstance(msg, messages.Step):
-                        learner.train(learner.add(msg))
-                        if msg.done and learner.simulator:
-                            pending += [int(msg.seed)] * cfg.swarm.online_iters
-                        learner.board.step(msg, learner.version, learner.transitions)
-                        if msg.done:
-                            learner.checkpoint()
-                    if not stop:
-                        continue  # drain what has arrived before training
-                elif pending:
-                    learner.train_episode(pending.pop(0), iterations=1)
-                if learner.updates - last_pub >= cfg.swarm.weights_every:
-                    last_pub = learner.updates
-                    if learner.gate():
-                        learner.version += 1
-                        publish_weights(node, cfg, learner.current, learner.version)
-                    learner.checkpoint()  # before the stats file says so: a kill resumes here
-                    learner.write_stats()
-    finally:
-        learner.write_stats()
-        learner.checkpoint()
-        learner.board.close()
-        log.info(
-            "learner stopping: %d transitions, %d updates, version %d, %d promoted, %d rejected",
-            learner.transitions,
-            learner.updates,
-            learner.version,
-            learner.promotions,
-            learner.rejections,
-        )
-    return 0
-
-
-def publish_weights(
-    node: Node, cfg: RunConfig, arrays: dict[str, np.ndarray], version: int
-) -> None:
-    """Sign (with the key in ``bus.hmac_key_env``, when it is set) and publish actor weights."""
-    from bus.security import hmac_key_from_env, sign_weights
-
-    msg = messages.Weights(version=version, arrays=arrays)
-    key = hmac_key_from_env(cfg.bus.hmac_key_env)
-    if key is not None:
-        msg = sign_weights(msg, key)
-    node.publish(keys.weights(cfg.bus.run), msg)

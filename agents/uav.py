@@ -58,12 +58,6 @@ class UavPolicy(Protocol):
         """Swap in new weights."""
         ...
 
-    def logits(
-        self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
-    ) -> np.ndarray | None:
-        """The actor's logits ``[N+1]`` that ``act`` decodes (None: a rule, which has none)."""
-        ...
-
 
 class LocalAdapter:
     """A heuristic of ``agents.local_policy`` as a UAV policy (no messages, no weights)."""
@@ -87,11 +81,6 @@ class LocalAdapter:
 
     def load(self, arrays: dict[str, np.ndarray], version: int) -> None:
         log.info("heuristic policy ignores weights version %d", version)
-
-    def logits(
-        self, row: np.ndarray, uav: int, msgs: np.ndarray, ages: np.ndarray, mask: np.ndarray
-    ) -> np.ndarray | None:
-        return None
 
 
 def make_uav_policy(cfg: RunConfig, policy: str, weights: str | None) -> UavPolicy:
@@ -136,7 +125,10 @@ class Uav:
         self.steps_taken = 0
         self.weights_version = -1
         self.explorer = EpsilonGreedy(cfg.swarm.epsilon, [cfg.swarm.seed, uav, 0x5EED])
-        self.sampling = cfg.swarm.samples()
+        # swarm.behaviour: an actor with logits (ActorAdapter.logits) draws from their softmax
+        self.sampler: Callable[..., np.ndarray] | None = getattr(policy, "logits", None)
+        if not cfg.swarm.samples():
+            self.sampler = None
         key = hmac_key_from_env(cfg.bus.hmac_key_env)  # set: only weights signed with it load
         self.guard = WeightsGuard(key) if key is not None else None
         self.stop = False
@@ -270,10 +262,8 @@ class Uav:
                 self.counters["missed_msgs"] += 1
             self._receive()
         ages = np.where(self.msg_t >= 0, t - self.msg_t, -1)
-        logits = None
-        if self.sampling:  # swarm.behaviour: draw from the actor's softmax
-            logits = self.policy.logits(row, self.uav, self.msgs, ages, obs.mask)
-        if logits is not None:
+        if self.sampler is not None:  # the behaviour probability of a draw from the softmax
+            logits = self.sampler(row, self.uav, self.msgs, ages, obs.mask)
             choice = self.explorer.sample(logits, obs.mask)
         else:
             action = self.policy.act(row, self.uav, self.msgs, ages, obs.mask)

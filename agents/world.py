@@ -222,6 +222,7 @@ class World:
                 "seed": seed,
                 **metrics,
                 "missed_actions": missed_ep,
+                "steps": t + 1,
                 "steps_per_s": (t + 1) / max(elapsed, 1e-9),
                 **{k: v for k, v in self.counters.items() if k != "missed_actions"},
             }

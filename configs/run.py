@@ -41,6 +41,12 @@ RESEARCH_POLICY_NAMES = (
 inputs' rules (``sim.policies.research.RESEARCH_POLICIES``; a test keeps the two the same)."""
 
 
+ONLINE_MODES = ("traffic", "simulator", "log")
+"""What the swarm's online learner learns from (``swarm.online``)."""
+BEHAVIOURS = ("auto", "decode", "sample")
+"""How an actor UAV picks its action (``swarm.behaviour``)."""
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class SwarmConfig:
     """The process swarm: lock-step deadlines, episodes, supervision."""
@@ -53,10 +59,30 @@ class SwarmConfig:
     restart: str = doc("Restart policy for crashed UAVs and learner: always | never.", "always")
     max_restarts: int = doc("Restarts per process before the supervisor gives up on it.", 5)
     online: str = doc(
-        "Where the online learner learns from: simulator (train.update=ppo: PPO iterations on"
-        " simulator episodes with the swarm's own episode seeds, after each swarm episode) | log"
-        " (off-policy updates from the world's step records, MADDPG-style).",
-        "simulator",
+        "Where the online learner learns from: traffic (the world's step records as received:"
+        " the acts' behaviour probabilities and versions, per-agent rewards, the messages as"
+        " delivered; V-trace and PPO's clip on the recorded probabilities, learner.online) |"
+        " simulator (train.update=ppo: PPO iterations on simulator episodes with the swarm's own"
+        " episode seeds, after each swarm episode) | log (off-policy updates from the step"
+        " records, MADDPG-style).",
+        "traffic",
+    )
+    behaviour: str = doc(
+        "How an actor UAV picks its action: auto (sample while the learner learns from the"
+        " traffic, decode otherwise) | decode (the shipped decoding: argmax or type-first) |"
+        " sample (from the actor's softmax, the probability recorded in each act).",
+        "auto",
+    )
+    max_lag: int = doc(
+        "online = traffic: a step whose behaviour is more than this many weights versions behind"
+        " the learner is not trained on (dropped as stale; an earlier episode is no longer"
+        " reused).",
+        4,
+    )
+    replay: int = doc(
+        "online = traffic: episodes per training round, the new ones plus the most recent"
+        " earlier ones still within max_lag (each episode is reused in about this many rounds).",
+        4,
     )
     epsilon: float = doc(
         "Exploration for data collection: each UAV takes a uniformly random legal action with"
@@ -78,6 +104,13 @@ class SwarmConfig:
         ("nntm", "nntm_pays", "nntm_horizon", "planner"),
     )
 
+    def samples(self) -> bool:
+        """Whether actor UAVs sample their actions (``behaviour``; auto: while the learner
+        learns from the traffic)."""
+        if self.behaviour == "auto":
+            return self.learn and self.online == "traffic"
+        return self.behaviour == "sample"
+
     def __post_init__(self) -> None:
         require(self.episodes >= 1, "swarm.episodes", self.episodes, ">= 1")
         require(
@@ -88,7 +121,12 @@ class SwarmConfig:
             self.restart in ("always", "never"), "swarm.restart", self.restart, "always | never"
         )
         require(self.max_restarts >= 0, "swarm.max_restarts", self.max_restarts, ">= 0")
-        require(self.online in ("simulator", "log"), "swarm.online", self.online, "simulator | log")
+        require(self.online in ONLINE_MODES, "swarm.online", self.online, " | ".join(ONLINE_MODES))
+        require(
+            self.behaviour in BEHAVIOURS, "swarm.behaviour", self.behaviour, " | ".join(BEHAVIOURS)
+        )
+        require(self.max_lag >= 0, "swarm.max_lag", self.max_lag, ">= 0")
+        require(self.replay >= 1, "swarm.replay", self.replay, ">= 1")
         require(self.online_iters >= 0, "swarm.online_iters", self.online_iters, ">= 0")
         require(0.0 <= self.epsilon <= 1.0, "swarm.epsilon", self.epsilon, "0 .. 1")
         require(self.gate_episodes >= 0, "swarm.gate_episodes", self.gate_episodes, ">= 0")

@@ -237,6 +237,8 @@ class HybridPPO(HybridBase):
         logp = log_probs.gather(-1, b["action"][..., None])[..., 0]
         # agents with a choice (more than standby legal) in live episodes carry the loss
         weight = (b["mask"].sum(-1) > 1).float() * b["active"].float()[:, None]
+        if "use" in b:  # learnt from traffic: only the agents' own choices (learner.online)
+            weight = weight * b["use"].float()
         denom = weight.sum().clamp(min=1.0)
         if bc:
             acc = ((logits.argmax(-1) == b["action"]).float() * weight).sum() / denom

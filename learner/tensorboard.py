@@ -121,12 +121,15 @@ class OnlineBoard(ScalarBoard):
         super().__init__(folder)
         self.episode_return = 0.0
 
-    def step(self, step: Any, version: int, transitions: int) -> None:
+    def step(
+        self, step: Any, version: int, transitions: int, extra: Mapping[str, float] | None = None
+    ) -> None:
         """One step record (``reward``, ``done``, ``metrics``); at the end of an episode, write its
-        return and metrics with the updates' means, at x = transitions learnt from."""
+        return and metrics with the updates' means and ``extra`` (the learner's step counts),
+        at x = transitions learnt from."""
         self.episode_return += float(step.reward)
         if step.done:
             figures = {"return": self.episode_return, **step.metrics}
-            extra = {"learner/weights_version": float(version)}
-            self.evaluation(transitions, figures, group="episode", extra=extra)
+            scalars = {"learner/weights_version": float(version), **(extra or {})}
+            self.evaluation(transitions, figures, group="episode", extra=scalars)
             self.episode_return = 0.0

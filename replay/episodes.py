@@ -209,6 +209,14 @@ def _per_agent(steps: list[messages.Step], name: str, n: int) -> np.ndarray:
     return out
 
 
+def episode_of(steps: Sequence[messages.Step], *, terminated: bool, file: int = 0) -> Episode:
+    """The ``Episode`` of consecutive step records of one swarm episode, as received (the online
+    learner assembles them from the bus; ``terminated``: the last one ends the episode)."""
+    if not steps:
+        raise ReplayError("an episode needs at least one step record")
+    return _stack(list(steps), file, terminated=terminated)
+
+
 def _stack(steps: list[messages.Step], index: int, *, terminated: bool) -> Episode:
     first = steps[0]
     n = first.obs.shape[0]

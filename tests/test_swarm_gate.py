@@ -15,7 +15,7 @@ from configs.run import load_config, replace
 CFG = replace(
     load_config("configs/ci.toml"),
     train={"n_envs": 2, "ppo_minibatch": 8},
-    swarm={"gate_episodes": 4, "online_iters": 1},
+    swarm={"gate_episodes": 4, "online_iters": 1, "online": "simulator"},
 )
 
 

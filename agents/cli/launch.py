@@ -53,6 +53,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="an exported actor .npz, or a `hamrl train` run folder (its actor.npz for the UAVs, "
         "its checkpoint.pt for the learner to continue from)",
     )
+    p.add_argument(
+        "--replay",
+        nargs="+",
+        default=[],
+        metavar="FILE",
+        help="recordings (MCAP, e.g. a run's traffic.mcap) the online learner trains a first round"
+        " on before the swarm's traffic (swarm.online = traffic)",
+    )
     p.add_argument("--no-learn", action="store_true", help="do not start the learner process")
     p.add_argument("--no-record", action="store_true", help="do not record traffic.mcap")
     p.add_argument("--out", default=None, help="run folder (default runs/<run>-<time>)")
@@ -107,6 +115,7 @@ def main(argv: Sequence[str]) -> int:
         weights=weights,
         record=not args.no_record,
         learner_init=init,
+        learner_replay=[str(Path(f).resolve()) for f in args.replay],
         view_port=args.view,
     )
     print(summary_line(summary), file=sys.stderr)

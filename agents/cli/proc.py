@@ -25,6 +25,13 @@ def main(argv: Sequence[str]) -> int:
     learner.add_argument(
         "--init", default=None, help="start from this training run's checkpoint.pt (hamrl train)"
     )
+    learner.add_argument(
+        "--replay",
+        nargs="+",
+        default=[],
+        metavar="FILE",
+        help="recordings (MCAP) a first traffic round trains on before the swarm's traffic",
+    )
     for p in (uav, learner):
         p.add_argument(
             "--no-join-check",
@@ -51,8 +58,8 @@ def main(argv: Sequence[str]) -> int:
 
             return uav_mod.main(cfg, args.uav, args.policy, args.weights)
         case "learner":
-            from agents import learner_proc
+            from agents import learner_loop
 
-            return learner_proc.main(cfg, args.out, args.init)
+            return learner_loop.main(cfg, args.out, args.init, args.replay)
         case _:
             raise ValueError(f"unknown {args.role=}")
