@@ -4,9 +4,9 @@
 senders' queues, the sends to the mates, the sends to other groups' members), each a Python loop
 over the remaining steps, and pays its batching (``np.unique`` over distinct risks, index
 broadcasts) on every call. A UAV values one row: ``RowValues`` runs one DP over the sender's
-queue (with and without its head) and every distinct receiver the mask allows (without and with
-the head), with the step's ``risk * factor`` products formed for every step at once, and reads
-the agent's static parts (its mate slots, the other groups' members) from tables built once.
+queue (with and without its head) and every receiver the mask allows (without and with the
+head), and reads the agent's static parts (its mate slots, the other groups' members) from
+tables built once.
 
 The floats are ``LocalValues.rows``' own: every DP row's arithmetic is elementwise, the same
 operations in the same order, and a row's value does not depend on the rows beside it
@@ -19,11 +19,9 @@ import numpy as np
 
 from sim.equations import execution_cost, overload
 from sim.obs import GroupField, MateField, OwnField
-from sim.values.local_values import DECIMALS, LocalValues, message_reports
+from sim.values.local_values import DECIMALS, REPORTED, LocalValues, message_reports
 from sim.values.queue_dp import add_task, execution_works
-from sim.values.value_sends import advantages
-
-LOAD_KEY = 10**DECIMALS  # a cleaned load as an integer key (``LocalValues._net``'s)
+from sim.values.value_sends import encode_value
 
 
 def _clean(x: np.ndarray) -> np.ndarray:
@@ -59,14 +57,6 @@ def shared_risk_values(works: np.ndarray, load: np.ndarray, speed: np.ndarray, r
     return np.maximum(value[0], now), later, now - value[0]
 
 
-def _key(speed: np.ndarray, load: np.ndarray, qlen: np.ndarray) -> np.ndarray:
-    """One int64 per receiver, equal where its speed, cleaned load and queue length all are
-    (mixed radix over the non-negative integers ``LocalValues._net`` keys them by)."""
-    s, n = speed.astype(np.int64), qlen.astype(np.int64)
-    lo = np.rint(load * LOAD_KEY).astype(np.int64)
-    return (lo * (int(n.max(initial=0)) + 1) + n) * (int(s.max(initial=0)) + 1) + s
-
-
 class RowValues:
     """``LocalValues.rows`` of one row (``row``: the agent's flat row [D], its id, its action
     mask [N + 1], with ``reports`` the messages [M, d] it received and whether each has
@@ -96,17 +86,29 @@ class RowValues:
         self.other_group = ~np.eye(M, dtype=bool)
         # ``neutral``: the columns of another group's members, per agent
         self.neutral_cols = values.group_of[:, None] != values.group_of[None, :]
+        # every candidate receiver of an agent: its G mate slots, then the M x G members; the
+        # least a reported load or queue length is read as (another group's: 0)
+        self.floor = np.concatenate([np.full(G, -np.inf), np.zeros(M * G)])
+        self.member_group = np.repeat(np.arange(M), G)
 
     def __call__(self, row: np.ndarray, uav: int, mask: np.ndarray,
                  msgs: np.ndarray | None = None, avail: np.ndarray | None = None
                  ) -> np.ndarray:  # fmt: skip
         v = self.values
         score, gain, can_execute = self.choices(row, uav, mask, msgs, avail)
-        ids = np.array([uav])
-        out = advantages(score[None], gain[None], can_execute[None], ids, v.clip, v.log)
+        # ``sim.values.value_sends.advantages`` of one row: standby min(-gain, 0), execute
+        # min(gain, 0) (0 and -clip where it cannot execute), each send its net value
+        c = v.clip
+        execute = bool(can_execute) and bool(np.isfinite(gain))
+        g = gain if execute else np.float64(0.0)
+        out = np.empty(score.shape[0] + 1)
+        out[0] = np.minimum(-g, 0.0)
+        out[1:] = np.where(np.isfinite(score), score, -c)
+        out[uav + 1] = np.minimum(g, 0.0) if execute else -c
+        out = encode_value(out, c, v.log).astype(np.float32)
         if v.neutral:
-            out[0, 1:][self.neutral_cols[uav]] = 0.0
-        return out[0]
+            out[1:][self.neutral_cols[uav]] = 0.0
+        return out
 
     def choices(self, row: np.ndarray, uav: int, mask: np.ndarray, msgs: np.ndarray | None,
                 avail: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
@@ -142,65 +144,59 @@ class RowValues:
         send = legal[1:]
         # the receivers: the mates on their reports, other groups' members on their leaders'
         recv, r_speed, r_load, r_len, r_cost = self._receivers(x, uav, send, head > 0, msgs, avail)
-        # one DP: the own queue, the queue without its head, each distinct receiver without
-        # and with the head (``LocalValues._net``: equal receivers share one DP)
+        # one DP: the own queue, the queue without its head, each receiver's queue (the
+        # queue taken as that many equal tasks, ``LocalValues._net``) without and with the head
         size = max(np.ceil(head), 1.0)
-        _, at, inv = np.unique(_key(r_speed, r_load, r_len), return_index=True,
-                               return_inverse=True)  # fmt: skip
-        u_speed, u_load, u_len = r_speed[at], r_load[at], r_len[at]
-        nb = len(at)
-        each = np.where(u_len > 0, u_load / np.maximum(u_len, 1), 0.0)
-        approx = np.where(np.arange(width)[None, :] < u_len[:, None], each[:, None], 0.0)
+        nb = len(recv)
+        each = np.where(r_len > 0, r_load / np.maximum(r_len, 1), 0.0)
+        approx = np.where(np.arange(width)[None, :] < r_len[:, None], each[:, None], 0.0)
         plus = add_task(approx, np.full(nb, size), width)
         rest = np.concatenate([q[1:], [0.0]])
         works = np.concatenate([q[None], rest[None], approx, plus])
-        loads = np.concatenate([load, load - head, u_load + 0.0, u_load + size])
-        speeds = np.concatenate([speed, speed, u_speed, u_speed])
+        loads = np.concatenate([load, load - head, r_load + 0.0, r_load + size])
+        speeds = np.concatenate([speed, speed, r_speed, r_speed])
         now, later, execute_gain = shared_risk_values(
             works, loads, speeds, risk, c.eta, c.kappa, c.h_cap
         )
         lose = later[1] - now[0]  # without the head, a step on
         v0 = now[2:]
         score = np.full(N, -np.inf)
-        score[recv] = lose + (v0[nb + inv] - v0[inv]) - r_cost
+        score[recv] = lose + (v0[nb:] - v0[:nb]) - r_cost
         return score, execute_gain[0], can_execute
 
     def _receivers(self, x: np.ndarray, uav: int, send: np.ndarray, has_head: bool,
                    msgs: np.ndarray | None, avail: np.ndarray | None
                    ) -> tuple[np.ndarray, ...]:  # fmt: skip
         """(UAV, speed, load, queue length, migration cost) of every candidate receiver: the
-        mates (``LocalValues.choices``), then other groups' members (``_other_sends``)."""
-        c, cols = self.cfg, self.cols
+        mates on their rows (``LocalValues.choices``), then, with ``reports``, other groups'
+        members on their leaders' reports (``LocalValues._other_sends``)."""
+        c, cols, G = self.cfg, self.cols, self.G
         if not has_head:
             empty = np.zeros(0)
             return np.zeros(0, np.int64), empty, empty, empty, empty
-        mates = x[cols["mates"]].reshape(self.G, -1)
-        valid = x[cols["mate_mask"]] > 0.5
+        mates = x[cols["mates"]].reshape(G, -1)
         safe = self.slot_safe[uav]
         ok = (
-            valid
+            (x[cols["mate_mask"]] > 0.5)
             & (mates[:, MateField.ALIVE] > 0.5)
             & (mates[:, MateField.IS_SELF] < 0.5)
             & send[safe]
         )
-        m = mates[ok]
-        recv = [safe[ok]]
-        speed = [np.maximum(np.rint(m[:, MateField.SPEED] * c.speed_max), 1.0)]
-        load = [_clean(m[:, MateField.LOAD] * c.h_cap)]
-        qlen = [np.rint(m[:, MateField.QUEUE_LENGTH] * c.q_max)]
-        cost = [m[:, MateField.INTRA_COST]]
+        fields, ids, cost = mates[:, list(REPORTED)], safe, mates[:, MateField.INTRA_COST]
         if self.values.reports:
             if msgs is None or avail is None:
                 raise ValueError("these values read the leaders' reports: pass msgs and avail")
-            rep = np.asarray(message_reports(np.asarray(msgs), self.G), dtype=np.float64)
+            rep = np.asarray(message_reports(np.asarray(msgs), G), dtype=np.float64)
             other = np.asarray(avail, dtype=bool) & self.other_group[self.group_of[uav]]
-            ok = self.member_real & other[:, None] & send[self.member_safe]
-            gm, gk = np.nonzero(ok)
-            r = rep[gm, gk]
+            ok_other = self.member_real & other[:, None] & send[self.member_safe]
             groups = x[cols["groups"]].reshape(self.M, -1)
-            recv.append(self.members[gm, gk])
-            speed.append(np.maximum(np.rint(r[:, 0] * c.speed_max), 1.0))
-            load.append(np.maximum(_clean(r[:, 1] * c.h_cap), 0.0))
-            qlen.append(np.maximum(np.rint(r[:, 2] * c.q_max), 0.0))
-            cost.append(groups[gm, GroupField.COST])
-        return tuple(np.concatenate(part) for part in (recv, speed, load, qlen, cost))
+            ok = np.concatenate([ok, ok_other.reshape(-1)])
+            fields = np.concatenate([fields, rep.reshape(-1, len(REPORTED))])
+            ids = np.concatenate([ids, self.member_safe.reshape(-1)])
+            cost = np.concatenate([cost, groups[self.member_group, GroupField.COST]])
+        at = np.flatnonzero(ok)
+        f, floor = fields[at], self.floor[at]
+        speed = np.maximum(np.rint(f[:, 0] * c.speed_max), 1.0)
+        load = np.maximum(_clean(f[:, 1] * c.h_cap), floor)
+        qlen = np.maximum(np.rint(f[:, 2] * c.q_max), floor)
+        return ids[at], speed, load, qlen, cost[at]
