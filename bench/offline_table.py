@@ -21,7 +21,7 @@ from pathlib import Path
 
 FIELDS = (
     "log", "method", "learnt", "behaviour", "best_behaviour", "best_behaviour_reward", "nntm",
-    "random", "x_behaviour", "x_best", "x_nntm", "score", "wall_s", "steps_used",
+    "random", "x_behaviour", "x_best", "x_nntm", "score", "wall_s", "steps_used", "note",
 )  # fmt: skip
 
 
@@ -30,8 +30,9 @@ def run(name: str, files: list[str], method: str, out: Path, extra: list[str]) -
     cmd = [sys.executable, "-m", "agents.cli", "replay", "train", *files, "--method", method,
            "--out", str(folder), "--json", "--no-progress", *extra]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if done.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stderr[-2000:]}")
+    if done.returncode != 0:  # a method this log's actor cannot take: its one-line reason
+        lines = done.stderr.strip().splitlines()
+        return {"log": name, "method": method, "note": lines[-1] if lines else "failed"}
     record = json.loads(done.stdout.strip().splitlines()[-1])
     ev = record["evaluation"]
     table = ev["table"]
@@ -52,6 +53,7 @@ def run(name: str, files: list[str], method: str, out: Path, extra: list[str]) -
         "score": ev.get("score", float("nan")),
         "wall_s": record["wall_s"],
         "steps_used": record["steps"]["used"],
+        "note": "",
     }
 
 

@@ -388,6 +388,11 @@ def fit(
             "offline.method = awbc needs the per-agent rewards of schema-2 recordings (this log"
             " has none: record it again, or use --method bc)"
         )
+    if oc.method == "maddpg" and tc.value_features:
+        raise ConfigError(
+            "offline.method = maddpg cannot learn an actor that reads the actions' values"
+            " (train.value_features: the PPO trainers only): use --method bc or awbc"
+        )
     update = "maddpg" if oc.method == "maddpg" else "ppo"
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(tc, update=update))
     algo: Any = make_algorithm(cfg)
