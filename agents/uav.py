@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from collections.abc import Set as AbstractSet
 from typing import Any, Protocol
 
 import numpy as np
@@ -27,6 +28,7 @@ from bus.errors import AuthError
 from bus.node import ALIVE, Node
 from bus.security import WeightsGuard, hmac_key_from_env
 from configs.run import RunConfig
+from sim.obs import OwnField
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +97,18 @@ def make_uav_policy(cfg: RunConfig, policy: str, weights: str | None) -> UavPoli
     return ActorAdapter(cfg, weights)
 
 
+def unpack_many(msgs: list[messages.GroupMsg]) -> np.ndarray:
+    """``bus.quant.unpack_codes`` of group messages of one width and bits: their codes [k, n]
+    (uint64) in one unpacking."""
+    k, n, bits = len(msgs), msgs[0].n, msgs[0].bits
+    data = np.frombuffer(b"".join(m.codes for m in msgs), dtype=np.uint8).reshape(k, -1)
+    if bits == 32:
+        return data.view("<u4").astype(np.uint64)
+    flags = np.unpackbits(data, axis=1)[:, : n * bits].reshape(k, n, bits)
+    weights = np.left_shift(np.uint64(1), np.arange(bits - 1, -1, -1, dtype=np.uint64))
+    return (flags.astype(np.uint64) * weights).sum(axis=2, dtype=np.uint64)
+
+
 class Uav:
     """One UAV's protocol state; ``run`` is the process's loop."""
 
@@ -113,6 +127,9 @@ class Uav:
         self.mates_present: frozenset[int] = frozenset()
         self.groups_present: frozenset[int] = frozenset()
         self.member_set = frozenset(int(m) for m in self.members)
+        self.member_list = [int(m) for m in self.members]  # ascending: ties go to the first
+        own_col = self.rows.layout.own_col
+        self.leader_cols = (own_col(OwnField.SPEED), own_col(OwnField.ALIVE))
         self.reports: dict[tuple[int, int], dict[int, np.ndarray]] = {}
         self.msgs = np.zeros((self.M, cfg.budget.d_msg), np.float32)
         self.msg_t = np.full(self.M, -1, np.int64)
@@ -188,23 +205,22 @@ class Uav:
             self.pending.clear()
 
     def _receive(self) -> None:
-        """Write the pending group messages into ``msgs``: one dequantisation for all that share
-        a width (``GroupMsg.values``' floats, row by row)."""
-        got = list(self.pending.values())
-        self.pending.clear()
-        if not got:
+        """Write the pending group messages into ``msgs``: one unpacking and one dequantisation
+        for all that share a width and bits (``GroupMsg.values``' floats, row by row)."""
+        if not self.pending:
             return
+        alike: dict[tuple[int, int], list[messages.GroupMsg]] = {}
+        for m in self.pending.values():
+            alike.setdefault((m.n, m.bits), []).append(m)
+        self.pending.clear()
         d = self.msgs.shape[1]
-        if all(m.n == got[0].n for m in got):
-            codes = np.stack([quant.unpack_codes(m.codes, m.n, m.bits) for m in got])
+        for (_, bits), got in alike.items():
             lo = np.array([m.lo for m in got])
             hi = np.array([m.hi for m in got])
-            values = list(quant.dequantise(codes, lo, hi, np.array([m.bits for m in got])))
-        else:
-            values = [m.values() for m in got]
-        for m, v in zip(got, values, strict=True):
-            self.msgs[m.group] = 0.0
-            self.msgs[m.group, : v.size] = v[:d]
+            values = quant.dequantise(unpack_many(got), lo, hi, bits)
+            for m, v in zip(got, values, strict=True):
+                self.msgs[m.group] = 0.0
+                self.msgs[m.group, : v.size] = v[:d]
 
     def _weights(self, msg: messages.Weights) -> None:
         ok, why = msg.version > self.weights_version, "not newer than the loaded version"
@@ -280,9 +296,25 @@ class Uav:
         for old in [k for k in self.msg_seen if k < (ep, t - 1)]:
             del self.msg_seen[old]
 
+    def leader(self, got: dict[int, np.ndarray], lost: AbstractSet[int]) -> int:
+        """``RowCodec.leader_of`` of this UAV's group (Eq. 12: the fastest member whose row says
+        alive and whose process is there, ties to the lower index; -1: none) on plain floats."""
+        speed_col, alive_col = self.leader_cols
+        leader, fastest = -1, 0.0
+        for m in self.member_list:
+            row = got.get(m)
+            if row is None or m in lost or not row[alive_col] > 0.5:
+                continue
+            speed = float(row[speed_col])
+            if speed != speed:  # a nan speed: the vectorised rule elects no one
+                return -1
+            if leader < 0 or speed > fastest:
+                leader, fastest = m, speed
+        return leader
+
     def _lead(self, ep: int, t: int, got: dict[int, np.ndarray], row: np.ndarray) -> None:
         lost = self.member_set - self.present
-        if self.rows.leader_of(self.group, got, lost) != self.uav:
+        if self.leader(got, lost) != self.uav:
             return
         values = self.policy.message(row)
         key = self.msg_key

@@ -119,30 +119,33 @@ def actor_steps(cfg: RunConfig, checkpoint: str, uav: int, episodes: int) -> lis
     return per_episode
 
 
-def drive(uav: Uav, node: Node, steps: list[Payloads], policy: UavPolicy) -> float:
-    """Seconds of Python work per step of ``steps``, the UAV running ``policy``."""
+def drive(uav: Uav, node: Node, steps: list[Payloads], policy: UavPolicy) -> tuple[float, float]:
+    """(wall, thread CPU) seconds of Python work per step of ``steps``, the UAV running
+    ``policy`` (the CPU is this thread's: what the machine's other load does not add)."""
     uav.policy = policy
-    total = 0.0
+    wall = cpu = 0
     for step in steps:
         for tag, key, payload in step:
             if tag == "msg" and not policy.uses_messages:
                 continue
             node._hand_off(tag, key, payload)
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
         item = node.next(0.1)
         assert item is not None
         uav.handle(*item)
         current, uav.current = uav.current, None
         assert current is not None
         uav.step(current)
-        total += time.perf_counter() - t0
-    return total / len(steps)
+        wall += time.perf_counter_ns() - t0
+        cpu += time.thread_time_ns() - c0
+    return wall / 1e9 / len(steps), cpu / 1e9 / len(steps)
 
 
 def run(cfg: RunConfig, uav_id: int, arms: dict[str, UavPolicy], runs: list[list[Sent]]
-        ) -> tuple[dict[str, list[float]], dict[str, int]]:  # fmt: skip
+        ) -> tuple[dict[str, list[float]], dict[str, list[float]], dict[str, int]]:  # fmt: skip
     """Each arm by turns on each run of steps (after a warm-up run of each), each run a new
-    episode; per arm the microseconds per step of every run, and the UAV's missed counters."""
+    episode; per arm the wall and the CPU microseconds per step of every run, and the UAV's
+    missed counters."""
     with Router(cfg.bus, port=0) as router:
         bus = dataclasses.replace(cfg.bus, connect=(router.endpoint,))
         cfg = dataclasses.replace(cfg, bus=bus)
@@ -156,16 +159,18 @@ def run(cfg: RunConfig, uav_id: int, arms: dict[str, UavPolicy], runs: list[list
             node.prepare(keys.report(r, g, uav_id), "report", 0.0)
             node.prepare(keys.group_msg(r, g), "msg", 0.0)
             per_step: dict[str, list[float]] = {name: [] for name in arms}
+            cpu_step: dict[str, list[float]] = {name: [] for name in arms}
             episode = 0
             for i, steps in enumerate([runs[0], *runs]):
                 order = list(arms.items())
                 for name, policy in order if i % 2 else order[::-1]:  # neither always first
                     episode += 1
-                    us = 1e6 * drive(uav, node, encode(steps, episode), policy)
+                    wall, cpu = drive(uav, node, encode(steps, episode), policy)
                     if i > 0:  # the first round warms up
-                        per_step[name].append(round(us, 1))
+                        per_step[name].append(round(1e6 * wall, 1))
+                        cpu_step[name].append(round(1e6 * cpu, 1))
     counters = {k: uav.counters[k] for k in ("missed_reports", "missed_msgs")}
-    return per_step, counters
+    return per_step, cpu_step, counters
 
 
 def main() -> None:
@@ -176,16 +181,18 @@ def main() -> None:
     p.add_argument("--uav", type=int, default=7, help="the UAV driven (--checkpoint)")
     p.add_argument("--episodes", type=int, default=12, help="episodes of steps (--checkpoint)")
     args = p.parse_args()
-    extra = [f'bus.run="{RUN}"', "bus.stats_period_s=0"]
+    extra = [f'bus.run="{RUN}"', "bus.stats_period_s=0", "swarm.learn=false"]
     result: dict[str, Any] = {"bench": "uav_step"}
     if args.checkpoint is None:
         cfg = scaled_config(args.uavs, extra)
         steps = rule_steps(cfg, args.steps + 100)
         arms = {"nntm": make_uav_policy(cfg, "nntm", None)}
-        per_step, missed = run(cfg, 0, arms, [steps[100:]])
-        us = per_step["nntm"][0]
-        print(f"{us:.1f} us of Python work per UAV step ({args.steps}, missed {missed})")
-        result |= {"n_uavs": args.uavs, "steps": args.steps, "us_per_step": us}
+        per_step, cpu_step, missed = run(cfg, 0, arms, [steps[100:]])
+        us, cpu = per_step["nntm"][0], cpu_step["nntm"][0]
+        print(f"{us:.1f} us of Python work per UAV step, {cpu:.1f} us of CPU ({args.steps}, "
+              f"missed {missed})")  # fmt: skip
+        result |= {"n_uavs": args.uavs, "steps": args.steps, "us_per_step": us,
+                   "cpu_us_per_step": cpu}  # fmt: skip
     else:
         cfg = checkpoint_config(args.checkpoint, extra)
         runs = actor_steps(cfg, args.checkpoint, args.uav, args.episodes)
@@ -196,14 +203,19 @@ def main() -> None:
             "actor": ActorAdapter(cfg, weights),
             "actor, batched code": BatchedDecision(cfg, weights),
         }
-        per_step, missed = run(cfg, args.uav, arms, runs)
+        per_step, cpu_step, missed = run(cfg, args.uav, arms, runs)
         print(f"{args.checkpoint}, uav {args.uav}, {len(runs)} episodes of {T} steps each, "
-              "by turns; us of Python work per UAV step (median, each episode):")  # fmt: skip
-        for name, values in per_step.items():
-            print(f"  {name:22s} {float(np.median(values)):8.1f}   {values}")
-        medians = {name: round(float(np.median(v)), 1) for name, v in per_step.items()}
-        result |= {"checkpoint": args.checkpoint, "uav": args.uav, "episodes": len(runs),
-                   "us_per_step": medians, "us_per_step_runs": per_step}  # fmt: skip
+              "by turns; us of Python work per UAV step, median of the episodes:")  # fmt: skip
+        print(f"  {'':22s} {'wall':>8s} {'CPU':>8s}")
+        for name in arms:
+            print(f"  {name:22s} {float(np.median(per_step[name])):8.1f} "
+                  f"{float(np.median(cpu_step[name])):8.1f}")  # fmt: skip
+        result |= {
+            "checkpoint": args.checkpoint, "uav": args.uav, "episodes": len(runs),
+            "us_per_step": {k: round(float(np.median(v)), 1) for k, v in per_step.items()},
+            "cpu_us_per_step": {k: round(float(np.median(v)), 1) for k, v in cpu_step.items()},
+            "cpu_us_per_step_runs": cpu_step,
+        }  # fmt: skip
     result |= {"missed": missed, "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
     print(json.dumps(result))
 
