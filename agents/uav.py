@@ -214,13 +214,13 @@ class Uav:
             alike.setdefault((m.n, m.bits), []).append(m)
         self.pending.clear()
         d = self.msgs.shape[1]
-        for (_, bits), got in alike.items():
+        for (n, bits), got in alike.items():
             lo = np.array([m.lo for m in got])
             hi = np.array([m.hi for m in got])
             values = quant.dequantise(unpack_many(got), lo, hi, bits)
-            for m, v in zip(got, values, strict=True):
-                self.msgs[m.group] = 0.0
-                self.msgs[m.group, : v.size] = v[:d]
+            groups = [m.group for m in got]
+            self.msgs[groups] = 0.0
+            self.msgs[groups, : min(n, d)] = values[:, :d]
 
     def _weights(self, msg: messages.Weights) -> None:
         ok, why = msg.version > self.weights_version, "not newer than the loaded version"
