@@ -3,8 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
+CLUSTER_STAMP := $(VENV)/.cluster-stamp
 
-.PHONY: run test fuzz lint bench venv clean
+.PHONY: run test fuzz lint bench venv cluster clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,10 +17,17 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# the cluster extra (Ray) for --ray: the tests of the Ray runner need it, make run does not
+$(CLUSTER_STAMP): $(STAMP)
+	$(PY) -m pip install -q -e '.[dev,cluster]'
+	touch $(CLUSTER_STAMP)
+
+cluster: $(CLUSTER_STAMP)
+
 run: $(STAMP)
 	$(VENV)/bin/hamrl run
 
-test: $(STAMP)
+test: $(CLUSTER_STAMP)
 	$(PY) -m pytest -q tests
 
 # the property tests of what reads outside bytes, with random seeds and 20x the examples

@@ -11,6 +11,14 @@ the same episodes). Usage::
     python -m learner.ship                      # the shipped actors (learner.recipes.SHIPPED)
     python -m learner.ship --only demo-hamrl    # one
     python -m learner.ship --only paper-hamrl-local --models runs/recipes   # a research recipe
+    python -m learner.ship --ray                # every recipe one Ray task (learner.cluster)
+    python -m learner.ship --ray auto --resume  # on a cluster; the folders already built kept
+
+A recipe that fails is reported with its error and the others go on (exit status 1). With
+``--ray`` every recipe is one Ray task on its ``train.threads`` CPUs: it trains on the worker
+(its run folder under ``--work`` there) and sends its model folder's files back here.
+``--resume`` skips every recipe whose ``train.json`` holds its config hash (the resolved config,
+the decoding and the test episodes).
 """
 
 from __future__ import annotations
@@ -20,11 +28,14 @@ import json
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from learner.cluster import Task, add_ray_argument, config_hash
+from learner.cluster import run as run_tasks
 from learner.recipes import RECIPES, SHIPPED, Recipe
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -98,12 +109,16 @@ def build(
     test_episodes: int = TEST_EPISODES,
     from_run: Path | None = None,
     commit: str | None = None,
+    stage: Path | None = None,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Train recipe ``name`` into ``work/<name>`` and write ``models/<name>/``; its train.json.
 
     ``from_run``: package a finished run folder instead of training (its ``config.toml`` must be
     the recipe's in the env, risk, budget and train sections; its wall time and steps come from
-    its ``metrics.csv``; ``commit`` names the code that trained it).
+    its ``metrics.csv``; ``commit`` names the code that trained it). ``stage``: write the folder
+    into ``stage/<name>`` instead (a Ray worker's; ``build_files``), its record still naming
+    ``models/<name>``.
     """
     from configs.run import load_config
     from learner.runtime.policy import ACTOR_FILE, CONFIG_FILE, TRAIN_FILE
@@ -126,10 +141,10 @@ def build(
             shutil.rmtree(run)
         commit = _commit()  # the code that trains, taken before training starts
         start = time.monotonic()
-        figures = train(cfg, run, progress=True)
+        figures = train(cfg, run, progress=progress)
         wall = time.monotonic() - start
     best = json.loads((run / BEST_INFO).read_text(encoding="utf-8"))
-    out = models / name
+    out = (stage or models) / name
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run / BEST_ACTOR, out / ACTOR_FILE)
     if recipe.type_first > 0 or recipe.skip_full:
@@ -145,6 +160,7 @@ def build(
         + ("" if models == MODELS else f" --models {models}"),
         "config": recipe.config,
         "overrides": list(overrides),
+        "config_hash": recipe_hash(cfg, recipe, test_episodes),
         "commit": commit,
         "algo": cfg.train.algo,
         # MAAC and MAPPO have one trainer each; train.update picks the hybrids' trainer only
@@ -175,12 +191,39 @@ def build(
     (out / TRAIN_FILE).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     record["evaluation"] = {
         "seeds": f"{TEST_SEED}..{TEST_SEED + test_episodes - 1}",
-        "command": f"hamrl eval --checkpoint {_shown(out)} --episodes {test_episodes} "
+        "command": f"hamrl eval --checkpoint {_shown(models / name)} --episodes {test_episodes} "
         f"--seed {TEST_SEED} --json",
         "table": evaluate_folder(out, test_episodes, TEST_SEED),
     }
     (out / TRAIN_FILE).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     return record
+
+
+def recipe_hash(cfg: Any, recipe: Recipe, test_episodes: int) -> str:
+    """What a recipe builds, but its seed: the resolved config (``train.seed`` apart), the
+    decoding, the test episodes (``--resume`` keeps a folder whose train.json holds it)."""
+    from configs.run import replace
+
+    decoding = (recipe.type_first, recipe.skip_full)
+    return config_hash(replace(cfg, train={"seed": 0}), decoding, test_episodes)
+
+
+def build_files(
+    name: str,
+    work: Path,
+    extra: Sequence[str],
+    models: Path,
+    test_episodes: int = TEST_EPISODES,
+    recipe: Recipe | None = None,
+) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """``build`` where a Ray worker runs it: the folder staged in a temporary folder there; its
+    record and its files (name -> bytes), which the process that asked writes into
+    ``models/<name>``."""
+    with tempfile.TemporaryDirectory(prefix="hamrl-ship-") as tmp:
+        record = build(name, work, extra, models, recipe, test_episodes, stage=Path(tmp),
+                       progress=False)  # fmt: skip
+        files = {p.name: p.read_bytes() for p in sorted((Path(tmp) / name).iterdir())}
+    return record, files
 
 
 def _shown(path: Path) -> str:
@@ -271,6 +314,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         " training it again",
     )
     parser.add_argument("--commit", help="with --from-run: the commit of the code that trained")
+    add_ray_argument(parser)
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep every model folder whose train.json holds its recipe's config hash",
+    )
     parser.add_argument(
         "--decoding",
         action="store_true",
@@ -287,25 +336,70 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{', '.join(research)}: research recipe(s), not shipped in models/; build them"
             " elsewhere with --models DIR (e.g. --models runs/recipes)"
         )
+    if args.evaluate or args.decoding:
+        if args.ray is not None or args.resume:
+            parser.error("--evaluate and --decoding run here, without --ray or --resume")
+        for name in names:
+            table = (
+                evaluate_folder(args.models / name, TEST_EPISODES, TEST_SEED)
+                if args.evaluate
+                else redecode(args.models / name, RECIPES[name])
+            )
+            print(json.dumps({"name": name, "table": table}))
+        return 0
+    if args.from_run is not None and args.ray is not None:
+        parser.error("--from-run packages a folder of this machine: run it without --ray")
+    return _build_all(args, names)
+
+
+def _build_all(args: argparse.Namespace, names: Sequence[str]) -> int:
+    """Every recipe of ``names`` one task (``learner.cluster.run``); 1 if any failed."""
+    from configs.run import load_config
+    from learner.runtime.policy import CONFIG_FILE, TRAIN_FILE
+
+    tasks = []
     for name in names:
-        if args.evaluate:
-            table = evaluate_folder(args.models / name, TEST_EPISODES, TEST_SEED)
-            print(json.dumps({"name": name, "table": table}))
-            continue
-        if args.decoding:
-            table = redecode(args.models / name, RECIPES[name])
-            print(json.dumps({"name": name, "table": table}))
-            continue
-        record = build(
-            name,
-            args.work,
-            args.overrides,
-            models=args.models,
-            from_run=args.from_run,
-            commit=args.commit,
-        )
-        print(json.dumps({"name": name, "table": record["evaluation"]["table"]}))
-    return 0
+        recipe = RECIPES[name]
+        cfg = load_config(ROOT / recipe.config, (*recipe.overrides, *args.overrides))
+        key = recipe_hash(cfg, recipe, TEST_EPISODES)
+        if args.ray is None:
+            fn: Any = build
+            call: tuple[Any, ...] = (name, args.work, args.overrides, args.models, None,
+                                     TEST_EPISODES, args.from_run, args.commit)  # fmt: skip
+        else:
+            fn = build_files
+            call = (name, args.work, args.overrides, args.models, TEST_EPISODES, recipe)
+        tasks.append(Task(config_hash=key, seed=cfg.train.seed, label=name, fn=fn, args=call,
+                          num_cpus=max(1, cfg.train.threads)))  # fmt: skip
+    todo = []
+    for task in tasks:
+        folder = args.models / task.label
+        record = folder / TRAIN_FILE
+        if args.resume and record.is_file() and (folder / CONFIG_FILE).is_file():
+            held = json.loads(record.read_text(encoding="utf-8")).get("config_hash")
+            if (held, load_config(folder / CONFIG_FILE).train.seed) == task.key:
+                continue
+        todo.append(task)
+    if args.resume:
+        print(f"resumed: {len(tasks) - len(todo)} built recipes kept, {len(todo)} to build")
+
+    def done(task: Task, result: Any) -> None:
+        record, files = result if args.ray is not None else (result, {})
+        if files:  # from a Ray worker: the folder written here
+            folder = args.models / task.label
+            folder.mkdir(parents=True, exist_ok=True)
+            for file_name, data in files.items():
+                (folder / file_name).write_bytes(data)
+        print(json.dumps({"name": task.label, "table": record["evaluation"]["table"]}), flush=True)
+
+    def actor_reward(result: Any) -> tuple[str, float]:
+        record = result[0] if args.ray is not None else result
+        return record["name"], float(record["evaluation"]["table"][record["algo"]]["reward"])
+
+    failures = run_tasks(todo, done, args.ray, "recipes", actor_reward)
+    for failure in failures:
+        print(f"failed: {failure.task.label}: {failure.error}", file=sys.stderr)
+    return 1 if failures else 0
 
 
 if __name__ == "__main__":

@@ -15,10 +15,14 @@ curves = load_bench("learning_curves")
 
 def row(algo: str, seed: int, steps: int, split: str | None, budget: float = 60.0) -> dict:
     return {"algo": algo, "seed": seed, "env_steps": steps, "cpu_s": 1.0, "reward": 10.0 + steps,
-            "completion_rate": 0.5, "budget_s": budget, "split": split}  # fmt: skip
+            "completion_rate": 0.5, "budget_s": budget, "split": split,
+            "config_hash": f"{algo}-{budget:g}"}  # fmt: skip
 
 
-def test_resume_keeps_only_runs_that_reached_their_test_row_at_the_same_budget(tmp_path):
+WANTED = {("hamrl-60", 0), ("hama-60", 0), ("mappo-60", 0)}  # the runs at a 60 s budget
+
+
+def test_resume_keeps_only_runs_that_reached_their_test_row_at_the_same_config_hash(tmp_path):
     log = tmp_path / "runs.csv"
     pd.DataFrame(
         [
@@ -29,11 +33,11 @@ def test_resume_keeps_only_runs_that_reached_their_test_row_at_the_same_budget(t
             row("mappo", 0, 150, "test", budget=30.0),
         ]  # fmt: skip
     ).to_csv(log, index=False)
-    kept = curves.finished_runs(log, 60.0, resume=True)
+    kept = curves.finished_runs(log, WANTED, resume=True)
     assert {(r["algo"], r["seed"]) for r in kept} == {("hamrl", 0)}
     assert len(kept) == 2
     assert len(pd.read_csv(log)) == 2  # the log now holds only what is reused
-    fresh = curves.finished_runs(log, 60.0, resume=False)
+    fresh = curves.finished_runs(log, WANTED, resume=False)
     assert fresh == [] and not log.exists()
 
 
@@ -41,7 +45,7 @@ def test_an_unreadable_run_log_is_one_clear_error(tmp_path):
     log = tmp_path / "runs.csv"
     log.write_text("algo,seed\nhamrl,0\n")
     with pytest.raises(SystemExit, match="lacks columns"):
-        curves.finished_runs(log, 60.0, resume=True)
+        curves.finished_runs(log, WANTED, resume=True)
 
 
 def test_a_sweep_writes_its_runs_as_they_finish_and_resume_reruns_nothing(tmp_path):

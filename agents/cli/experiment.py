@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -13,8 +14,10 @@ from typing import Any
 from agents.cli import add_config_args, config_from_args
 from agents.experiments import core as ex
 from agents.experiments import curves, paper
+from agents.experiments.points import write_csv
 from configs.errors import ConfigError
 from configs.run import RunConfig
+from learner.cluster import add_ray_argument
 
 FIG2 = "eval reward vs env steps of the four learners at equal CPU time (+ references, bound)"
 DEFAULT_CONFIG = "configs/paper.toml"  # or, with --actor, the shipped actor's own config.toml
@@ -27,6 +30,12 @@ training length per run is scaled from ``--budget-minutes``: one measured iterat
 algorithm's env steps/s, and every learner gets the same env steps, sized so all runs take about
 half the budget (far less than the paper's 200k steps; the JSON says how many). ``--env-steps N``
 fixes the length instead (reproducible).
+Every point (a setting's references; each algorithm x setting x seed) is one task: ``--ray``
+runs each as one Ray task (a local Ray on this machine's cores; ``--ray auto`` joins the cluster
+``ray start --head`` started; ``pip install -e '.[cluster]'``), and its rows are appended to
+runs_so_far.csv as it finishes; ``--resume`` runs only the points that file does not hold (by
+config hash and seed: the same --env-steps, episodes and test seeds). A failed point is reported
+with its error, the others go on, and the exit status is then 1.
 Sweeps (groups, tasks, eta) keep the paper's environment sizes but, without ``--full``, train
 hidden 64 (as the shipped paper actors). Curves are taken on the validation seeds
 ``train.eval_seed ..``; every reported figure is on the test seeds ``--test-seed ..`` (2,000,000
@@ -90,6 +99,13 @@ def _parser() -> argparse.ArgumentParser:
             help="first test seed: every reported figure is on seeds test-seed.. (paired)",
         )
         p.add_argument("--out", type=Path, default=Path("results/experiments") / name)
+        add_ray_argument(p)
+        p.add_argument(
+            "--resume",
+            action="store_true",
+            help="keep the points OUT/runs_so_far.csv holds (same config hash and seed) and run"
+            " only the rest",
+        )
         if name in ("groups", "tasks", "eta", "risk"):
             p.add_argument(
                 "--algos",
@@ -180,8 +196,13 @@ def main(argv: Sequence[str]) -> int:
         "bandwidth": paper.bandwidth,
     }[args.what]
     result = run(args, cfg)
-    ex.write_csv(Path(result["csv"][0]), result["table"])
-    ex.write_csv(args.out / f"{args.what}_runs.csv", result["runs"])
+    for failed in result["failed"]:
+        print(f"failed: {failed['label']}: {failed['error']}", file=sys.stderr)
+    if not result["table"]:
+        print(f"{args.what}: no point finished", file=sys.stderr)
+        return 1
+    write_csv(Path(result["csv"][0]), result["table"])
+    write_csv(args.out / f"{args.what}_runs.csv", result["runs"])
     result["csv"].append(str(args.out / f"{args.what}_runs.csv"))
     _print_table(result["table"])
     trained = getattr(args, "algos", "") != "none" and not (args.what == "bandwidth" and args.actor)
@@ -215,4 +236,4 @@ def main(argv: Sequence[str]) -> int:
         **{k: v for k, v in result.items() if k != "runs"},
     }
     print(json.dumps(summary, default=float))
-    return 0
+    return 1 if result["failed"] else 0

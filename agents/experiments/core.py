@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import csv
+import hashlib
 import math
 import time
 from collections.abc import Sequence
@@ -11,8 +11,10 @@ from typing import Any
 
 import numpy as np
 
+from agents.experiments.points import Outcome, PointResult, run_sweep
 from configs import train as train_config
 from configs.run import RunConfig, replace
+from learner.cluster import Task, config_hash, torch_threads
 
 LEARNERS = train_config.LEARNERS  # the paper's four
 ABLATIONS = ("hamrl", *train_config.ABLATIONS)  # HAMRL beside its three ablations
@@ -22,7 +24,6 @@ POLICIES = (
 )  # fmt: skip
 REFERENCES = (*POLICIES, "bound")
 METRICS = ("reward", "completion_rate", "total_cost")
-PARTIAL_CSV = "runs_so_far.csv"  # every finished run, rewritten after each one
 TEST_SEED = 2_000_000  # reported seeds: neither trained on (policy_ops) nor selected on (eval_seed)
 
 
@@ -76,13 +77,13 @@ def plan_steps(
 
 
 def train_run(
-    cfg: RunConfig, algo: str, seed: int, env_steps: int, out: Path, test_seed: int = TEST_SEED
+    cfg: RunConfig, algo: str, seed: int, env_steps: int, test_seed: int = TEST_SEED
 ) -> tuple[dict[str, Any], list[dict[str, float]]]:
     """Train one run for ``env_steps``; its final weights on the test seeds and its curve.
 
-    The curve (five evaluations on the validation seeds ``train.eval_seed ..``) is written to
-    ``out/runs/<algo>-s<seed>/curve.csv``; the returned figures (``eval_<metric>``) are the final
-    weights' on ``train.eval_episodes`` test episodes from ``test_seed``, where the references run.
+    The curve: five evaluations on the validation seeds ``train.eval_seed ..``; the returned
+    figures (``eval_<metric>``): the final weights' on ``train.eval_episodes`` test episodes from
+    ``test_seed``, where the references run.
     """
     from learner.train import evaluate, make_algorithm
 
@@ -100,9 +101,20 @@ def train_run(
             curve.append(row | {f"eval_{m}": float(v[m]) for m in METRICS})
             next_eval = (steps // every + 1) * every
     test = evaluate(c, algorithm, seed=test_seed)
-    write_csv(out / "runs" / f"{algo}-s{seed}" / "curve.csv", curve)
     result = {"env_steps": steps, "wall_s": time.monotonic() - start}
     return result | {f"eval_{m}": float(test[m]) for m in METRICS}, curve
+
+
+def train_point(
+    cfg: RunConfig, label: str, algo: str, seed: int, env_steps: int, test_seed: int
+) -> PointResult:
+    """One training point (``train_run`` of seed ``train.seed + seed`` on ``train.threads``
+    torch threads): its row, and its curve as ``LABEL/runs/ALGO-sSEED/curve.csv``."""
+    with torch_threads(cfg.train.threads):
+        result, curve = train_run(cfg, algo, cfg.train.seed + seed, env_steps, test_seed)
+    row = {"point": label, "method": algo, "seed": seed, "env_steps": result["env_steps"],
+           **{m: result[f"eval_{m}"] for m in METRICS}}  # fmt: skip
+    return [row], {f"{label}/runs/{algo}-s{cfg.train.seed + seed}/curve.csv": curve}
 
 
 def references(
@@ -127,15 +139,46 @@ def references(
     return out
 
 
-def actor_figures(cfg: RunConfig, folder: Path, episodes: int, seed: int) -> dict[str, float]:
-    """A shipped actor (``models/<name>``) at this config, messages under ``cfg.budget``."""
-    from learner.runtime.policy import NumpyPolicy, load_shipped
+def actor_figures(cfg: RunConfig, actor: Any, episodes: int, seed: int) -> dict[str, float]:
+    """A shipped actor (``load_shipped(models/<name>).actor``) at this config, messages under
+    ``cfg.budget``."""
+    from learner.runtime.policy import NumpyPolicy
     from sim.evaluate import run_episodes
 
-    policy = NumpyPolicy(load_shipped(folder).actor, cfg.budget)
+    policy = NumpyPolicy(actor, cfg.budget)
     policy.check(cfg.env.n_uavs, cfg.env.n_groups, tuple(cfg.env.sizes))
     df = run_episodes(cfg.env, cfg.risk, policy, episodes, seed)
     return {m: float(df[m].mean()) for m in METRICS}
+
+
+def reference_point(
+    cfg: RunConfig, label: str, episodes: int, test_seed: int, actors: Sequence[tuple[str, Any]]
+) -> PointResult:
+    """One setting's references and shipped ``actors`` (name, actor; method ``actor:<name>``,
+    not retrained): their rows, seed -1."""
+    rows = [
+        {"point": label, "method": name, "seed": -1, "env_steps": 0, **figs}
+        for name, figs in references(cfg, episodes, test_seed).items()
+    ]
+    for name, actor in actors:
+        figs = actor_figures(cfg, actor, episodes, test_seed)
+        rows.append({"point": label, "method": f"actor:{name}", "seed": -1, "env_steps": 0,
+                     **figs})  # fmt: skip
+    return rows, {}
+
+
+def load_actors(folders: Sequence[Path]) -> list[tuple[str, Any]]:
+    """Each shipped actor folder's name and actor, read here (a Ray task gets the arrays)."""
+    from learner.runtime.policy import load_shipped
+
+    return [(folder.name, load_shipped(folder).actor) for folder in folders]
+
+
+def best_learned(result: PointResult) -> tuple[str, float] | None:
+    """A point's best reward of a trained or shipped actor (the progress bar's running best)."""
+    rows = [r for r in result[0] if r["method"] not in REFERENCES]
+    best = max(rows, key=lambda r: r["reward"], default=None)
+    return None if best is None else (f"{best['method']}@{best['point']}", float(best["reward"]))
 
 
 def run_points(
@@ -150,51 +193,41 @@ def run_points(
     fixed: int | None = None,
     actors: Sequence[Path] = (),
     test_seed: int = TEST_SEED,
-) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """Train ``algos`` x ``seeds`` at every point; evaluate them, the references and ``actor``.
+    ray: str | None = None,
+    resume: bool = False,
+) -> tuple[Outcome, dict[str, Any]]:
+    """Train ``algos`` x ``seeds`` at every point; evaluate them, the references and ``actors``.
 
     Rows: one per (point, method, seed), all on the same test episodes from ``test_seed``;
     references and the shipped ``actors`` (method ``actor:<name>``, not retrained) have seed -1.
-    Steps are planned on the largest point so every point's runs fit the budget.
+    Steps are planned on the largest point so every point's runs fit the budget. Each point's
+    references and each (point, algorithm, seed) is one task (``points.run_sweep``: on Ray with
+    ``ray``, resumed from ``OUT/runs_so_far.csv`` with ``resume``).
     """
-    from tqdm import tqdm
-
     big = max((c for _, c in points), key=lambda c: c.env.n_uavs * c.env.n_tasks)
     steps, speeds = (
         plan_steps(big, algos, seeds * len(points), budget_s, full, min_iters=1, fixed=fixed)
         if algos
         else ({}, {})
     )
-    rows: list[dict[str, Any]] = []
-    bar = tqdm(total=len(points) * (len(algos) * seeds + 1), desc=out.name, unit="run")
+    loaded = load_actors(actors)
+    shipped = [(a.name, hashlib.sha256((a / "actor.npz").read_bytes()).hexdigest()) for a in actors]
+    tasks: list[Task] = []
     for label, c in points:
         c = replace(c, train={"eval_episodes": episodes})
-        for name, figs in references(c, episodes, test_seed).items():
-            rows.append({"point": label, "method": name, "seed": -1, "env_steps": 0, **figs})
-        for actor in actors:
-            figs = actor_figures(c, actor, episodes, test_seed)
-            rows.append({"point": label, "method": f"actor:{actor.name}", "seed": -1,
-                         "env_steps": 0, **figs})  # fmt: skip
-        write_csv(out / PARTIAL_CSV, rows)
-        bar.update(1)
+        key = config_hash(c, "references", episodes, test_seed, shipped)
+        args: tuple[Any, ...] = (c, label, episodes, test_seed, loaded)
+        tasks.append(Task(config_hash=key, seed=-1, label=f"references@{label}",
+                          fn=reference_point, args=args))  # fmt: skip
         for algo in algos:
+            key = config_hash(c, algo, steps[algo], test_seed)
             for s in range(seeds):
-                result, _ = train_run(
-                    c, algo, c.train.seed + s, steps[algo], out / label, test_seed
-                )
-                rows.append(
-                    {
-                        "point": label,
-                        "method": algo,
-                        "seed": s,
-                        "env_steps": result["env_steps"],
-                        **{m: result[f"eval_{m}"] for m in METRICS},
-                    }
-                )
-                write_csv(out / PARTIAL_CSV, rows)  # as it goes: a cut-off run keeps its rows
-                bar.update(1)
-    bar.close()
-    return rows, {"env_steps_per_run": steps, "measured_env_steps_per_s": speeds}
+                args = (c, label, algo, s, steps[algo], test_seed)
+                tasks.append(Task(config_hash=key, seed=s, label=f"{algo}@{label} seed {s}",
+                                  fn=train_point, args=args,
+                                  num_cpus=max(1, c.train.threads)))  # fmt: skip
+    outcome = run_sweep(tasks, out, resume, ray, best_learned)
+    return outcome, {"env_steps_per_run": steps, "measured_env_steps_per_s": speeds}
 
 
 def aggregate(
@@ -231,18 +264,6 @@ def add_ratios(table: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 b = base[f"{m}_mean"]
                 r[f"{m}_over_{name}"] = r[f"{m}_mean"] / b if b else math.nan
     return table
-
-
-def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
-    """All rows with the union of their keys as header."""
-    fields: list[str] = []
-    for r in rows:
-        fields += [k for k in r if k not in fields]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
 
 
 def bandwidth_table(

@@ -13,9 +13,13 @@ same episodes (paired). The curves' horizontal lines are the references on the v
 Writes ``OUT/STEM.csv`` (curves), ``STEM_final.csv`` (test seeds) and ``STEM.png``, prints the
 final table on the test seeds (mean and spread over seeds, ratios to NNTM and the planner, the env
 steps at which a run first reached 90% of its last validation reward) and one JSON line. Every
-finished run's rows are appended at once to ``STEM_runs.csv`` (with the run's budget), so a sweep
-cut off keeps what it finished; ``--resume`` reads that file and runs only the (algorithm, seed)
-pairs it does not hold at the same per-run budget. TensorBoard events go to ``OUT/tensorboard``.
+finished run's rows are appended at once to ``STEM_runs.csv`` (with the run's budget and config
+hash), so a sweep cut off keeps what it finished; ``--resume`` reads that file and runs only the
+(algorithm, seed) runs it does not hold at the same config hash (config, algorithm, per-run
+budget, evaluation settings). A failed run is reported with its error and the others go on (exit
+status 1). ``--ray`` runs every (algorithm, seed) as one Ray task on ``train.threads`` CPUs (a
+local Ray, or ``--ray auto``: the cluster ``ray start --head`` started; ``learner.cluster``).
+TensorBoard events go to ``OUT/tensorboard`` on the machine that ran the run.
 
     hamrl experiment fig2 --config configs/paper.toml --budget-minutes 120 --jobs 2
 """
@@ -24,10 +28,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
+import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +41,8 @@ from agents.experiments.core import POLICIES as REFERENCE_POLICIES  # the lines 
 from agents.experiments.core import TEST_SEED
 from configs.run import load_config, replace
 from configs.train import ALGOS, LEARNERS
+from learner.cluster import Task, add_ray_argument, config_hash
+from learner.cluster import run as run_tasks
 from learner.tensorboard import TB_DIR, ScalarBoard
 from learner.train import evaluate, make_algorithm
 from sim.evaluate import run_episodes
@@ -140,23 +145,26 @@ def plot(df: pd.DataFrame, lines: dict[str, float], png: Path, title: str) -> No
     plt.close(fig)
 
 
-def finished_runs(log: Path, per_run: float, resume: bool) -> list[dict[str, float]]:
-    """The rows of the runs ``log`` holds at this per-run budget (``resume``), else a fresh log."""
+def finished_runs(log: Path, keys: set[tuple[str, int]], resume: bool) -> list[dict[str, float]]:
+    """The rows of the runs ``log`` holds whose (config hash, seed) is in ``keys`` (``resume``),
+    else a fresh log."""
     if not resume or not log.is_file():
         log.unlink(missing_ok=True)
         return []
     try:
-        earlier = pd.read_csv(log)
+        earlier = pd.read_csv(log, dtype={"config_hash": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
         raise SystemExit(
             f"{log}: unreadable run log ({e}); delete it or run without --resume"
         ) from None
-    need = {"algo", "seed", "env_steps", "cpu_s", "reward", "completion_rate", "split", "budget_s"}
+    need = {"algo", "seed", "env_steps", "cpu_s", "reward", "completion_rate", "split"}
+    need |= {"budget_s", "config_hash"}
     if not need <= set(earlier.columns):
         raise SystemExit(f"{log}: lacks columns {sorted(need - set(earlier.columns))}")
-    same = earlier[np.isclose(earlier["budget_s"], per_run, rtol=1e-6)]
+    pairs = zip(earlier["config_hash"], earlier["seed"], strict=True)
+    same = earlier[[(h, int(s)) in keys for h, s in pairs]]
     if len(same) < len(earlier):
-        print(f"resume: {len(earlier) - len(same)} rows at another per-run budget ignored")
+        print(f"resume: {len(earlier) - len(same)} rows of another config or budget ignored")
     # a run counts as finished only with its test row (the last it writes)
     tested = same[same["split"] == "test"][["algo", "seed"]].drop_duplicates()
     same = same.merge(tested, on=["algo", "seed"])
@@ -189,6 +197,7 @@ def build_parser(prog: str, out: Path, budget_minutes: float) -> argparse.Argume
         "--test-seed", type=int, default=TEST_SEED, help="first test seed of the final table"
     )
     parser.add_argument("--jobs", type=int, default=1, help="runs at a time (processes)")
+    add_ray_argument(parser)
     parser.add_argument(
         "--set",
         dest="overrides",
@@ -208,8 +217,9 @@ def build_parser(prog: str, out: Path, budget_minutes: float) -> argparse.Argume
     parser.add_argument(
         "--resume",
         action="store_true",
-        help="keep the finished runs of OUT/STEM_runs.csv at the same per-run budget and run"
-        " only the rest (a sweep cut off goes on where it stopped)",
+        help="keep the finished runs of OUT/STEM_runs.csv at the same config hash (config,"
+        " algorithm, per-run budget, evaluations) and run only the rest (a sweep cut off goes on"
+        " where it stopped)",
     )
     return parser
 
@@ -235,55 +245,54 @@ def main(
     cfg = load_config(args.config, args.overrides)
     out = args.out
     per_run = args.budget_minutes * 60 / (len(algos) * args.seeds)
-    runs = [(algo, seed) for algo in algos for seed in range(args.seeds)]
     out.mkdir(parents=True, exist_ok=True)
+    evals = (per_run, args.eval_every, args.eval_episodes, args.test_seed)
+    hashes = {algo: config_hash(cfg, algo, *evals) for algo in algos}
+    tasks = [
+        Task(
+            config_hash=hashes[algo],
+            seed=seed,
+            label=f"{algo} seed {seed}",
+            fn=run_one,
+            args=(
+                cfg,
+                algo,
+                seed,
+                per_run,
+                args.eval_every,
+                args.eval_episodes,
+                args.test_seed,
+                out.resolve(),
+            ),
+            num_cpus=max(1, cfg.train.threads),
+        )  # fmt: skip
+        for algo in algos
+        for seed in range(args.seeds)
+    ]
     log = out / f"{stem}_runs.csv"
-    rows = finished_runs(log, per_run, args.resume)
-    done = {(r["algo"], int(r["seed"])) for r in rows}
-    todo = [run for run in runs if run not in done]
+    rows = finished_runs(log, {t.key for t in tasks}, args.resume)
+    done = {(r["config_hash"], int(r["seed"])) for r in rows}
+    todo = [t for t in tasks if t.key not in done]
     if done:
         print(f"resumed: {len(done)} finished runs kept, {len(todo)} to run", flush=True)
 
-    def keep(run_rows: list[dict[str, Any]]) -> None:  # written as each run finishes
+    def keep(task: Task, run_rows: list[dict[str, Any]]) -> None:  # as each run finishes
         for r in run_rows:
-            r["budget_s"] = per_run
+            r["budget_s"], r["config_hash"] = per_run, task.config_hash
         pd.DataFrame(run_rows).to_csv(log, mode="a", header=not log.is_file(), index=False)
         rows.extend(run_rows)
 
-    if args.jobs > 1 and len(todo) > 1:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(args.jobs, mp_context=ctx) as pool:
-            futures = [
-                pool.submit(
-                    run_one,
-                    cfg,
-                    a,
-                    s,
-                    per_run,
-                    args.eval_every,
-                    args.eval_episodes,
-                    args.test_seed,
-                    out,
-                )  # fmt: skip
-                for a, s in todo
-            ]
-            for fut in as_completed(futures):
-                keep(fut.result())
-    else:
-        for algo, seed in todo:
-            keep(
-                run_one(
-                    cfg,
-                    algo,
-                    seed,
-                    per_run,
-                    args.eval_every,
-                    args.eval_episodes,
-                    args.test_seed,
-                    out,
-                )  # fmt: skip
-            )
-    df = pd.DataFrame(rows).drop(columns=["budget_s"], errors="ignore")
+    def test_reward(run_rows: list[dict[str, Any]]) -> tuple[str, float]:
+        last = run_rows[-1]  # the test row
+        return f"{last['algo']} seed {last['seed']}", float(last["reward"])
+
+    failures = run_tasks(todo, keep, args.ray, stem, test_reward, jobs=args.jobs)
+    for failure in failures:
+        print(f"failed: {failure.task.label}: {failure.error}", file=sys.stderr)
+    if failures and not rows:
+        print(f"{stem}: no run finished", file=sys.stderr)
+        return 1
+    df = pd.DataFrame(rows).drop(columns=["budget_s", "config_hash"], errors="ignore")
     if len(df):
         df = df[df["algo"].isin(algos)].sort_values(["algo", "seed"], kind="stable")
     if "split" not in df:
@@ -379,7 +388,8 @@ def main(
                 "reference_validation": lines,
                 "csv": str(csv),
                 "png": str(png),
+                "failed": [f.row() for f in failures],
             }
         )
     )
-    return 0
+    return 1 if failures else 0

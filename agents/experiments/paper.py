@@ -5,12 +5,17 @@ the CLI to print (Fig. 2 is ``agents.experiments.curves``)."""
 from __future__ import annotations
 
 import argparse
+import hashlib
+from pathlib import Path
 from typing import Any
 
 from agents.experiments import ablation, plots
 from agents.experiments import core as ex
+from agents.experiments.points import PointResult, run_sweep
 from configs.errors import ConfigError
 from configs.run import RunConfig, replace
+from learner.cluster import Task, config_hash
+from learner.runtime.policy import load_shipped
 
 FAST_TRAIN = {"hidden": 64}  # the shipped paper actors' width (models/paper-hamrl and the rest)
 GROUPS = (8, 10, 12, 14, 16)
@@ -59,7 +64,7 @@ def sweep(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
             for t in TASKS
         ]
         xlabel, x_of = "tasks (10 groups of 5 UAVs)", lambda p: float(p[1:])
-    rows, plan = ex.run_points(
+    outcome, plan = ex.run_points(
         cfg,
         points,
         _algos(args),
@@ -71,17 +76,22 @@ def sweep(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
         args.env_steps,
         args.actor or (),
         args.test_seed,
+        args.ray,
+        args.resume,
     )
+    rows = outcome.rows
     table = ex.add_ratios(ex.aggregate(rows))
     png = args.out / f"{args.what}.png"
     trained = plan["env_steps_per_run"]
     title = f"{args.seeds} seeds; steps/run {trained}" if trained else "not retrained"
     shipped = ", ".join(f"actor:{a.name}" for a in args.actor or ())
-    plots.plot_sweep(table, xlabel, x_of, png, f"{title}; {shipped}" if shipped else title)
+    if table:
+        plots.plot_sweep(table, xlabel, x_of, png, f"{title}; {shipped}" if shipped else title)
     return {
         "table": table,
         "runs": rows,
         **plan,
+        **outcome.summary(),
         "png": [str(png)],
         "csv": [str(args.out / f"{args.what}.csv")],
     }
@@ -89,7 +99,7 @@ def sweep(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
 
 def ablations(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
     """HAMRL and its three ablations at one setting, as a bar-style sweep over methods."""
-    rows, plan = ex.run_points(
+    outcome, plan = ex.run_points(
         cfg,
         [("ablations", cfg)],
         list(ex.ABLATIONS),
@@ -100,19 +110,42 @@ def ablations(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
         args.episodes,
         args.env_steps,
         test_seed=args.test_seed,
+        ray=args.ray,
+        resume=args.resume,
     )
+    rows = outcome.rows
     table = ex.add_ratios(ex.aggregate(rows))
     png = args.out / "ablations.png"
-    plots.plot_bars(
-        table, png, f"ablations, {args.seeds} seeds; steps/run {plan['env_steps_per_run']}"
-    )
+    if table:
+        steps = plan["env_steps_per_run"]
+        plots.plot_bars(table, png, f"ablations, {args.seeds} seeds; steps/run {steps}")
     return {
         "table": table,
         "runs": rows,
         **plan,
+        **outcome.summary(),
         "png": [str(png)],
         "csv": [str(args.out / "ablations.csv")],
     }
+
+
+def bandwidth_point(
+    cfg: RunConfig, point: dict[str, Any], seed: int, how: str, actor: Any, steps: int,
+    test_seed: int, run_dir: Path,
+) -> PointResult:  # fmt: skip
+    """One bandwidth point's row at one seed: a shipped actor through the swarm (``how`` = swarm,
+    ``actor`` its folder) or in-process (actor, the loaded actor), or HAMRL trained for ``steps``
+    (train)."""
+    if how == "swarm":
+        res = ablation.run_swarm_point(cfg, actor, run_dir)
+    elif how == "actor":
+        res = ex.actor_figures(cfg, actor, cfg.train.eval_episodes, test_seed)
+    else:
+        trained, files = ex.train_point(cfg, point["label"], "hamrl", seed, steps, test_seed)
+        res = trained[0]
+    row = {"label": point["label"], "bytes_per_step": point["bytes_per_step"], "seed": seed,
+           "reward": res["reward"], "completion_rate": res["completion_rate"]}  # fmt: skip
+    return [row], files if how == "train" else {}
 
 
 def bandwidth(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
@@ -121,14 +154,14 @@ def bandwidth(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
     With ``--actor`` the shipped actor runs under each budget as it is (no retraining): in-process
     (``--mode inproc``) or through the real process swarm, its leaders' own token buckets applying
     the budget (``--mode swarm``: ``swarm.episodes`` = ``--episodes``, ``swarm.seed`` =
-    ``--test-seed``); otherwise HAMRL is trained under each budget (the trainer charges
-    ``bus.budget``'s arithmetic, so it learns under the very constraint the swarm runs under).
-    All on the test seeds.
+    ``--test-seed``; not on Ray: the swarm's processes want the machine); otherwise HAMRL is
+    trained under each budget (the trainer charges ``bus.budget``'s arithmetic, so it learns under
+    the very constraint the swarm runs under). All on the test seeds; each (budget, seed) one task.
     """
-    from tqdm import tqdm
-
     if args.run_in == "swarm" and args.actor is None:
         raise ConfigError("--mode swarm runs a shipped actor through the swarm: give --actor")
+    if args.run_in == "swarm" and args.ray is not None:
+        raise ConfigError("--mode swarm runs its own processes: run it without --ray")
     pts = ablation.points(cfg, args.budgets, args.bits or [cfg.budget.bits], [cfg.budget.d_msg])
     steps: dict[str, int] = {"hamrl": 0}
     speeds: dict[str, float] = {}
@@ -143,45 +176,36 @@ def bandwidth(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
             fixed=args.env_steps,
         )
     c = replace(cfg, train={"eval_episodes": args.episodes})
-    rows: list[dict[str, Any]] = []
+    how = "train" if args.actor is None else "swarm" if args.run_in == "swarm" else "actor"
+    folder = None if args.actor is None else args.actor[0].resolve()
+    shipped = None if folder is None else hashlib.sha256((folder / "actor.npz").read_bytes())
+    actor = load_shipped(folder).actor if how == "actor" and folder else folder  # swarm: a path
     seeds = 1 if args.actor is not None else args.seeds
-    bar = tqdm(total=len(pts) * seeds, desc="bandwidth", unit="run")
+    tasks = []
     for point in pts:
         at = replace(c, budget=point["budget"])
+        if how == "swarm":
+            at = replace(at, swarm={"episodes": args.episodes, "seed": args.test_seed})
+        key = config_hash(at, how, shipped and shipped.hexdigest(), steps["hamrl"], args.test_seed)
         for s in range(seeds):
-            if args.run_in == "swarm":
-                swarm = {"episodes": args.episodes, "seed": args.test_seed}
-                res = ablation.run_swarm_point(
-                    replace(at, swarm=swarm), args.actor[0], args.out / point["label"]
-                )
-            elif args.actor is not None:
-                res = ex.actor_figures(at, args.actor[0], args.episodes, args.test_seed)
-            else:
-                res, _ = ex.train_run(
-                    at, "hamrl", c.train.seed + s, steps["hamrl"], args.out / point["label"],
-                    args.test_seed,
-                )  # fmt: skip
-                res = {m: res[f"eval_{m}"] for m in ("reward", "completion_rate")}
-            rows.append(
-                {
-                    "label": point["label"],
-                    "bytes_per_step": point["bytes_per_step"],
-                    "seed": s,
-                    "reward": res["reward"],
-                    "completion_rate": res["completion_rate"],
-                }
-            )
-            ex.write_csv(args.out / ex.PARTIAL_CSV, rows)  # as it goes
-            bar.update(1)
-    bar.close()
+            fn_args = (at, point, s, how, actor, steps["hamrl"], args.test_seed,
+                       args.out / point["label"])  # fmt: skip
+            tasks.append(Task(config_hash=key, seed=s, label=f"{point['label']} seed {s}",
+                              fn=bandwidth_point, args=fn_args,
+                              num_cpus=max(1, at.train.threads)))  # fmt: skip
+    outcome = run_sweep(tasks, args.out, args.resume, args.ray)
+    rows = outcome.rows
     png = args.out / "bandwidth.png"
-    ablation.plot(rows, png)
-    table = ex.bandwidth_table(rows, pts)
+    if rows:
+        ablation.plot(rows, png)
+    ran = {r["label"] for r in rows}
+    table = ex.bandwidth_table(rows, [p for p in pts if p["label"] in ran])
     return {
         "table": table,
         "runs": rows,
         "env_steps_per_run": steps,
         "measured_env_steps_per_s": speeds,
+        **outcome.summary(),
         "png": [str(png)],
         "csv": [str(args.out / "bandwidth.csv")],
     }
