@@ -36,22 +36,29 @@ def shared_risk_values(works: np.ndarray, load: np.ndarray, speed: np.ndarray, r
     from the next step [V], the gain of executing now over waiting [V], -inf: none)."""
     V, S = works.shape[0], risk.shape[0]
     w = execution_works(works, speed, S)  # [V, S]
-    before = load[:, None] - (np.cumsum(w, axis=1) - w)
-    factor = execution_cost(speed[:, None], 1.0, overload(before, h_cap), kappa)
     has = w > 0
-    K = int(has.sum(1).max()) if V else 0
+    K = int(has.sum(1).max()) if V else 0  # executions of the longest queue: beyond, none earn
     if K == 0:
         return np.zeros(V), np.zeros(V), np.full(V, -np.inf)
-    gain = np.ascontiguousarray(np.where(has, eta * w, -np.inf)[:, :K].T)  # [K, V]
-    factor = np.ascontiguousarray(np.where(has, factor, 1.0)[:, :K].T)
+    w, has = w[:, :K], has[:, :K]  # the first K executions' loads are the full rows' own
+    before = load[:, None] - (np.cumsum(w, axis=1) - w)
+    factor = execution_cost(speed[:, None], 1.0, overload(before, h_cap), kappa)
+    gain = np.ascontiguousarray(np.where(has, eta * w, -np.inf).T)  # [K, V]
+    factor = np.ascontiguousarray(np.where(has, factor, 1.0).T)
     value = np.zeros((K + 1, V))  # best value from step t with k executions done
     buf = np.empty((K, V))
+    mul, sub, add, top = np.multiply, np.subtract, np.add, np.maximum
+    every = (factor, gain, buf, value[1:], value[:K])  # the steps that reach all K executions
     for t in range(S - 1, 0, -1):
-        n = min(t + 1, K)  # by step t at most t executions are done
-        take = np.multiply(factor[:n], risk[t], out=buf[:n])
-        np.subtract(gain[:n], take, out=take)
-        take += value[1 : n + 1]
-        np.maximum(value[:n], take, out=value[:n])
+        if t + 1 >= K:
+            f, g, b, after, here = every
+        else:  # by step t at most t executions are done
+            n = t + 1
+            f, g, b, after, here = factor[:n], gain[:n], buf[:n], value[1 : n + 1], value[:n]
+        mul(f, risk[t], out=b)
+        sub(g, b, out=b)
+        add(b, after, out=b)
+        top(here, b, out=here)
     later = value[0].copy()
     now = (gain[0] - factor[0] * risk[0]) + value[1]
     return np.maximum(value[0], now), later, now - value[0]
