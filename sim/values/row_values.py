@@ -128,8 +128,11 @@ class RowValues:
         t = int(np.rint(own[self.own_time] * T))
         steps = max(T - t, 2)
         pred = self.values.forecast.predict(x[None, cols["risk"]])[0]  # [T + 1]
-        k = np.arange(steps)
-        risk = np.where(k < T - t, pred[np.minimum(k, T)], np.inf)
+        if steps == T - t <= T:  # every step of the DP in the episode: the forecast's first
+            risk = pred[:steps]
+        else:  # the last step (or past it): inf where the episode is over
+            k = np.arange(steps)
+            risk = np.where(k < T - t, pred[np.minimum(k, T)], np.inf)
         # the sender's queue: the K it sees, then equal shares of the rest
         speed = np.rint(own[self.own_speed : self.own_speed + 1] * c.speed_max)
         load = _clean(own[self.own_load : self.own_load + 1] * c.h_cap)
