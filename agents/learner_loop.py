@@ -37,7 +37,7 @@ def main(cfg: RunConfig, out: str, init: str | None = None, replay: Sequence[str
         raise SystemExit(0)
 
     signal.signal(signal.SIGTERM, on_term)
-    pending: list[int] = []  # simulator mode: episode seeds, one entry per PPO iteration to do
+    pending = learner.seeds  # simulator mode: episode seeds, one entry per PPO iteration to do
     try:
         with Node(cfg.bus, "learner") as node:
             node.subscribe(step_key, "step")
@@ -95,6 +95,10 @@ def main(cfg: RunConfig, out: str, init: str | None = None, replay: Sequence[str
                         learner.save_actor()
                     learner.checkpoint()  # before the stats file says so: a kill resumes here
                     learner.write_stats()
+            item = node.next(0.0)
+            while item is not None:  # what arrived with the stop: trained on in the last round
+                handle(item)
+                item = node.next(0.0)
             learner.finish()
     finally:
         learner.write_stats()

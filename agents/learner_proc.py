@@ -120,6 +120,8 @@ class OnlineLearner:
             self.start_from(init)
         if replay:
             self.seed_from(replay)
+        self.start_env_steps = int(algo.total_env_steps)  # the simulator mode's samples from here
+        self.seeds: list[int] = []  # simulator mode: swarm episode seeds, one per PPO iteration due
 
     @property
     def transitions(self) -> int:
@@ -238,13 +240,14 @@ class OnlineLearner:
             "rejections": self.rejections,
             **self.counts.as_dict(pending),
             "updates_skipped": self.updates_skipped,
+            "iterations_behind": len(self.seeds),
             **self.last_gate,
         }
 
     def samples(self) -> int:
         """Joint steps the learner learnt from: its own rollouts' (simulator) or the swarm's."""
         if self.mode == "simulator":
-            return int(self.algo.total_env_steps)
+            return int(self.algo.total_env_steps) - self.start_env_steps
         return self.counts.used + self.counts.seeded
 
     def write_stats(self) -> None:
