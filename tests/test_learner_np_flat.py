@@ -184,13 +184,16 @@ def test_hamrl_eval_of_a_flat_actor_imports_no_torch(tmp_path: Path) -> None:
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-500:]
 
 
-def test_the_swarm_refuses_a_flat_actor_in_one_line(tmp_path: Path) -> None:
-    from agents.run_swarm import resolve_checkpoint
+def test_the_swarm_takes_a_flat_actor_and_refuses_to_learn_on_it(tmp_path: Path) -> None:
+    """A MAPPO model folder runs in the UAV processes (``agents.flat_adapter``); with the learner
+    on, the launch is a one-line error before any process starts."""
+    from agents.run_swarm import resolve_checkpoint, run_swarm
 
     folder = model_folder(trained("mappo"), tmp_path / "mappo")
     for path in (folder, folder / "actor.npz"):
-        with pytest.raises(ConfigError, match="a mappo actor .* cannot run in the swarm") as err:
-            resolve_checkpoint(str(path))
-        assert "\n" not in str(err.value)
+        assert resolve_checkpoint(str(path))[0] == str(folder / "actor.npz")
+    with pytest.raises(ConfigError, match="--no-learn only") as err:
+        run_swarm(CFG, tmp_path / "run", policy="actor", weights=str(folder / "actor.npz"))
+    assert "\n" not in str(err.value)
     hybrid = model_folder(HybridPPO(CFG), tmp_path / "hamrl")  # a hybrid actor passes
     assert resolve_checkpoint(str(hybrid))[0] == str(hybrid / "actor.npz")
