@@ -353,7 +353,12 @@ class Uav:
         # its own report and group message it keeps as it sends them: only the others' arrive
         self.node.subscribe(keys.group_reports(r, g), "report", remote_only=True)
         if self.policy.uses_messages:
-            self.node.subscribe(keys.all_group_msgs(r), "msg", remote_only=True)
+            # the other groups' messages only: the own group's token is this UAV's own summary,
+            # and its leader's message, counted toward the wait for the others, would wake it
+            # before they are all there
+            for other in range(self.M):
+                if other != g:
+                    self.node.subscribe(keys.group_msg(r, other), "msg", remote_only=True)
         self.node.subscribe(keys.weights(r), "weights")
         self.node.subscribe(keys.ctl(r, "stop"), "ctl")
         self.node.watch_alive(keys.all_alive(r))
