@@ -105,6 +105,8 @@ class OnlineLearner:
         self.owed = 0  # log mode: updates due for transitions in, not done yet
         self.updates_skipped = 0  # log mode: owed beyond one episode's worth (to keep up)
         self.last_gate: dict[str, float] = {}
+        # the starting actor's decoding (meta.type_first, meta.skip_full) on every export
+        self.decoding: dict[str, np.ndarray] = {}
         self.current: dict[str, np.ndarray] = algo.export_actor()  # what the UAVs run
         self.prev: messages.Step | None = None
         self.counts = TrafficCounts()
@@ -138,7 +140,8 @@ class OnlineLearner:
             arrays = dict(np.load(init))
             NumpyActor(arrays)  # a clear error for a damaged or foreign file
             self.load_actor(arrays)
-            self.current = self.algo.export_actor()
+            self.keep_decoding(init)
+            self.current = self.export()
             log.info("learner starts from the actor %s", init)
             return
         payload = load_checkpoint(init)
@@ -155,7 +158,8 @@ class OnlineLearner:
             self.algo.actor.load_state_dict(state["actor"])
             if hasattr(self.algo, "target_actor"):
                 self.algo.target_actor.load_state_dict(state["actor"])
-        self.current = self.algo.export_actor()
+        self.keep_decoding(init.parent / "actor.npz")  # a run folder's actor, as the UAVs run it
+        self.current = self.export()
         log.info("learner starts from %s", init)
 
     def seed_from(self, files: Sequence[str]) -> None:
@@ -181,6 +185,19 @@ class OnlineLearner:
             self.counts.seeded,
         )
 
+    def keep_decoding(self, actor: Path) -> None:
+        """Decode every candidate as the starting actor ``actor`` (.npz) decodes (its
+        ``meta.type_first`` and ``meta.skip_full``), so that the gate compares like with like and
+        the promoted weights keep the shipped decoding."""
+        if actor.is_file():
+            with np.load(actor) as f:
+                keys = ("meta.type_first", "meta.skip_full")
+                self.decoding = {k: f[k] for k in keys if k in f.files}
+
+    def export(self) -> dict[str, np.ndarray]:
+        """The learner's actor as the UAVs would run it (with the starting actor's decoding)."""
+        return {**self.algo.export_actor(), **self.decoding}
+
     def load_actor(self, arrays: dict[str, np.ndarray]) -> None:
         """Put exported actor arrays into the algorithm's actor (and its target, if any)."""
         state = actor_state(arrays)
@@ -197,7 +214,7 @@ class OnlineLearner:
         from learner.runtime.policy import NumpyPolicy
         from sim.evaluate import run_episodes
 
-        candidate = self.algo.export_actor()
+        candidate = self.export()
         n = self.cfg.swarm.gate_episodes
         if n == 0:
             self.current, self.promotions = candidate, self.promotions + 1
@@ -280,7 +297,8 @@ class OnlineLearner:
         self.assembler.counts = self.counts
         if self.traffic is not None:
             self.traffic.counts = self.counts
-        self.current = self.algo.export_actor()
+        self.keep_decoding(self.out / ACTOR)
+        self.current = self.export()
         if (self.out / ACTOR).is_file():  # what the UAVs run (the learner may have been ahead)
             with np.load(self.out / ACTOR) as f:
                 self.current = {k: f[k] for k in f.files}

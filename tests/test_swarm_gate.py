@@ -53,3 +53,17 @@ def test_ratios_to_references_by_thirds() -> None:
     out = compare_to_references(rows, refs)
     assert out["ratio_to"]["nntm"] == pytest.approx(130.0 / 60.0)
     assert out["ratio_to_nntm_by_third"] == {"first": 1.0, "last": 3.0}
+
+
+def test_a_learner_from_a_shipped_actor_promotes_weights_decoded_as_it(tmp_path: Path) -> None:
+    cfg = replace(load_config("configs/demo.toml"), swarm={"gate_episodes": 0})
+    shipped = Path("models/demo-hamrl/actor.npz")
+    with np.load(shipped) as f:
+        want = float(f["meta.type_first"])
+    assert want > 0, "the shipped demo actor decodes type-first"
+    learner = OnlineLearner(cfg, tmp_path, shipped)
+    assert learner.gate()  # promoted: what the UAVs now run decodes as the shipped actor did
+    assert float(learner.current["meta.type_first"]) == want
+    learner.save_actor()
+    with np.load(tmp_path / "learner_actor.npz") as f:
+        assert float(f["meta.type_first"]) == want
