@@ -4,6 +4,8 @@ and ``results/bench/tensorboard/``, 120 CPU-minutes by default.
 
     .venv/bin/python bench/learning_curves.py --config configs/paper.toml --budget-minutes 120 \\
         --jobs 2
+    .venv/bin/python bench/learning_curves.py --config configs/paper.toml --budget-minutes 120 \\
+        --ray auto --resume    # every (algorithm, seed) one Ray task on the running cluster
 """
 
 from __future__ import annotations

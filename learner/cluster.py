@@ -8,8 +8,10 @@ them. ``--ray`` alone starts a local Ray on this machine's cores; ``--ray auto``
 ``ray start --head`` started (or ``RAY_ADDRESS``); ``--ray HOST:PORT`` joins that one. Every node
 runs the same checkout, installed with ``pip install -e '.[cluster]'``: a task's function is
 imported by name there, its arguments (configs, not paths to them) travel with it, and what it
-returns comes back to the process that writes the results. Ray is the optional ``cluster`` extra;
-nothing here imports it unless ``--ray`` is given.
+returns comes back to the process that writes the results. A task computes on the BLAS and torch
+threads of the process that started the sweep (``call``), so its figures are the same sweep's
+without ``--ray``, to the last digit. Ray is the optional ``cluster`` extra; nothing here imports
+it unless ``--ray`` is given.
 """
 
 from __future__ import annotations
@@ -20,10 +22,11 @@ import hashlib
 import json
 import logging
 import multiprocessing
+import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from typing import Any
 
 from configs.errors import HamrlError
@@ -54,7 +57,7 @@ class Task:
     args: tuple[Any, ...]
     """Its arguments: picklable values, sent to the Ray worker that runs it."""
     num_cpus: float = 1.0
-    """The CPUs the point asks Ray for (its torch threads); ignored in this process."""
+    """The CPUs the point asks Ray for (its ``train.threads``); ignored in this process."""
 
     def __post_init__(self) -> None:
         if self.num_cpus <= 0:
@@ -162,9 +165,39 @@ def _one_line(error: BaseException) -> str:
     return text if len(text) <= ERROR_CHARS else text[: ERROR_CHARS - 3] + "..."
 
 
-def call(fn: Callable[..., Any], *args: Any) -> Any:
-    """``fn(*args)``: the one function Ray runs, so every point is one kind of Ray task."""
-    return fn(*args)
+def process_threads() -> dict[str, int]:
+    """The threads this process computes with: its BLAS's (where threadpoolctl, of the cluster
+    extra, is installed) and torch's (where torch is loaded)."""
+    import numpy  # noqa: F401 - loads the BLAS that threadpoolctl reports
+
+    threads: dict[str, int] = {}
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        pass
+    else:
+        blas = [int(i["num_threads"]) for i in threadpool_info() if i["user_api"] == "blas"]
+        threads |= {"blas": max(blas)} if blas else {}
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        threads["torch"] = int(torch.get_num_threads())
+    return threads
+
+
+def call(threads: Mapping[str, int], fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` on ``threads`` (``process_threads`` of the process that started the sweep):
+    the one function a Ray worker or a pool process runs. A BLAS sums in another order on another
+    thread count (``horizon_dp`` at 40 UAVs moves in the fourth digit between 1 and 2 threads)
+    and Ray starts its workers on one thread per CPU asked for, so without this a point's floats
+    would depend on where it ran."""
+    with ExitStack() as stack:
+        if "blas" in threads:
+            from threadpoolctl import threadpool_limits
+
+            stack.enter_context(threadpool_limits(limits=threads["blas"], user_api="blas"))
+        if "torch" in threads:
+            stack.enter_context(torch_threads(threads["torch"]))
+        return fn(*args)
 
 
 def run(
@@ -221,8 +254,9 @@ def _run_in_pool(
     failed: Callable[[Task, BaseException], None],
 ) -> None:
     ctx = multiprocessing.get_context("spawn")  # no torch state forked into the workers
+    threads = process_threads()
     with ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
-        futures = {pool.submit(call, t.fn, *t.args): t for t in tasks}
+        futures = {pool.submit(call, threads, t.fn, *t.args): t for t in tasks}
         for future in as_completed(futures):
             try:
                 result = future.result()
@@ -258,8 +292,9 @@ def _run_on_ray(
                  ray.cluster_resources().get("CPU"))  # fmt: skip
     try:
         remote = ray.remote(max_retries=0)(call)
+        threads = process_threads()
         pending = {
-            remote.options(num_cpus=t.num_cpus, name=t.label).remote(t.fn, *t.args): t
+            remote.options(num_cpus=t.num_cpus, name=t.label).remote(threads, t.fn, *t.args): t
             for t in tasks
         }
         while pending:

@@ -176,3 +176,16 @@ def test_ship_on_ray_writes_the_folder_the_build_here_writes(
     capsys.readouterr()
     assert ship([*tiny, "--models", str(models["ray"]), "--ray", "--resume"]) == 0
     assert "resumed: 1 built recipes kept, 0 to build" in capsys.readouterr().out
+
+
+def test_a_point_on_ray_computes_on_the_blas_threads_of_the_sweep() -> None:
+    """Ray starts a worker on one thread per CPU asked for; the BLAS of the process that started
+    the sweep may have more, and ``horizon_dp`` at 40 UAVs sums in another order on another
+    count: the worker computes on the sweep's threads, so the figures are the ones here."""
+    cfg = load_config(CI, ["env.n_uavs=40", "env.n_groups=8", "env.n_tasks=400"])
+    args = (cfg, 2, 2_000_000, ("horizon_dp",))
+    here = core.references(*args)
+    got: list[dict] = []
+    task = Task(config_hash="h", seed=-1, label="horizon_dp", fn=core.references, args=args)
+    assert run([task], lambda t, result: got.append(result), "local") == []
+    assert got == [here]
