@@ -98,3 +98,21 @@ def test_log_learner_keeps_up_and_counts_every_step(tmp_path: Path, swarms: list
     # the UAVs decode (no learner learning from the traffic): probability 1 recorded
     episodes = Dataset.load([s.run_dir / "traffic.mcap"]).episodes
     assert not any((e.logp != 0).any() for e in episodes)
+
+
+def test_replay_is_refused_in_one_line_where_no_traffic_learner_takes_it(tmp_path: Path) -> None:
+    from agents.run_swarm import check_replay
+    from configs.errors import ConfigError
+
+    log = tmp_path / "log.mcap"
+    log.write_bytes(b"")
+    ci = "configs/ci.toml"
+    with pytest.raises(ConfigError, match="swarm.online='simulator' is not allowed"):
+        check_replay(load_config(ci, ['swarm.online="simulator"']), "actor", [str(log)])
+    with pytest.raises(ConfigError, match="an actor swarm that learns"):
+        check_replay(load_config(ci, ["swarm.learn=false"]), "actor", [str(log)])
+    with pytest.raises(ConfigError, match="an actor swarm that learns"):
+        check_replay(load_config(ci), "nntm", [str(log)])
+    with pytest.raises(ConfigError, match="no such recording"):
+        check_replay(load_config(ci), "actor", [str(tmp_path / "missing.mcap")])
+    check_replay(load_config(ci), "actor", [str(log)])  # the traffic learner takes it
