@@ -3,8 +3,9 @@
 Every unit of training (a traffic round, a PPO iteration, a few log-mode updates) starts only
 after the whole inbox has been read, so the step records never queue behind training (the
 node's bounded inbox would otherwise fill and drop them) and a stop is seen within one unit.
-On the stop the learner trains on what it holds and writes its counts; SIGTERM ends it through
-the same checkpoint-and-stats path.
+On the stop the learner reads what is left, trains on what it holds and writes its counts; a
+SIGTERM (the launcher's, 2 s after the stop) ends it the same way once the unit in hand is done
+(no gate is run then), a second one at once, through the same checkpoint-and-stats path.
 """
 
 from __future__ import annotations
@@ -33,8 +34,12 @@ def main(cfg: RunConfig, out: str, init: str | None = None, replay: Sequence[str
     run_id = cfg.bus.run
     step_key = keys.step(run_id)
 
+    terminated: list[int] = []  # SIGTERM: finish the unit in hand, read what is left, train on it, stop
+
     def on_term(signum: int, frame: object) -> None:
-        raise SystemExit(0)
+        if terminated:  # a second one: stop now (the finally still writes the counts)
+            raise SystemExit(0)
+        terminated.append(signum)
 
     signal.signal(signal.SIGTERM, on_term)
     pending = learner.seeds  # simulator mode: episode seeds, one entry per PPO iteration to do
@@ -65,7 +70,7 @@ def main(cfg: RunConfig, out: str, init: str | None = None, replay: Sequence[str
                     learner.board.step(msg, learner.version, learner.transitions, extra)
                 return False
 
-            while not stop:
+            while not stop and not terminated:
                 item = node.next(0.0)
                 while item is not None and not stop:  # drain everything that has arrived
                     stop = handle(item)
@@ -87,7 +92,7 @@ def main(cfg: RunConfig, out: str, init: str | None = None, replay: Sequence[str
                     item = node.next(0.5)  # nothing to train on: wait for the traffic
                     if item is not None:
                         stop = handle(item)
-                if learner.updates - last_pub >= cfg.swarm.weights_every:
+                if not terminated and learner.updates - last_pub >= cfg.swarm.weights_every:
                     last_pub = learner.updates
                     if learner.gate():
                         learner.version += 1
