@@ -22,6 +22,7 @@ import hashlib
 import json
 import logging
 import multiprocessing
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -34,6 +35,9 @@ from configs.errors import HamrlError
 log = logging.getLogger(__name__)
 
 LOCAL = "local"  # ``--ray`` without an address: a Ray started here, on this machine's cores
+# "0": Ray's one-machine mode (its default on macOS), every address a loopback one; set for a
+# local Ray before Ray is imported, which reads it once
+LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 HASH_CHARS = 16  # hex digits of a config hash (64 bits: no two points of a sweep collide)
 ERROR_CHARS = 400  # a failure's message as reported (the full traceback goes to the log)
 
@@ -272,6 +276,8 @@ def _run_on_ray(
     finished: Callable[[Task, Any], None],
     failed: Callable[[Task, BaseException], None],
 ) -> None:
+    if address == LOCAL and "ray" not in sys.modules:
+        os.environ.setdefault(LOOPBACK_ENV, "0")  # a Ray of this machine alone: loopback only
     try:
         import ray
     except ImportError:

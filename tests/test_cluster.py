@@ -10,19 +10,19 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 from collections.abc import Iterator
 from pathlib import Path
 
 import pandas as pd
 import pytest
-import ray
 
 from agents.cli import main as hamrl
 from agents.experiments import core
 from agents.experiments.points import LOG, Outcome, PointResult, read_log, run_sweep
 from configs.run import load_config, replace
-from learner.cluster import Task, run
+from learner.cluster import LOOPBACK_ENV, Task, run
 
 ROOT = Path(__file__).resolve().parent.parent
 CI = str(ROOT / "configs" / "ci.toml")
@@ -30,8 +30,13 @@ CI = str(ROOT / "configs" / "ci.toml")
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray() -> Iterator[None]:
-    """One local Ray for the module (a start costs seconds); ``--ray`` joins it."""
+    """One local Ray for the module (a start costs seconds) on loopback addresses only, as
+    ``--ray`` starts one; ``--ray`` joins it."""
+    os.environ.setdefault(LOOPBACK_ENV, "0")
+    import ray  # the cluster extra: an ImportError here fails the module, it never skips
+
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    assert {n["NodeManagerAddress"] for n in ray.nodes()} == {"127.0.0.1"}
     yield
     ray.shutdown()
 
@@ -189,3 +194,20 @@ def test_a_point_on_ray_computes_on_the_blas_threads_of_the_sweep() -> None:
     task = Task(config_hash="h", seed=-1, label="horizon_dp", fn=core.references, args=args)
     assert run([task], lambda t, result: got.append(result), "local") == []
     assert got == [here]
+
+
+def test_fig2_on_ray_keeps_every_run_and_a_resume_runs_none(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["experiment", "fig2", "--config", CI, "--algos", "hamrl", "--seeds", "2",
+            "--budget-minutes", "0.02", "--eval-every", "200", "--episodes", "1",
+            "--out", str(tmp_path), "--ray"]  # fmt: skip
+    assert hamrl(args) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["seeds_per_algo"] == {"hamrl": 2} and summary["failed"] == []
+    runs = pd.read_csv(tmp_path / "fig2_runs.csv", dtype={"config_hash": str})
+    assert (runs["split"] == "test").sum() == 2 and runs["config_hash"].nunique() == 1
+    assert hamrl([*args, "--resume"]) == 0
+    assert "resumed: 2 finished runs kept, 0 to run" in capsys.readouterr().out
+    again = pd.read_csv(tmp_path / "fig2_runs.csv", dtype={"config_hash": str})
+    pd.testing.assert_frame_equal(again, runs)  # the log as it was: nothing ran
