@@ -1,12 +1,13 @@
 """The online learner's table of docs/swarm.md: one row per ``hamrl launch`` run folder.
 
 Each row reads the run's ``summary.json`` (the swarm's reward over NNTM's on the same seeds, by
-thirds; the learner's mode, promotions, steps received, used and dropped, the policy lag, the
-samples it learnt from) and evaluates the weights the UAVs ran at the end
-(``<run>/learner_actor.npz``) and at the start (``--start``) on held-out seeds against NNTM, as
-``hamrl eval --checkpoint ... --against nntm`` does::
+thirds, the middle one from ``metrics.csv`` beside NNTM run in-process on its seeds; the
+learner's mode, promotions, steps received, used and dropped, the policy lag, the samples it
+learnt from) and evaluates the weights the UAVs ran at the end (``<run>/learner_actor.npz``)
+and at the start (``--start``) on held-out seeds against NNTM, as ``hamrl eval --checkpoint ...
+--against nntm`` does::
 
-    python bench/online_table.py --run traffic/W43=runs/R --start runs/W43 \\
+    python bench/online_table.py --run traffic/W43=runs/R --start runs/W43/actor.npz \\
         --out results/online_swarm.csv
 """
 
@@ -23,7 +24,7 @@ from sim.evaluate import run_episodes
 from sim.policies import make_policy
 
 FIELDS = (
-    "row", "mode", "episodes", "first", "last", "gain", "heldout_start", "heldout_final",
+    "row", "mode", "episodes", "first", "middle", "last", "gain", "heldout_start", "heldout_final",
     "promoted", "rejected", "published", "received", "used", "used_pct", "dropped", "lag_p50",
     "lag_p99", "samples", "steps_per_s", "missed_actions", "run",
 )  # fmt: skip
@@ -39,6 +40,19 @@ def heldout(actor_path: str, cfg_path: Path, episodes: int, seed: int) -> float:
     return round(float(mine / nntm["reward"].mean()), 3)
 
 
+def middle_third(run: Path) -> float:
+    """The swarm's reward over NNTM's (in-process, same seeds) on the middle third."""
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    third = len(rows) // 3
+    part = rows[third : len(rows) - third]
+    cfg = load_config(run / "config.toml")
+    seeds = [int(r["seed"]) for r in part]
+    nntm = run_episodes(cfg.env, cfg.risk, make_policy("nntm", seeds[0]), len(seeds), seeds[0])
+    swarm = sum(float(r["reward"]) for r in part)
+    return round(swarm / float(nntm["reward"].sum()), 3)
+
+
 def row(name: str, run: Path, start: str | None, episodes: int, seed: int) -> dict:
     s = json.loads((run / "summary.json").read_text())
     lr = s.get("learner", {})
@@ -50,6 +64,7 @@ def row(name: str, run: Path, start: str | None, episodes: int, seed: int) -> di
         "mode": lr.get("mode"),
         "episodes": s["episodes"],
         "first": round(thirds.get("first", float("nan")), 3),
+        "middle": middle_third(run),
         "last": round(thirds.get("last", float("nan")), 3),
         "gain": round(thirds.get("last", 0.0) - thirds.get("first", 0.0), 3),
         "heldout_start": heldout(start, run / "config.toml", episodes, seed) if start else "",
