@@ -184,6 +184,8 @@ class Launcher:
 
             ready = self.run_dir / ".recorder-ready"
             said = behaviour_of(self.policy, self.weights)
+            if self.policy == "actor" and self.cfg.swarm.samples():
+                said["behaviour"] = "sample"  # drawn from the softmax of changing weights
             tell = [a for k, v in said.items() for a in ("--behaviour", f"{k}={v}")]
             argv = recorder_command(self.recording, config=cfgp, ready_file=ready, extra=tell)
             self.children["recorder"] = Child("recorder", argv, restartable=False)

@@ -62,7 +62,12 @@ def test_traffic_learner_uses_every_step_and_the_uavs_sample(
     assert learner["seeded"] == seeded and learner["samples"] == steps + seeded
     assert learner["lag_p50"] is not None and learner["lag_p99"] <= 5
     assert learner["promotions"] >= 1 and (s.run_dir / "learner_actor.npz").is_file()
-    # the UAVs sampled: their behaviour probabilities are below 1 where they had a choice
+    # the UAVs sampled: their behaviour probabilities are below 1 where they had a choice,
+    # and the recording says so
+    from replay.reader import McapLog
+
+    meta = McapLog(s.run_dir / "traffic.mcap").metadata_dict("hamrl.behaviour")
+    assert meta["policy"] == "actor" and meta["behaviour"] == "sample", meta
     first = data.episodes[0]
     choice = first.mask.sum(-1) > 1
     assert (first.logp[choice] < 0).mean() > 0.5
