@@ -34,7 +34,7 @@ def main(cfg: RunConfig, out: str, init: str | None = None, replay: Sequence[str
     run_id = cfg.bus.run
     step_key = keys.step(run_id)
 
-    terminated: list[int] = []  # SIGTERM: finish the unit in hand, read what is left, train on it, stop
+    terminated: list[int] = []  # SIGTERM: finish the unit in hand, read the rest, train, stop
 
     def on_term(signum: int, frame: object) -> None:
         if terminated:  # a second one: stop now (the finally still writes the counts)
