@@ -14,10 +14,14 @@ import sys
 from pathlib import Path
 
 from agents.experiments.curves import finished_runs, main
+from configs.errors import HamrlError
 
 OUT = Path("results") / "bench"
 
 __all__ = ["OUT", "finished_runs"]
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:], "bench/learning_curves.py", OUT, "learning_curves", 120.0))
+    try:
+        sys.exit(main(sys.argv[1:], "bench/learning_curves.py", OUT, "learning_curves", 120.0))
+    except HamrlError as e:  # --ray without Ray, or no cluster to join: one line
+        sys.exit(f"bench/learning_curves.py: error: {e}")

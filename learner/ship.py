@@ -34,7 +34,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from learner.cluster import Task, add_ray_argument, config_hash
+from learner.cluster import ClusterError, Task, add_ray_argument, config_hash
 from learner.cluster import run as run_tasks
 from learner.recipes import RECIPES, SHIPPED, Recipe
 
@@ -396,7 +396,11 @@ def _build_all(args: argparse.Namespace, names: Sequence[str]) -> int:
         record = result[0] if args.ray is not None else result
         return record["name"], float(record["evaluation"]["table"][record["algo"]]["reward"])
 
-    failures = run_tasks(todo, done, args.ray, "recipes", actor_reward)
+    try:
+        failures = run_tasks(todo, done, args.ray, "recipes", actor_reward)
+    except ClusterError as e:  # no Ray, or none to join: one line
+        print(f"python -m learner.ship: error: {e}", file=sys.stderr)
+        return 2
     for failure in failures:
         print(f"failed: {failure.task.label}: {failure.error}", file=sys.stderr)
     return 1 if failures else 0
