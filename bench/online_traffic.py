@@ -11,7 +11,7 @@ weights' ratio to NNTM on held-out seeds (``--heldout`` episodes from 2000000, g
     python bench/online_traffic.py --start runs/W43 --episodes 200
 
 The process swarm's figures (docs/swarm.md) come from ``hamrl launch``; this is for quick
-comparisons of the learner's settings (``--set swarm.replay=8``) on a loaded machine.
+comparisons of the learner's settings (``--set swarm.round_episodes=8``) on a loaded machine.
 """
 
 from __future__ import annotations

@@ -79,7 +79,7 @@ class SwarmConfig:
         " reused).",
         4,
     )
-    replay: int = doc(
+    round_episodes: int = doc(
         "online = traffic: episodes per training round, the new ones plus the most recent"
         " earlier ones still within max_lag (each episode is reused in about this many rounds).",
         4,
@@ -126,7 +126,7 @@ class SwarmConfig:
             self.behaviour in BEHAVIOURS, "swarm.behaviour", self.behaviour, " | ".join(BEHAVIOURS)
         )
         require(self.max_lag >= 0, "swarm.max_lag", self.max_lag, ">= 0")
-        require(self.replay >= 1, "swarm.replay", self.replay, ">= 1")
+        require(self.round_episodes >= 1, "swarm.round_episodes", self.round_episodes, ">= 1")
         require(self.online_iters >= 0, "swarm.online_iters", self.online_iters, ">= 0")
         require(0.0 <= self.epsilon <= 1.0, "swarm.epsilon", self.epsilon, "0 .. 1")
         require(self.gate_episodes >= 0, "swarm.gate_episodes", self.gate_episodes, ">= 0")

@@ -17,7 +17,7 @@ episodes (``replay.episodes.Episode``) and counts every record it cannot use and
   clipped to ``1 +- train.ppo_clip``, advantage ``r_t + gamma v_{t+1} - V_t`` (standardised), the
   value loss and the exploration bonus of ``HybridPPO``; ``train.ppo_epochs`` passes per round;
 - **reuse**: a round trains on the episodes that arrived since the last round plus the most
-  recent earlier ones, ``swarm.replay`` episodes in all, as long as their behaviour is within
+  recent earlier ones, ``swarm.round_episodes`` in all, as long as their behaviour is within
   ``swarm.max_lag`` weights versions of the learner's; the clip keeps each reuse inside the
   trust region around the behaviour that collected it;
 - **keeping up**: a round takes every episode that completed since the last one, batched (its
@@ -233,6 +233,9 @@ class TrafficLearner:
         """Train one round on recorded episodes (``hamrl launch --replay``) before any traffic;
         they stay in the window for reuse like earlier traffic."""
         usable = [e for e in episodes if e.per_agent and (e.terminated or len(e) > 1)]
+        if len(usable) < len(episodes):
+            log.info("seeding: %d recorded episodes without per-agent rewards or a transition"
+                     " skipped", len(episodes) - len(usable))  # fmt: skip
         entries = [self.entry(e, seeded=True) for e in usable]
         if not entries:
             return {}
@@ -254,10 +257,10 @@ class TrafficLearner:
                 self.counts.drop("stale", stale)
                 self.counts.used += e.trained - stale
         live = [e for e in self.window if e.seeded or self._lag(e, version).max() <= cfg.max_lag]
-        room = max(cfg.replay - len(fresh), 0)
+        room = max(cfg.round_episodes - len(fresh), 0)
         again = live[len(live) - room :] if room else []
         batch = fresh + again
-        self.window = (live + fresh)[-max(cfg.replay, 1) :]
+        self.window = (live + fresh)[-max(cfg.round_episodes, 1) :]
         n_new = sum(not e.seeded for e in fresh)
         self.counts.rounds += 1
         self.counts.max_batch = max(self.counts.max_batch, n_new)

@@ -122,7 +122,7 @@ def test_the_learners_probability_of_a_recorded_action_is_the_uavs() -> None:
 
 def test_a_round_trains_counts_the_lag_and_drops_stale_steps() -> None:
     algo = make_algorithm(CFG)
-    learner = TrafficLearner(algo, replace(CFG, swarm={"max_lag": 1, "replay": 2}))
+    learner = TrafficLearner(algo, replace(CFG, swarm={"max_lag": 1, "round_episodes": 2}))
     counts = learner.counts
     asm = StepAssembler(CFG.env.n_uavs, algo.layout.flat_dim, counts)
     before = {k: v.clone() for k, v in algo.actor.state_dict().items()}
@@ -158,7 +158,7 @@ def test_seeding_from_a_rule_recording_trains_a_round(tmp_path: Path) -> None:
     stats = learner.seed(Dataset.load([path]).episodes, version=0)
     assert stats["updates"] > 0 and learner.counts.seeded == write_steps
     assert learner.counts.received == learner.counts.used == 0  # a recording is not traffic
-    assert len(learner.window) == min(CFG.swarm.replay, 2)  # kept for reuse like traffic
+    assert len(learner.window) == min(CFG.swarm.round_episodes, 2)  # kept for reuse like traffic
 
 
 def test_sampling_draws_from_the_softmax_and_records_its_probability() -> None:
