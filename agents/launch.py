@@ -26,7 +26,7 @@ from bus import keys, messages
 from bus.node import Node
 from bus.session import free_port
 from bus.tls import scheme
-from configs.run import RunConfig
+from configs.run import RunConfig, uav_samples
 from configs.schema import dump_toml
 
 log = logging.getLogger(__name__)
@@ -184,7 +184,7 @@ class Launcher:
 
             ready = self.run_dir / ".recorder-ready"
             said = behaviour_of(self.policy, self.weights)
-            if self.policy == "actor" and self.cfg.swarm.samples():
+            if self.policy == "actor" and uav_samples(self.cfg):
                 said["behaviour"] = "sample"  # drawn from the softmax of changing weights
             tell = [a for k, v in said.items() for a in ("--behaviour", f"{k}={v}")]
             argv = recorder_command(self.recording, config=cfgp, ready_file=ready, extra=tell)

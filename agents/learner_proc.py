@@ -77,14 +77,10 @@ class OnlineLearner:
         from learner.train import make_algorithm
 
         mode = cfg.swarm.online
-        if mode == "traffic" and cfg.train.update != "ppo":
-            raise ConfigError(
-                f'swarm.online="traffic" trains the hybrids by PPO: train.update='
-                f'{cfg.train.update!r} is not allowed (use train.update="ppo", or'
-                ' swarm.online="log")'
-            )
-        if mode == "simulator" and cfg.train.update != "ppo":
-            mode = "log"  # the simulator's rollouts are PPO's; an off-policy trainer reads logs
+        if mode != "log" and cfg.train.update != "ppo":
+            # traffic and simulator train by PPO; the off-policy trainer reads the logs
+            log.info("train.update=%r learns from the step records: the log mode", cfg.train.update)
+            mode = "log"
         if replay and mode != "traffic":
             raise ConfigError(
                 f"--replay seeds the traffic learner: swarm.online={cfg.swarm.online!r} is not"

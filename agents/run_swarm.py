@@ -193,6 +193,11 @@ def check_replay(cfg: RunConfig, policy: str, files: list[str]) -> None:
             f"--replay seeds the traffic learner: swarm.online={cfg.swarm.online!r} is not"
             ' allowed (use --set swarm.online="traffic")'
         )
+    if cfg.train.update != "ppo":
+        raise ConfigError(
+            "--replay seeds the traffic learner, which trains by PPO: train.update="
+            f'{cfg.train.update!r} is not allowed (use --set train.update="ppo")'
+        )
     missing = [f for f in files if not Path(f).is_file()]
     if missing:
         raise ConfigError(f"--replay: no such recording {missing[0]!r}")

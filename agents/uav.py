@@ -27,7 +27,7 @@ from bus import keys, messages, quant
 from bus.errors import AuthError
 from bus.node import ALIVE, Node
 from bus.security import WeightsGuard, hmac_key_from_env
-from configs.run import RunConfig
+from configs.run import RunConfig, uav_samples
 from sim.obs import OwnField
 
 log = logging.getLogger(__name__)
@@ -144,7 +144,7 @@ class Uav:
         self.explorer = EpsilonGreedy(cfg.swarm.epsilon, [cfg.swarm.seed, uav, 0x5EED])
         # swarm.behaviour: an actor with logits (ActorAdapter.logits) draws from their softmax
         self.sampler: Callable[..., np.ndarray] | None = getattr(policy, "logits", None)
-        if not cfg.swarm.samples():
+        if not uav_samples(cfg):
             self.sampler = None
         key = hmac_key_from_env(cfg.bus.hmac_key_env)  # set: only weights signed with it load
         self.guard = WeightsGuard(key) if key is not None else None

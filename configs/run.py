@@ -104,13 +104,6 @@ class SwarmConfig:
         ("nntm", "nntm_pays", "nntm_horizon", "planner"),
     )
 
-    def samples(self) -> bool:
-        """Whether actor UAVs sample their actions (``behaviour``; auto: while the learner
-        learns from the traffic)."""
-        if self.behaviour == "auto":
-            return self.learn and self.online == "traffic"
-        return self.behaviour == "sample"
-
     def __post_init__(self) -> None:
         require(self.episodes >= 1, "swarm.episodes", self.episodes, ">= 1")
         require(
@@ -149,6 +142,20 @@ class RunConfig:
     swarm: SwarmConfig = dataclasses.field(default_factory=SwarmConfig)
     record: RecordConfig = dataclasses.field(default_factory=RecordConfig)
     offline: OfflineConfig = dataclasses.field(default_factory=OfflineConfig)
+
+
+def learns_from_traffic(cfg: RunConfig) -> bool:
+    """Whether the swarm's learner learns from the traffic (``swarm.online = traffic`` with the
+    PPO trainer; with ``train.update = maddpg`` it runs the log mode)."""
+    return cfg.swarm.learn and cfg.swarm.online == "traffic" and cfg.train.update == "ppo"
+
+
+def uav_samples(cfg: RunConfig) -> bool:
+    """Whether actor UAVs sample their actions (``swarm.behaviour``; auto: while the learner
+    learns from the traffic)."""
+    if cfg.swarm.behaviour == "auto":
+        return learns_from_traffic(cfg)
+    return cfg.swarm.behaviour == "sample"
 
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "demo.toml"

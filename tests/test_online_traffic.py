@@ -175,3 +175,25 @@ def test_sampling_draws_from_the_softmax_and_records_its_probability() -> None:
         for c in choices[:50]:
             assert c.logp == pytest.approx(math.log(want[c.action]))
         assert any(c.explore for c in choices) == (eps > 0)
+
+
+def test_the_uavs_sample_exactly_while_the_learner_learns_from_the_traffic() -> None:
+    from configs.run import uav_samples
+
+    ci = "configs/ci.toml"
+    assert uav_samples(load_config(ci))  # the default: traffic, PPO
+    assert not uav_samples(load_config(ci, ["swarm.learn=false"]))
+    assert not uav_samples(load_config(ci, ['swarm.online="simulator"']))
+    assert not uav_samples(load_config(ci, ['train.update="maddpg"']))  # the log mode runs
+    assert uav_samples(load_config(ci, ["swarm.learn=false", 'swarm.behaviour="sample"']))
+    assert not uav_samples(load_config(ci, ['swarm.behaviour="decode"']))
+
+
+def test_the_off_policy_trainer_learns_from_the_records_in_the_log_mode(tmp_path: Path) -> None:
+    from agents.learner_proc import OnlineLearner
+
+    learner = OnlineLearner(load_config("configs/ci.toml", ['train.update="maddpg"']), tmp_path)
+    assert learner.mode == "log" and learner.traffic is None
+    steps = episode_steps(5)
+    assert sum(learner.add(s) for s in steps) == len(steps) == learner.transitions
+    assert learner.stats()["unaccounted"] == 0
