@@ -23,7 +23,7 @@ from agents.behaviour import EpsilonGreedy
 from agents.local_policy import LOCAL_POLICIES, LocalPolicy
 from agents.runtime import settle_gc
 from agents.swarm_core import RowCodec
-from bus import keys, messages, quant
+from bus import keys, messages
 from bus.errors import AuthError
 from bus.node import ALIVE, Node
 from bus.security import WeightsGuard, hmac_key_from_env
@@ -104,9 +104,27 @@ def unpack_many(msgs: list[messages.GroupMsg]) -> np.ndarray:
     data = np.frombuffer(b"".join(m.codes for m in msgs), dtype=np.uint8).reshape(k, -1)
     if bits == 32:
         return data.view("<u4").astype(np.uint64)
+    if bits in _WHOLE_BYTES:  # MSB-first packing of byte-wide codes: big-endian words
+        return data.view(_WHOLE_BYTES[bits]).astype(np.uint64)
     flags = np.unpackbits(data, axis=1)[:, : n * bits].reshape(k, n, bits)
     weights = np.left_shift(np.uint64(1), np.arange(bits - 1, -1, -1, dtype=np.uint64))
     return (flags.astype(np.uint64) * weights).sum(axis=2, dtype=np.uint64)
+
+
+_WHOLE_BYTES: dict[int, Any] = {8: np.uint8, 16: ">u2"}  # codes that fill whole bytes
+
+
+def dequantise_many(msgs: list[messages.GroupMsg]) -> np.ndarray:
+    """``GroupMsg.values`` of messages of one width and bits, row by row: ``[k, n]`` float32,
+    the floats of ``bus.quant.dequantise`` (the same operations in float64, once for all)."""
+    bits = msgs[0].bits
+    if bits == 32:  # raw float32 words
+        k = len(msgs)
+        return np.frombuffer(b"".join(m.codes for m in msgs), dtype="<f4").reshape(k, -1)
+    lo = np.array([m.lo for m in msgs], np.float32).astype(np.float64)[:, None]
+    hi = np.array([m.hi for m in msgs], np.float32).astype(np.float64)[:, None]
+    scale = (hi - lo) / float((1 << min(bits, 31)) - 1)
+    return (lo + unpack_many(msgs).astype(np.float64) * scale).astype(np.float32)
 
 
 class Uav:
@@ -214,12 +232,11 @@ class Uav:
             alike.setdefault((m.n, m.bits), []).append(m)
         self.pending.clear()
         d = self.msgs.shape[1]
-        for (n, bits), got in alike.items():
-            lo = np.array([m.lo for m in got])
-            hi = np.array([m.hi for m in got])
-            values = quant.dequantise(unpack_many(got), lo, hi, bits)
+        for (n, _), got in alike.items():
+            values = dequantise_many(got)
             groups = [m.group for m in got]
-            self.msgs[groups] = 0.0
+            if n < d:
+                self.msgs[groups] = 0.0
             self.msgs[groups, : min(n, d)] = values[:, :d]
 
     def _weights(self, msg: messages.Weights) -> None:

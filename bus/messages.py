@@ -101,18 +101,14 @@ class GroupMsg(Message):
         cls, *, group: int, leader: int, episode: int, t: int, values: np.ndarray, bits: int
     ) -> GroupMsg:
         """Quantise ``values [d]`` to ``bits`` and pack them into a message."""
-        q = quant.quantise(np.asarray(values, np.float32).reshape(-1), quant.check_bits(bits))
-        return cls(
-            group=group,
-            leader=leader,
-            episode=episode,
-            t=t,
-            bits=bits,
-            n=int(q.codes.shape[-1]),
-            lo=float(q.lo),
-            hi=float(q.hi),
-            codes=quant.pack_codes(q.codes, bits),
-        )
+        x = np.asarray(values, np.float32).reshape(-1)
+        b = quant.check_bits(bits)
+        if x.shape[0] == 0:
+            codes, lo, hi = np.zeros(0, np.uint64), 0.0, 0.0
+        else:
+            codes, lo, hi = quant.quantise_one(x, b)
+        return cls(group=group, leader=leader, episode=episode, t=t, bits=bits,
+                   n=int(x.shape[0]), lo=lo, hi=hi, codes=quant.pack_codes(codes, b))  # fmt: skip
 
     def values(self) -> np.ndarray:
         """The dequantised values ``[n]`` float32, as every receiver sees them."""

@@ -125,8 +125,16 @@ class Node:
         """Deliver samples on ``key`` to the inbox as ``(tag, key, payload bytes)``;
         ``remote_only``: not this node's own puts (Zenoh filters them before any Python runs)."""
 
-        def callback(sample: zenoh.Sample) -> None:
-            self._hand_off(tag, str(sample.key_expr), sample.payload.to_bytes())
+        hand_off = self._hand_off
+        if "*" in key or "$" in key:
+
+            def callback(sample: zenoh.Sample) -> None:
+                hand_off(tag, str(sample.key_expr), sample.payload.to_bytes())
+
+        else:  # one key: every sample carries it
+
+            def callback(sample: zenoh.Sample) -> None:
+                hand_off(tag, key, sample.payload.to_bytes())
 
         origin = zenoh.Locality.REMOTE if remote_only else None
         self._keep.append(self.session.declare_subscriber(key, callback, allowed_origin=origin))

@@ -82,6 +82,24 @@ def quantise(x: np.ndarray, bits: int | np.ndarray) -> Quantised:
     return Quantised(codes, lo, hi, b.copy())
 
 
+def quantise_one(x: np.ndarray, bits: int) -> tuple[np.ndarray, float, float]:
+    """``quantise`` of one message ``x [d]`` (float32, d >= 1) at an int ``bits``: its codes
+    [d] (uint64), ``lo`` and ``hi``, the same floats with scalars for the message's own
+    arrays (what a leader sends once per step)."""
+    if not np.isfinite(x).all():
+        raise ValueError("quantise: x has non-finite values; only finite floats are allowed")
+    lo, hi = x.min(), x.max()
+    if bits == 32:
+        return x.view(np.uint32).astype(np.uint64), float(lo), float(hi)
+    levels = float((1 << min(bits, 31)) - 1)
+    scale = (float(hi) - float(lo)) / levels
+    if not scale > 0:
+        return np.zeros(x.shape[0], np.uint64), float(lo), float(hi)
+    t = (x.astype(np.float64) - float(lo)) / scale
+    codes = np.clip(np.floor(t + 0.5), 0.0, levels).astype(np.uint64)
+    return codes, float(lo), float(hi)
+
+
 def dequantise(
     codes: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float, bits: int | np.ndarray
 ) -> np.ndarray:
@@ -112,6 +130,8 @@ def pack_codes(codes: np.ndarray, bits: int) -> bytes:
     c = np.asarray(codes, dtype=np.uint64).reshape(-1)
     if b == 32:
         return c.astype("<u4").tobytes()
+    if b == 8 or b == 16:  # MSB first, whole bytes: big-endian words
+        return c.astype(">u2" if b == 16 else np.uint8).tobytes()
     shifts = np.arange(b - 1, -1, -1, dtype=np.uint64)
     bitmat = ((c[:, None] >> shifts) & np.uint64(1)).astype(np.uint8)
     return np.packbits(bitmat.reshape(-1)).tobytes()

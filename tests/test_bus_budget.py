@@ -141,6 +141,32 @@ def test_quantisation_error_bound_and_packing(x: np.ndarray, bits: int) -> None:
         np.testing.assert_array_equal(quant.unpack_codes(packed, len(row), bits), row)
 
 
+_BIG = float(np.float32(1e30))  # spans that overflow nothing in float64
+
+
+def _bit_packing(codes: np.ndarray, bits: int) -> bytes:
+    """The packing rule itself: each code's bits MSB first, code after code."""
+    shifts = np.arange(bits - 1, -1, -1, dtype=np.uint64)
+    return np.packbits(((codes[:, None] >> shifts) & np.uint64(1)).astype(np.uint8)).tobytes()
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    x=hnp.arrays(np.float32, st.integers(1, 40), elements=st.floats(-_BIG, _BIG, width=32)),
+    bits=st.integers(1, 32),
+)
+def test_one_message_quantisation_is_quantise(x: np.ndarray, bits: int) -> None:
+    """A leader's one message (``quantise_one``, ``GroupMsg.build``) is ``quantise``'s codes,
+    lo and hi, and its whole-byte packing the bit packing."""
+    q = quant.quantise(x, bits)
+    codes, lo, hi = quant.quantise_one(x, bits)
+    assert codes.tobytes() == q.codes.tobytes() and (lo, hi) == (float(q.lo), float(q.hi))
+    if bits < 32:
+        assert quant.pack_codes(codes, bits) == _bit_packing(codes, bits)
+    m = messages.GroupMsg.build(group=0, leader=0, episode=0, t=0, values=x, bits=bits)
+    assert m.values().tobytes() == quant.dequantise(q.codes, q.lo, q.hi, bits).tobytes()
+
+
 def test_quantise_per_row_bits_matches_scalar() -> None:
     x = np.random.default_rng(1).normal(size=(3, 6)).astype(np.float32)
     bits = np.array([2, 8, 32])

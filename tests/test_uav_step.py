@@ -1,6 +1,6 @@
-"""The UAV step's own shortcuts are the rules they stand for: the group messages unpacked together
-are each one's ``GroupMsg.values``, and the leader a UAV finds on plain floats is
-``RowCodec.leader_of``'s (Eq. 12)."""
+"""The UAV step's own shortcuts are the rules they stand for: the group messages unpacked and
+dequantised together are each one's ``GroupMsg.values``, and the leader a UAV finds on plain
+floats is ``RowCodec.leader_of``'s (Eq. 12)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from agents.swarm_core import RowCodec
-from agents.uav import Uav, unpack_many
+from agents.uav import Uav, dequantise_many, unpack_many
 from bus import messages, quant
 from configs.run import load_config
 from sim.env import BatchEnv
@@ -32,6 +32,8 @@ def test_messages_unpacked_together_are_each_ones_values(bits: int, n: int, k: i
     got = []
     for g in range(k):
         values = (rng.normal(size=n) * rng.choice([1e-3, 1.0, 1e3])).astype(np.float32)
+        if g == 1:
+            values[:] = values[0]  # every value the same: a zero span
         got.append(messages.GroupMsg.build(group=g, leader=g, episode=0, t=0, values=values,
                                            bits=bits))  # fmt: skip
     codes = unpack_many(got)
@@ -41,6 +43,9 @@ def test_messages_unpacked_together_are_each_ones_values(bits: int, n: int, k: i
     together = quant.dequantise(codes, lo, hi, bits)
     for i, m in enumerate(got):
         assert together[i].tobytes() == m.values().tobytes(), f"message {i} at {bits} bits"
+    fast = dequantise_many(got)  # what Uav._receive writes
+    for i, m in enumerate(got):
+        assert fast[i].tobytes() == m.values().tobytes(), f"message {i} at {bits} bits"
 
 
 class _Node:
