@@ -1,0 +1,54 @@
+"""``bench/sweep_tables.py`` reads a sweep's run log as it stands: means and stds over the seeds
+finished, the ratio to NNTM, the CSV and PNG beside the log; a folder without a log is one line."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from agents.experiments.points import LOG, append_rows
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, str(ROOT / "bench" / "sweep_tables.py"), *args],
+                          capture_output=True, text=True, cwd=ROOT, check=False)  # fmt: skip
+
+
+def test_a_partial_log_gives_its_tables(tmp_path: Path) -> None:
+    rows = [
+        {"point": "g8", "method": "nntm", "seed": -1, "env_steps": 0, "reward": 100.0,
+         "completion_rate": 0.5, "total_cost": 10.0, "config_hash": "a"},
+        {"point": "g8", "method": "hamrl", "seed": 0, "env_steps": 800, "reward": 150.0,
+         "completion_rate": 0.6, "total_cost": 8.0, "config_hash": "b"},
+        {"point": "g8", "method": "hamrl", "seed": 1, "env_steps": 800, "reward": 250.0,
+         "completion_rate": 0.7, "total_cost": 6.0, "config_hash": "b"},
+        {"point": "g10", "method": "nntm", "seed": -1, "env_steps": 0, "reward": 200.0,
+         "completion_rate": 0.8, "total_cost": 9.0, "config_hash": "c"},
+    ]  # fmt: skip
+    append_rows(tmp_path / LOG, rows)
+    done = _run(str(tmp_path), "--methods", "hamrl,nntm")
+    assert done.returncode == 0, done.stderr
+    assert "| hamrl | 200 ±70.7 (n=2) |  |" in done.stdout  # g8 first, g10 not run yet
+    assert "| hamrl x NNTM | 2.000 |  |" in done.stdout
+    line = json.loads(done.stdout.strip().splitlines()[-1])
+    assert line["rows"] == 4 and line["points"] == 2
+    with open(line["csv"], newline="") as f:
+        table = {(r["point"], r["method"]): r for r in csv.DictReader(f)}
+    assert abs(float(table[("g8", "hamrl")]["completion_rate_mean"]) - 0.65) < 1e-12
+    assert Path(line["png"]).stat().st_size > 0
+
+
+def test_no_log_and_unknown_methods_are_one_line(tmp_path: Path) -> None:
+    done = _run(str(tmp_path))
+    assert done.returncode != 0 and "no run log" in done.stderr
+    append_rows(tmp_path / LOG, [{"point": "g8", "method": "nntm", "seed": -1, "env_steps": 0,
+                                  "reward": 1.0, "completion_rate": 0.5, "total_cost": 1.0,
+                                  "config_hash": "a"}])  # fmt: skip
+    done = _run(str(tmp_path), "--methods", "hamrl")
+    assert done.returncode != 0 and "hamrl not in the log" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
