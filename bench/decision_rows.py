@@ -1,12 +1,14 @@
 """What the decision benchmarks share: a shipped actor's config, rows of its own episodes, and the
 batched code's decision on one row (the reference the one-row path is timed against).
 
-Imported by the scripts beside it (``python bench/<script>.py`` puts this folder on the path).
+Imported by the scripts beside it (``python bench/<script>.py`` puts this folder on the path),
+and by ``tests/uav_decisions.py`` for the fixture of the same episodes' actions.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -50,9 +52,28 @@ def actor_file(checkpoint: str | Path) -> str:
     return str(path if path.suffix == ".npz" else path / "actor.npz")
 
 
-def episode_rows(checkpoint: str | Path, episodes: int, seed: int = SEED) -> Iterator[AgentRow]:
-    """Every agent's row at every step of ``episodes`` episodes the actor plays from ``seed``
-    (``NumpyPolicy``: the batched actor, the messages under the budget)."""
+@dataclasses.dataclass(frozen=True)
+class EpisodeStep:
+    """One lock step of ``B`` episodes: each agent's inputs as a UAV holds them, and the actions
+    the batched actor chose."""
+
+    flat: np.ndarray  # [B, N, D] float32 rows
+    mask: np.ndarray  # [B, N, N + 1] bool
+    msgs: np.ndarray  # [B, M, d] the messages as received
+    ages: np.ndarray  # [B, M] int64 steps since the held message arrived, -1: none yet
+    vfeat: np.ndarray | None  # [B, N, N + 1] the values the actor read (None: reads none)
+    actions: np.ndarray  # [B, N] int64
+
+    def digest(self) -> str:
+        """A short digest of the step's rows and masks (what the simulator gave)."""
+        h = hashlib.sha256(np.ascontiguousarray(self.flat).tobytes())
+        h.update(np.ascontiguousarray(self.mask).tobytes())
+        return h.hexdigest()[:16]
+
+
+def episode_steps(checkpoint: str | Path, episodes: int, seed: int = SEED) -> Iterator[EpisodeStep]:
+    """Every step of ``episodes`` episodes the actor plays from ``seed`` (``NumpyPolicy``: the
+    batched actor, the messages under the budget)."""
     actor = load_shipped(checkpoint).actor
     assert isinstance(actor, NumpyActor)
     cfg = checkpoint_config(checkpoint)
@@ -62,11 +83,18 @@ def episode_rows(checkpoint: str | Path, episodes: int, seed: int = SEED) -> Ite
     done = np.zeros(episodes, bool)
     while not done.all():
         flat, mask, msgs, avail, ages, vfeat = policy.inputs(env, obs)
+        actions = np.asarray(actor.act(flat, mask, msgs, avail, ages, vfeat), np.int64)
         held = np.where(avail[:, 0], ages[:, 0], -1).astype(np.int64)
-        for b, i in np.ndindex(*mask.shape[:2]):
-            yield AgentRow(flat[b, i], i, msgs[b, 0], held[b], mask[b, i])
-        actions = actor.act(flat, mask, msgs, avail, ages, vfeat)
-        obs, _, done, _ = env.step(np.asarray(actions, np.int64))
+        yield EpisodeStep(flat, mask, msgs[:, 0], held, vfeat, actions)
+        obs, _, done, _ = env.step(actions)
+
+
+def episode_rows(checkpoint: str | Path, episodes: int, seed: int = SEED) -> Iterator[AgentRow]:
+    """Every agent's row at every step of ``episodes`` episodes the actor plays from ``seed``
+    (``episode_steps``, agent by agent)."""
+    for step in episode_steps(checkpoint, episodes, seed):
+        for b, i in np.ndindex(*step.mask.shape[:2]):
+            yield AgentRow(step.flat[b, i], i, step.msgs[b], step.ages[b], step.mask[b, i])
 
 
 class BatchedDecision(ActorAdapter):

@@ -2,8 +2,9 @@
 
 Each shipped hybrid actor (``models/*/actor.npz`` that ``NumpyActor`` reads) plays ``EPISODES``
 episodes of its own config from seed ``SEED`` through ``NumpyPolicy`` (what ``hamrl eval`` runs:
-batched, the messages under the budget). At every step each agent's row, mask, the messages it
-holds and their ages are what a UAV process passes to ``ActorAdapter.act``.
+batched, the messages under the budget; ``bench/decision_rows.py`` plays them, the episodes
+``bench/uav_parts.py`` times). At every step each agent's row, mask, the messages it holds and
+their ages are what a UAV process passes to ``ActorAdapter.act``.
 ``tests/data/uav_decisions.json`` holds the actions chosen on these rows, with a digest of each
 step's rows; ``tests/test_uav_decision.py`` checks the UAV's one-row decisions against the
 batched ones and against the fixture. After a deliberate change to the actors or the simulator:
@@ -18,40 +19,20 @@ import hashlib
 import json
 import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from bench_loader import ROOT, load_bench
 
-from configs.run import RunConfig, load_config
 from learner.runtime.actor import NumpyActor
-from learner.runtime.policy import CONFIG_FILE, NumpyPolicy, load_shipped
-from sim.env import BatchEnv
+from learner.runtime.policy import load_shipped
 
-ROOT = Path(__file__).resolve().parent.parent
+decision_rows = load_bench("decision_rows")  # the episodes the decision benchmarks time
 FIXTURE = ROOT / "tests" / "data" / "uav_decisions.json"
-SEED = 3_000_000  # episodes outside the training, validation and test seeds
+SEED = decision_rows.SEED
 EPISODES = 2
-
-
-@dataclass
-class Step:
-    """One lock step of ``B`` episodes: each agent's inputs as a UAV holds them, and the actions
-    the batched actor chose."""
-
-    flat: np.ndarray  # [B, N, D] float32 rows
-    mask: np.ndarray  # [B, N, N + 1] bool
-    msgs: np.ndarray  # [B, M, d] the messages as received
-    ages: np.ndarray  # [B, M] int64 steps since the held message arrived, -1: none yet
-    vfeat: np.ndarray | None  # [B, N, N + 1] the values the actor read (None: reads none)
-    actions: np.ndarray  # [B, N] int64
-
-    def digest(self) -> str:
-        """A short digest of the step's rows and masks (what the simulator gave)."""
-        h = hashlib.sha256(np.ascontiguousarray(self.flat).tobytes())
-        h.update(np.ascontiguousarray(self.mask).tobytes())
-        return h.hexdigest()[:16]
+shipped_config = decision_rows.checkpoint_config  # the run config, messages as wide as the actor's
 
 
 def shipped_actors() -> list[Path]:
@@ -63,32 +44,14 @@ def shipped_actors() -> list[Path]:
     return out
 
 
-def shipped_config(folder: Path) -> RunConfig:
-    """The actor's run config, its messages as wide as the actor's (``budget.d_msg``)."""
-    actor = load_shipped(folder).actor
-    assert isinstance(actor, NumpyActor)
-    return load_config(folder / CONFIG_FILE, [f"budget.d_msg={actor.msg_dim}"])
-
-
 def actor_digest(folder: Path) -> str:
     return hashlib.sha256((folder / "actor.npz").read_bytes()).hexdigest()[:16]
 
 
-def episode_steps(folder: Path, episodes: int = EPISODES, seed: int = SEED) -> Iterator[Step]:
-    """Every step of ``episodes`` episodes the model's actor plays from ``seed`` on."""
-    actor = load_shipped(folder).actor
-    assert isinstance(actor, NumpyActor)
-    cfg = shipped_config(folder)
-    env = BatchEnv(cfg.env, cfg.risk, batch=episodes, auto_reset=False)
-    policy = NumpyPolicy(actor, cfg.budget)
-    obs = env.reset(np.arange(seed, seed + episodes))
-    done = np.zeros(episodes, bool)
-    while not done.all():
-        flat, mask, msgs, avail, ages, vfeat = policy.inputs(env, obs)
-        actions = np.asarray(actor.act(flat, mask, msgs, avail, ages, vfeat), np.int64)
-        held = np.where(avail[:, 0], ages[:, 0], -1).astype(np.int64)
-        yield Step(flat, mask, msgs[:, 0], held, vfeat, actions)
-        obs, _, done, _ = env.step(actions)
+def episode_steps(folder: Path, episodes: int = EPISODES, seed: int = SEED) -> Iterator[Any]:
+    """Every step (``decision_rows.EpisodeStep``) of ``episodes`` episodes the model's actor
+    plays from ``seed`` on."""
+    return decision_rows.episode_steps(folder, episodes, seed)
 
 
 def _pack(actions: np.ndarray) -> str:
