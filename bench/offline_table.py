@@ -19,6 +19,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from swarm_common import appending_csv
+
 FIELDS = (
     "log", "method", "learnt", "behaviour", "best_behaviour", "best_behaviour_reward", "nntm",
     "random", "x_behaviour", "x_best", "x_nntm", "score", "wall_s", "steps_used", "note",
@@ -64,17 +66,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("results/bench/offline_table.csv"))
     p.add_argument("--set", dest="extra", action="append", default=[], metavar="S.F=V")
     args = p.parse_args(argv)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     extra = [a for s in args.extra for a in ("--set", s)]
     done = set()
     if args.out.is_file():  # resume: the rows already written are kept
         with args.out.open() as fh:
             done = {(r["log"], r["method"]) for r in csv.DictReader(fh)}
-    new = not args.out.is_file()
-    with args.out.open("a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=FIELDS)
-        if new:
-            writer.writeheader()
+    with appending_csv(args.out, FIELDS) as write:
         for item in args.log:
             name, sep, files = item.partition("=")
             if not sep:
@@ -83,8 +80,7 @@ def main(argv: list[str] | None = None) -> int:
                 if (name, method) in done:
                     continue
                 row = run(name, files.split(","), method, args.out, extra)
-                writer.writerow(row)
-                fh.flush()
+                write(row)
                 print(json.dumps(row), flush=True)
     return 0
 

@@ -18,6 +18,8 @@ import csv
 import json
 from pathlib import Path
 
+from swarm_common import appending_csv
+
 from configs.run import load_config
 from learner.runtime.policy import NumpyPolicy, load_shipped
 from sim.evaluate import run_episodes
@@ -101,14 +103,9 @@ def main() -> None:
         rows.append(row(name, Path(folder), args.start, args.episodes, args.seed))
         print(json.dumps(rows[-1]), flush=True)
     if args.out:
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        new = not out.exists()
-        with out.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=FIELDS)
-            if new:
-                w.writeheader()
-            w.writerows(rows)
+        with appending_csv(Path(args.out), FIELDS) as write:
+            for r in rows:
+                write(r)
 
 
 if __name__ == "__main__":

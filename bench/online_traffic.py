@@ -17,13 +17,13 @@ comparisons of the learner's settings (``--set swarm.round_episodes=8``) on a lo
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from swarm_common import appending_csv
 
 from agents.learner_proc import OnlineLearner
 from agents.run_swarm import resolve_checkpoint
@@ -108,18 +108,11 @@ def main() -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[])
     p.add_argument("--out", default="results/online_inprocess.csv")
     args = p.parse_args()
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    new = not out.exists()
-    with out.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=FIELDS)
-        if new:
-            w.writeheader()
+    with appending_csv(Path(args.out), FIELDS) as write:
         for mode in args.modes:
             row = run_mode(mode, args.start, args.episodes, args.overrides, args.heldout)
             print(json.dumps(row), flush=True)
-            w.writerow(row)
-            f.flush()
+            write(row)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""What the swarm benchmarks share: the scaled config and a warmed-up running swarm.
+"""What the swarm benchmarks share: the scaled config, a warmed-up running swarm, and the CSV that
+runs append their rows to.
 
 Imported by the scripts beside it (``python bench/<script>.py`` puts this folder on the path).
 """
@@ -6,6 +7,7 @@ Imported by the scripts beside it (``python bench/<script>.py`` puts this folder
 from __future__ import annotations
 
 import contextlib
+import csv
 import tempfile
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -59,3 +61,21 @@ def warm_swarm(
             if name.startswith("uav-") and c.proc is not None and c.alive()
         ][:sample]
         yield runner, pids, Path(tmp)
+
+
+@contextlib.contextmanager
+def appending_csv(path: Path, fields: Sequence[str]) -> Iterator[Callable[[dict[str, Any]], None]]:
+    """Appends rows to the CSV ``path`` (its folder made, the header written only when the file is
+    new): yields the function writing one row, flushed so that a run cut short keeps its rows."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        if new:
+            writer.writeheader()
+
+        def write(row: dict[str, Any]) -> None:
+            writer.writerow(row)
+            f.flush()
+
+        yield write
