@@ -84,7 +84,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument(
             "--full",
             action="store_true",
-            help="the paper's scale: configs/paper.toml and its train.env_steps",
+            help="the config's own scale (configs/paper.toml unless --config or --actor): every"
+            " run trains its train.env_steps, tests on its train.eval_episodes; groups, tasks,"
+            " eta and risk keep its network (without --full they train at hidden 64)",
         )
         p.add_argument(
             "--episodes",
