@@ -30,6 +30,8 @@ from agents.experiments.points import LOG, read_log, write_csv  # noqa: E402
 METRICS = (("reward", "Reward"), ("completion_rate", "Completion rate"),
            ("total_cost", "Total cost"))  # fmt: skip
 LEARNERS = ("hamrl", "hama", "maac", "mappo")
+XLABELS = {"g": "groups of 5 UAVs (400 tasks)", "t": "tasks (10 groups of 5 UAVs)",
+           "e": "the operator's eta"}  # fmt: skip
 
 
 def _x(point: str) -> float:
@@ -107,7 +109,8 @@ def main() -> None:
     seeds = sorted({int(r["seed"]) for r in rows if r["method"] in LEARNERS})
     steps = sorted({int(r["env_steps"]) for r in rows if r["method"] in LEARNERS})
     title = f"{stem}: learners' seeds {seeds}, env steps {steps}; {len(rows)} rows"
-    plots.plot_sweep([r for r in table if r["method"] in methods], "swept value", _x, png, title)
+    xlabel = XLABELS.get(str(rows[0]["point"])[:1], "swept value")
+    plots.plot_sweep([r for r in table if r["method"] in methods], xlabel, _x, png, title)
     print(tables(table, methods))
     print(json.dumps({"bench": "sweep_tables", "log": str(log), "rows": len(rows),
                       "points": len({r["point"] for r in rows}), "csv": str(csv_path),
