@@ -9,7 +9,8 @@ the row's assembly, the group messages' dequantisation, the leader's message, th
 other groups' messages, the decision and the action's put. At its stop every UAV writes its
 counters and the CPU of each of its threads (the main one, Zenoh's); the first episode (start-up)
 is left out. Prints microseconds of CPU per step per UAV (the mean over the UAVs), writes CSV
-and one JSON line.
+and one JSON line. ``--no-messages`` measures a bound instead of the product: the UAVs skip the
+group-message phase (no leader sends, no one waits for the others' messages).
 
     .venv/bin/python bench/uav_phases.py --checkpoint models/paper-hamrl-values --episodes 4
 """
@@ -125,6 +126,10 @@ if OUT and "proc" in sys.argv and "uav" in sys.argv:  # a UAV process only
         return (int(stat[11]) + int(stat[12])) / os.sysconf("SC_CLK_TCK")
 
     U.run = run
+    if os.environ.get("HAMRL_PHASES_NO_MESSAGES"):  # the bound: no message phase at all
+        from agents.actor_adapter import ActorAdapter
+
+        ActorAdapter.uses_messages = property(lambda self: False)
 """
 
 # the order the table prints the phases in (a step's own order)
@@ -139,6 +144,12 @@ def main() -> None:
     p.add_argument("--sizes", type=int, default=50, help="UAV processes")
     p.add_argument("--checkpoint", default=None, help="a shipped actor (models/NAME)")
     p.add_argument("--episodes", type=int, default=4, help="episodes (the first is warm-up)")
+    p.add_argument(
+        "--no-messages",
+        action="store_true",
+        help="a bound, not the product: the actor's UAVs skip the group-message phase (no leader"
+        " sends, no one waits; every message reads as missing, so the actions differ)",
+    )
     p.add_argument("--out", default=str(ROOT / "results" / "bench" / "uav_phases.csv"))
     args = p.parse_args()
     if args.episodes < 2:
@@ -152,10 +163,13 @@ def main() -> None:
         old = os.environ.get("PYTHONPATH")
         os.environ["PYTHONPATH"] = os.pathsep.join([str(hook), *([old] if old else [])])
         os.environ["HAMRL_PHASES_OUT"] = str(out)
+        if args.no_messages:
+            os.environ["HAMRL_PHASES_NO_MESSAGES"] = "1"
         try:
             swarm = run_size(cfg, args.checkpoint)
         finally:
             os.environ.pop("HAMRL_PHASES_OUT")
+            os.environ.pop("HAMRL_PHASES_NO_MESSAGES", None)
             if old is None:
                 os.environ.pop("PYTHONPATH")
             else:
@@ -174,7 +188,8 @@ def main() -> None:
     # the threads' CPU is over the whole run, warm-up included: per step of every episode
     all_steps = cfg.env.horizon * args.episodes * len(per_uav)
     thread_us = {n: 1e6 * v / all_steps for n, v in sorted(threads.items(), key=lambda x: -x[1])}
-    print(f"{args.sizes} UAVs, {args.checkpoint or 'nntm'}: {swarm['steps_per_s']} steps/s, "
+    bound = " without the message phase" if args.no_messages else ""
+    print(f"{args.sizes} UAVs, {args.checkpoint or 'nntm'}{bound}: {swarm['steps_per_s']} steps/s, "
           f"{swarm['uav_cpu_ms_per_step'] * 1000:.0f} us of UAV CPU per step; per UAV per step "
           "(thread CPU, us):")  # fmt: skip
     for n in names:
@@ -188,7 +203,8 @@ def main() -> None:
         w.writerows([[n, round(us[n], 1)] for n in names])
         w.writerow(["step", round(step_us, 1)])
         w.writerows([[f"thread:{n}", round(v, 1)] for n, v in thread_us.items()])
-    print(json.dumps({"bench": "uav_phases", "checkpoint": args.checkpoint, "swarm": swarm,
+    print(json.dumps({"bench": "uav_phases", "checkpoint": args.checkpoint,
+                      "no_messages": args.no_messages, "swarm": swarm,
                       "us_per_step": {n: round(v, 1) for n, v in us.items()},
                       "step_us": round(step_us, 1), "thread_us": thread_us,
                       "csv": args.out}))  # fmt: skip
