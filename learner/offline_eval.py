@@ -2,7 +2,8 @@
 
 Every policy runs on the same held-out episodes: the learnt actor, the behaviour of each
 recording (``hamrl.behaviour``: a rule by name or an actor's weights, with its ``epsilon``
-exploration, checked against the recorded sha256), NNTM and random. The log's behaviour reward
+exploration, checked against the recorded sha256; drawn from the actor's softmax where the UAVs
+sampled), NNTM and random. The log's behaviour reward
 is the episode-weighted mean over the recordings (a log made by several policies is their
 mixture); the normalised score is ``100 (R - R_random) / (R_behaviour - R_random)``.
 """
@@ -40,10 +41,25 @@ class EpsilonPolicy:
         return np.where(draw, keys.argmax(-1), actions)
 
 
+class SamplingPolicy:
+    """A hybrid actor's batched policy drawing each agent's action from the softmax of its
+    logits, as a sampling swarm's UAVs do (``swarm.behaviour = sample``)."""
+
+    def __init__(self, policy: Any, seed: int) -> None:
+        self.policy = policy  # a NumpyPolicy of a NumpyActor
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, env: Any, obs: Any) -> np.ndarray:
+        logits = np.asarray(self.policy.actor.logits(*self.policy.inputs(env, obs)), np.float64)
+        gumbel = -np.log(-np.log(self.rng.random(logits.shape)))  # argmax: a softmax draw
+        return np.where(obs.action_mask, logits + gumbel, -np.inf).argmax(-1)
+
+
 def behaviour_policy(
     meta: dict[str, str], cfg: RunConfig, seed: int
 ) -> tuple[str, Callable[[Any, Any], np.ndarray] | None, str]:
     """(label, policy or None, why none) of one recording's ``hamrl.behaviour``."""
+    from learner.runtime.actor import NumpyActor
     from learner.runtime.policy import NumpyPolicy, load_actor
     from sim.policies import POLICIES, RESEARCH_POLICIES, make_policy
 
@@ -60,7 +76,10 @@ def behaviour_policy(
             return label, None, f"the behaviour's weights {weights!r} are not on this machine"
         if meta.get("sha256") and hashlib.sha256(path.read_bytes()).hexdigest() != meta["sha256"]:
             return label, None, f"{weights!r} is not the file the recording was made with"
-        policy: Callable[[Any, Any], np.ndarray] = NumpyPolicy(load_actor(path), cfg.budget)
+        actor = load_actor(path)
+        policy: Callable[[Any, Any], np.ndarray] = NumpyPolicy(actor, cfg.budget)
+        if meta.get("behaviour") == "sample" and isinstance(actor, NumpyActor):
+            label, policy = f"{label} sampled", SamplingPolicy(policy, seed)
     elif name in POLICIES or name in RESEARCH_POLICIES:
         label, policy = f"{name}{tail}", make_policy(name, seed)
     else:
@@ -151,4 +170,9 @@ def label_rows(result: dict[str, Any]) -> Sequence[str]:
     for b in ev["logs"]:
         if b["missing"]:
             lines.append(f"  behaviour {b['label']} not evaluated: {b['missing']}")
+        elif b["label"].endswith(" sampled"):
+            lines.append(
+                f"  behaviour {b['label']}: the recorded weights, drawn from as the UAVs drew"
+                " (a swarm learning while it recorded moved on from them)"
+            )
     return lines

@@ -195,6 +195,29 @@ def test_epsilon_policy_explores_legal_actions_only(cfg: RunConfig) -> None:
         obs, *_ = env.step(actions)
 
 
+def test_a_sampling_behaviour_is_evaluated_sampled() -> None:
+    """A recording whose UAVs sampled the actor's softmax (``behaviour = sample``) is scored by
+    drawing from the same softmax, legal actions only, not by the actor's decoding."""
+    from learner.offline_eval import behaviour_policy
+    from sim.env import BatchEnv
+
+    cfg = load_config("models/demo-hamrl/config.toml")
+    meta = {"policy": "actor", "weights": "models/demo-hamrl/actor.npz", "behaviour": "sample"}
+    label, policy, why = behaviour_policy(meta, cfg, 0)
+    assert (label, why) == ("demo-hamrl sampled", "") and policy is not None
+    decoded_label, decoded, _ = behaviour_policy({**meta, "behaviour": "decode"}, cfg, 0)
+    assert decoded_label == "demo-hamrl" and decoded is not None
+    env = BatchEnv(cfg.env, cfg.risk, batch=4, auto_reset=False)
+    obs = env.reset(np.arange(4))
+    differ = 0
+    for _ in range(8):
+        drawn, greedy = policy(env, obs), decoded(env, obs)
+        assert np.take_along_axis(obs.action_mask, drawn[..., None], -1).all()
+        differ += int((drawn != greedy).sum())
+        obs, *_ = env.step(drawn)
+    assert differ > 0  # a draw, not the decoding
+
+
 def test_the_swarm_records_what_learning_needs(tmp_path: Path) -> None:
     """A real swarm (one episode, NNTM, epsilon 0.5): each step carries the acts' probabilities
     and versions and the per-agent rewards, and the recording names its behaviour."""
