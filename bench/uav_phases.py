@@ -9,8 +9,10 @@ the row's assembly, the group messages' dequantisation, the leader's message, th
 other groups' messages, the decision and the action's put. At its stop every UAV writes its
 counters and the CPU of each of its threads (the main one, Zenoh's); the first episode (start-up)
 is left out. Prints microseconds of CPU per step per UAV (the mean over the UAVs), writes CSV
-and one JSON line. ``--no-messages`` measures a bound instead of the product: the UAVs skip the
-group-message phase (no leader sends, no one waits for the others' messages).
+and one JSON line. ``--no-messages`` and ``--relay`` measure bounds, not the product: the UAVs
+skip the group-message phase (no leader sends, no one waits for the others' messages); or the
+world gathers each step's group messages and sends them to every UAV as one bundle, which the
+UAV unpacks into the nine it would have received.
 
     .venv/bin/python bench/uav_phases.py --checkpoint models/paper-hamrl-values --episodes 4
 """
@@ -130,6 +132,63 @@ if OUT and "proc" in sys.argv and "uav" in sys.argv:  # a UAV process only
         from agents.actor_adapter import ActorAdapter
 
         ActorAdapter.uses_messages = property(lambda self: False)
+    if os.environ.get("HAMRL_PHASES_RELAY"):  # the nine group messages as one delivery
+        import msgpack
+        from bus import keys as _keys
+
+        _subscribe = _node.Node.subscribe
+
+        def subscribe(self, key, tag, *, remote_only=False):
+            if tag != "msg":
+                return _subscribe(self, key, tag, remote_only=remote_only)
+            if not getattr(self, "_relay", False):  # one subscription: the world's bundle
+                self._relay = True
+                run = key.split("/")[2]
+                _subscribe(self, _keys.base(run) + "/relay/msgs", "bundle")
+
+        _node.Node.subscribe = subscribe
+        _uav_handle = U.handle
+
+        def handle_bundle(self, tag, key, payload):
+            if tag != "bundle":
+                return _uav_handle(self, tag, key, payload)
+            for k, p in msgpack.unpackb(payload):
+                if k != self.msg_key:  # its own group's message it keeps as it is sent
+                    _uav_handle(self, "msg", k, p)
+
+        U.handle = handle_bundle
+
+if OUT and os.environ.get("HAMRL_PHASES_RELAY") and "proc" in sys.argv and "world" in sys.argv:
+    import msgpack
+    from agents import world as _world
+    from bus import codec as _codec, keys as _keys
+
+    _run = _world.World.run
+    _handle = _world.World.handle
+
+    def run(self):
+        self._bundles = {}
+        self._relay_pub = self.node.session.declare_publisher(
+            _keys.base(self.run_id) + "/relay/msgs")
+        return _run(self)
+
+    def handle(self, tag, key, payload):
+        if tag == "msg":  # gather a step's messages; all groups in: one bundle to every UAV
+            try:
+                m = _codec.decode(payload, key=key)
+            except Exception:
+                m = None
+            if m is not None:
+                got = self._bundles.setdefault((m.episode, m.t), {})
+                got[m.group] = (key, payload)
+                if len(got) == self.M:
+                    self._relay_pub.put(msgpack.packb(list(got.values())))
+                    for old in [k for k in self._bundles if k <= (m.episode, m.t)]:
+                        del self._bundles[old]
+        return _handle(self, tag, key, payload)
+
+    _world.World.run = run
+    _world.World.handle = handle
 """
 
 # the order the table prints the phases in (a step's own order)
@@ -150,6 +209,12 @@ def main() -> None:
         help="a bound, not the product: the actor's UAVs skip the group-message phase (no leader"
         " sends, no one waits; every message reads as missing, so the actions differ)",
     )
+    p.add_argument(
+        "--relay",
+        action="store_true",
+        help="a bound, not the product: the world gathers each step's group messages and sends"
+        " them to every UAV as one bundle (one delivery, not nine)",
+    )
     p.add_argument("--out", default=str(ROOT / "results" / "bench" / "uav_phases.csv"))
     args = p.parse_args()
     if args.episodes < 2:
@@ -165,11 +230,14 @@ def main() -> None:
         os.environ["HAMRL_PHASES_OUT"] = str(out)
         if args.no_messages:
             os.environ["HAMRL_PHASES_NO_MESSAGES"] = "1"
+        if args.relay:
+            os.environ["HAMRL_PHASES_RELAY"] = "1"
         try:
             swarm = run_size(cfg, args.checkpoint)
         finally:
             os.environ.pop("HAMRL_PHASES_OUT")
             os.environ.pop("HAMRL_PHASES_NO_MESSAGES", None)
+            os.environ.pop("HAMRL_PHASES_RELAY", None)
             if old is None:
                 os.environ.pop("PYTHONPATH")
             else:
@@ -189,6 +257,7 @@ def main() -> None:
     all_steps = cfg.env.horizon * args.episodes * len(per_uav)
     thread_us = {n: 1e6 * v / all_steps for n, v in sorted(threads.items(), key=lambda x: -x[1])}
     bound = " without the message phase" if args.no_messages else ""
+    bound += " with the messages relayed as one" if args.relay else ""
     print(f"{args.sizes} UAVs, {args.checkpoint or 'nntm'}{bound}: {swarm['steps_per_s']} steps/s, "
           f"{swarm['uav_cpu_ms_per_step'] * 1000:.0f} us of UAV CPU per step; per UAV per step "
           "(thread CPU, us):")  # fmt: skip
