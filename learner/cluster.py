@@ -270,6 +270,26 @@ def _run_in_pool(
             finished(futures[future], result)
 
 
+PROBE_S = 5.0  # how long ``--ray HOST:PORT`` waits for a TCP answer before it says none came
+
+
+def _probe(address: str) -> None:
+    """A one-line error for ``--ray HOST:PORT`` where nothing answers (Ray itself would wait on
+    its own timeout, minutes); ``LOCAL``, ``auto`` and ``ray://`` addresses are Ray's to check."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if address in (LOCAL, "auto") or "://" in address or not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_S).close()
+    except OSError as e:
+        raise ClusterError(
+            f"--ray {address}: no Ray head answers there ({e.strerror or e}); start one with"
+            f" `ray start --head --port {port}` on that machine, or give --ray auto"
+        ) from None
+
+
 def _run_on_ray(
     tasks: Sequence[Task],
     address: str,
@@ -286,6 +306,7 @@ def _run_on_ray(
         ) from None
     started = not ray.is_initialized()
     if started:
+        _probe(address)
         start = time.monotonic_ns()
         try:
             if address == LOCAL:

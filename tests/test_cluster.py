@@ -211,3 +211,24 @@ def test_fig2_on_ray_keeps_every_run_and_a_resume_runs_none(
     assert "resumed: 2 finished runs kept, 0 to run" in capsys.readouterr().out
     again = pd.read_csv(tmp_path / "fig2_runs.csv", dtype={"config_hash": str})
     pd.testing.assert_frame_equal(again, runs)  # the log as it was: nothing ran
+
+
+def test_a_head_that_does_not_answer_is_one_line(tmp_path: Path) -> None:
+    """``--ray HOST:PORT`` where nothing listens: a one-line error at once, not Ray's own
+    minutes-long wait (a closed loopback port, found free and released)."""
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    done = subprocess.run(
+        [sys.executable, "-m", "learner.ship", "--ray", f"127.0.0.1:{port}", "--only",
+         "demo-hamrl", "--models", str(tmp_path / "m")],
+        capture_output=True, text=True, cwd=ROOT, timeout=120, check=False,
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    lines = [line for line in done.stderr.splitlines() if "error" in line]
+    assert len(lines) == 1 and f"127.0.0.1:{port}: no Ray head answers there" in lines[0]
+    assert not (tmp_path / "m").exists()
