@@ -79,6 +79,35 @@ def tables(table: list[dict[str, Any]], methods: list[str]) -> str:
     return "\n\n".join(out)
 
 
+def compact(table: list[dict[str, Any]], methods: list[str]) -> str:
+    """Markdown: one table, a cell ``reward / completion`` per method and point (``±std (n=k)``
+    on the learners), then each learner's reward over NNTM's."""
+    points = sorted(dict.fromkeys(r["point"] for r in table), key=_x)
+    at = {(r["point"], r["method"]): r for r in table}
+    lines = ["| method | " + " | ".join(points) + " |", "|---|" + "---:|" * len(points)]
+    for m in methods:
+        cells = []
+        for p in points:
+            r = at.get((p, m))
+            if r is None:
+                cells.append("")
+                continue
+            cell = f"{r['reward_mean']:.4g} / {r['completion_rate_mean']:.3f}"
+            if m in LEARNERS:
+                spread = f" ±{r['reward_std']:.3g}" if r["n"] > 1 else ""
+                cell += f"{spread} (n={r['n']})"
+            cells.append(cell)
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    for m in (m for m in methods if m in LEARNERS):
+        cells = []
+        for p in points:
+            r, base = at.get((p, m)), at.get((p, "nntm"))
+            ok = r is not None and base is not None and base["reward_mean"] > 0
+            cells.append(f"{r['reward_mean'] / base['reward_mean']:.3f}" if ok else "")  # type: ignore[index]
+        lines.append(f"| {m} x NNTM (reward) | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("out", type=Path, help="the sweep's OUT folder (holds runs_so_far.csv)")
@@ -86,6 +115,9 @@ def main() -> None:
         "--methods", default=None, help="methods in table order, comma-separated (default: all)"
     )
     p.add_argument("--name", default=None, help="file stem of the CSV/PNG (default: the folder's)")
+    p.add_argument(
+        "--compact", action="store_true", help="one table of reward / completion cells instead"
+    )
     args = p.parse_args()
     log = args.out / LOG
     if not log.is_file():
@@ -111,7 +143,7 @@ def main() -> None:
     title = f"{stem}: learners' seeds {seeds}, env steps {steps}; {len(rows)} rows"
     xlabel = XLABELS.get(str(rows[0]["point"])[:1], "swept value")
     plots.plot_sweep([r for r in table if r["method"] in methods], xlabel, _x, png, title)
-    print(tables(table, methods))
+    print(compact(table, methods) if args.compact else tables(table, methods))
     print(json.dumps({"bench": "sweep_tables", "log": str(log), "rows": len(rows),
                       "points": len({r["point"] for r in rows}), "csv": str(csv_path),
                       "png": str(png)}))  # fmt: skip

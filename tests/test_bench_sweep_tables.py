@@ -41,6 +41,9 @@ def test_a_partial_log_gives_its_tables(tmp_path: Path) -> None:
         table = {(r["point"], r["method"]): r for r in csv.DictReader(f)}
     assert abs(float(table[("g8", "hamrl")]["completion_rate_mean"]) - 0.65) < 1e-12
     assert Path(line["png"]).stat().st_size > 0
+    done = _run(str(tmp_path), "--methods", "hamrl,nntm", "--compact")
+    assert "| hamrl | 200 / 0.650 ±70.7 (n=2) |  |" in done.stdout, done.stdout
+    assert "| hamrl x NNTM (reward) | 2.000 |  |" in done.stdout
 
 
 def test_no_log_and_unknown_methods_are_one_line(tmp_path: Path) -> None:
