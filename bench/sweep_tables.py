@@ -52,6 +52,18 @@ def _cell(row: dict[str, Any] | None, metric: str) -> str:
     return text + (f" (n={row['n']})" if row["method"] in LEARNERS else "")
 
 
+def _over_nntm(at: dict[tuple[str, str], dict[str, Any]], points: list[str], method: str,
+               label: str) -> str:  # fmt: skip
+    """A markdown row of ``method``'s mean reward over NNTM's at each point ("" where either is
+    missing or NNTM's is not positive)."""
+    cells = []
+    for p in points:
+        r, base = at.get((p, method)), at.get((p, "nntm"))
+        ok = r is not None and base is not None and base["reward_mean"] > 0
+        cells.append(f"{r['reward_mean'] / base['reward_mean']:.3f}" if ok else "")  # type: ignore[index]
+    return f"| {label} | " + " | ".join(cells) + " |"
+
+
 def tables(table: list[dict[str, Any]], methods: list[str]) -> str:
     """Markdown: one table per metric, a row per method, a column per point; then each learner's
     reward over NNTM's at its point."""
@@ -67,14 +79,8 @@ def tables(table: list[dict[str, Any]], methods: list[str]) -> str:
         out.append("\n".join(lines))
     ratios = [head]
     for m in methods:
-        if m in core.REFERENCES:
-            continue
-        cells = []
-        for p in points:
-            r, base = at.get((p, m)), at.get((p, "nntm"))
-            ok = r is not None and base is not None and base["reward_mean"] > 0
-            cells.append(f"{r['reward_mean'] / base['reward_mean']:.3f}" if ok else "")  # type: ignore[index]
-        ratios.append(f"| {m} x NNTM | " + " | ".join(cells) + " |")
+        if m not in core.REFERENCES:
+            ratios.append(_over_nntm(at, points, m, f"{m} x NNTM"))
     out.append("Reward over NNTM's:\n\n" + "\n".join(ratios))
     return "\n\n".join(out)
 
@@ -98,13 +104,7 @@ def compact(table: list[dict[str, Any]], methods: list[str]) -> str:
                 cell += f"{spread} (n={r['n']})"
             cells.append(cell)
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    for m in (m for m in methods if m in LEARNERS):
-        cells = []
-        for p in points:
-            r, base = at.get((p, m)), at.get((p, "nntm"))
-            ok = r is not None and base is not None and base["reward_mean"] > 0
-            cells.append(f"{r['reward_mean'] / base['reward_mean']:.3f}" if ok else "")  # type: ignore[index]
-        lines.append(f"| {m} x NNTM (reward) | " + " | ".join(cells) + " |")
+    lines += [_over_nntm(at, points, m, f"{m} x NNTM (reward)") for m in methods if m in LEARNERS]
     return "\n".join(lines)
 
 
