@@ -55,3 +55,35 @@ def test_no_log_and_unknown_methods_are_one_line(tmp_path: Path) -> None:
     done = _run(str(tmp_path), "--methods", "hamrl")
     assert done.returncode != 0 and "hamrl not in the log" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def _row(point: str, seed: int, reward: float, h: str) -> dict[str, object]:
+    return {"point": point, "method": "hamrl", "seed": seed, "env_steps": 800, "reward": reward,
+            "completion_rate": 0.5, "total_cost": 1.0, "config_hash": h}  # fmt: skip
+
+
+def test_points_of_one_hash_are_shared_under_the_targets_label(tmp_path: Path) -> None:
+    """``bench/sweep_share.py``: the source's rows of a hash the target holds (another seed) are
+    appended relabelled, the target's own (hash, seed) never again, other hashes never."""
+    src, dst = tmp_path / "groups", tmp_path / "tasks"
+    third = 1 / 3  # a float that must round-trip
+    append_rows(src / LOG, [_row("g10", 0, 1.0, "h"), _row("g10", 1, third, "h"),
+                            _row("g10", 2, 3.0, "h"), _row("g8", 1, 4.0, "other")])  # fmt: skip
+    append_rows(dst / LOG, [_row("t400", 0, 1.0, "h"), _row("t200", 0, 5.0, "mine")])
+    script = str(ROOT / "bench" / "sweep_share.py")
+    done = subprocess.run([sys.executable, script, str(src), str(dst)],
+                          capture_output=True, text=True, check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["copied"] == {"t400": 2}
+    with open(dst / LOG, newline="") as f:
+        rows = list(csv.DictReader(f))
+    got = [(r["point"], r["seed"]) for r in rows]
+    assert got == [("t400", "0"), ("t200", "0"), ("t400", "1"), ("t400", "2")]
+    assert float(rows[2]["reward"]) == third
+    again = subprocess.run([sys.executable, script, str(src), str(dst)],
+                           capture_output=True, text=True, check=False)  # fmt: skip
+    assert json.loads(again.stdout)["copied"] == {}
+    gone = subprocess.run([sys.executable, script, str(tmp_path / "none"), str(dst)],
+                          capture_output=True, text=True, check=False)  # fmt: skip
+    assert gone.returncode == 2 and gone.stderr.count("\n") == 1
+    assert "runs_so_far.csv" in gone.stderr
