@@ -287,8 +287,7 @@ class Uav:
             self.counters["missed_reports"] += 1
         row = self.rows.assemble(self.uav, obs.obs, got)
         if self.policy.uses_messages:
-            self._receive()  # what arrived before, so that the leader's own message is last
-            self._lead(ep, t, got, row)
+            self._lead(ep, t, got, row)  # its own group's row only: no message of it arrives
             seen = self.msg_seen.setdefault((ep, t), set())
             missing_groups = lambda: len(self.groups_present - seen)  # noqa: E731 - re-read per item
             if not self._wait(time.monotonic() + phase, "msg", missing_groups):
@@ -372,10 +371,11 @@ class Uav:
         if self.policy.uses_messages:
             # the other groups' messages only: the own group's token is this UAV's own summary,
             # and its leader's message, counted toward the wait for the others, would wake it
-            # before they are all there
-            for other in range(self.M):
-                if other != g:
-                    self.node.subscribe(keys.group_msg(r, other), "msg", remote_only=True)
+            # before they are all there; one subscription to all, the own one dropped in the
+            # callback (a Zenoh callback thread per subscription costs more than the drop)
+            self.node.subscribe(
+                keys.all_group_msgs(r), "msg", remote_only=True, skip=keys.group_msg(r, g)
+            )
         self.node.subscribe(keys.weights(r), "weights")
         self.node.subscribe(keys.ctl(r, "stop"), "ctl")
         self.node.watch_alive(keys.all_alive(r))
