@@ -371,11 +371,10 @@ class Uav:
         if self.policy.uses_messages:
             # the other groups' messages only: the own group's token is this UAV's own summary,
             # and its leader's message, counted toward the wait for the others, would wake it
-            # before they are all there; one subscription to all, the own one dropped in the
-            # callback (a Zenoh callback thread per subscription costs more than the drop)
-            self.node.subscribe(
-                keys.all_group_msgs(r), "msg", remote_only=True, skip=keys.group_msg(r, g)
-            )
+            # before they are all there
+            for other in range(self.M):
+                if other != g:
+                    self.node.subscribe(keys.group_msg(r, other), "msg", remote_only=True)
         self.node.subscribe(keys.weights(r), "weights")
         self.node.subscribe(keys.ctl(r, "stop"), "ctl")
         self.node.watch_alive(keys.all_alive(r))

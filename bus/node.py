@@ -121,23 +121,12 @@ class Node:
             except RuntimeError:  # opened meanwhile by another callback: one wake suffices
                 pass
 
-    def subscribe(
-        self, key: str, tag: str, *, remote_only: bool = False, skip: str | None = None
-    ) -> None:
+    def subscribe(self, key: str, tag: str, *, remote_only: bool = False) -> None:
         """Deliver samples on ``key`` to the inbox as ``(tag, key, payload bytes)``;
-        ``remote_only``: not this node's own puts (Zenoh filters them before any Python runs);
-        ``skip``: one key of a wildcard ``key`` that is dropped before the inbox (one
-        subscription, so one Zenoh callback thread, for many keys: ``docs/perf.md``)."""
+        ``remote_only``: not this node's own puts (Zenoh filters them before any Python runs)."""
 
         hand_off = self._hand_off
-        if skip is not None:
-
-            def callback(sample: zenoh.Sample) -> None:
-                k = str(sample.key_expr)
-                if k != skip:
-                    hand_off(tag, k, sample.payload.to_bytes())
-
-        elif "*" in key or "$" in key:
+        if "*" in key or "$" in key:
 
             def callback(sample: zenoh.Sample) -> None:
                 hand_off(tag, str(sample.key_expr), sample.payload.to_bytes())

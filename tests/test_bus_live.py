@@ -421,27 +421,3 @@ def test_next_wakes_for_another_tag_and_never_times_out_falsely(cfg: BusConfig) 
         rx._open_gate()
         assert rx.next(0.1, tag="report", count=2) is None
         assert rx.next(0.05) is None
-
-
-def test_a_wildcard_subscription_drops_its_skipped_key(cfg: BusConfig) -> None:
-    """``subscribe(wildcard, skip=k)``: every key of the wildcard reaches the inbox with its own
-    key, in order, except ``k`` (a UAV's one subscription to the other groups' messages)."""
-    rx, tx = Node(cfg, "uav-1"), Node(cfg, "uav-2")
-    with rx, tx:
-        own = keys.group_msg(cfg.run, 0)
-        rx.subscribe(keys.all_group_msgs(cfg.run), "msg", skip=own)
-        last = keys.group_msg(cfg.run, 3)
-        deadline = time.monotonic() + 10
-        while not rx.inbox:  # the route: puts on a key that is not skipped
-            assert time.monotonic() < deadline, "no route to the group messages within 10 s"
-            tx.session.put(last, b"\x00")
-            time.sleep(0.02)
-        time.sleep(0.05)
-        rx.inbox.clear()
-        for g, body in [(0, b"own"), (1, b"a"), (0, b"own"), (2, b"b"), (3, b"c")]:
-            tx.session.put(keys.group_msg(cfg.run, g), body)
-        wait_until(lambda: len(rx.inbox) >= 3, 10, "the three other groups' messages")
-        time.sleep(0.1)  # a skipped key that arrived late would be here now
-        got = [(k, body) for _, k, body in rx.inbox]
-        assert got == [(keys.group_msg(cfg.run, 1), b"a"), (keys.group_msg(cfg.run, 2), b"b"),
-                       (last, b"c")]  # fmt: skip
