@@ -138,3 +138,44 @@ def test_a_wrong_actor_folder_is_one_line(capsys: pytest.CaptureFixture[str]) ->
     rc = main(["experiment", "tasks", "--actor", "models", "--algos", "none"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--actor models: not a model folder" in err[0], err
+
+
+def test_type_first_decodes_every_actor_at_that_temperature(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--type-first T``: the shipped actors are scored at that decoding (0: the argmax), as
+    ``hamrl eval --type-first T`` scores them; without it, at their shipped decoding. A value
+    that is not a temperature, no ``--actor`` or ``--mode swarm`` is one line."""
+    from configs.run import load_config
+    from learner.runtime.policy import NumpyPolicy, load_shipped
+    from sim.evaluate import run_episodes
+
+    actor = ROOT / "models" / "demo-hamrl"
+    shipped = load_shipped(actor)
+    assert shipped.actor.type_first > 0  # else the two decodings below could not differ
+    cfg = load_config(actor / "config.toml")
+    got = {}
+    for t in (None, 0.0):
+        out = tmp_path / f"t{t}"
+        extra = [] if t is None else ["--type-first", str(t)]
+        rc = main(["experiment", "bandwidth", "--actor", str(actor), "--budgets", "0",
+                   "--episodes", "2", "--out", str(out), *extra])  # fmt: skip
+        assert rc == 0
+        table = pd.read_csv(out / "bandwidth.csv").set_index("label")
+        got[t] = table.loc["d8-b8-unlimited", "reward_mean"]
+        a = load_shipped(actor).actor
+        if t is not None:
+            a.type_first = t
+        want = run_episodes(cfg.env, cfg.risk, NumpyPolicy(a, cfg.budget), 2, 2_000_000)
+        assert got[t] == pytest.approx(want["reward"].mean(), rel=1e-12)
+    assert got[None] != got[0.0]
+    capsys.readouterr()
+    for bad in (["--type-first", "-1"], ["--type-first", "nan"]):
+        assert main(["experiment", "bandwidth", "--actor", str(actor), *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "expected a temperature >= 0" in err[0], err
+    assert main(["experiment", "tasks", "--type-first", "0", "--algos", "none"]) == 2
+    assert "for the --actor folders" in capsys.readouterr().err
+    rc = main(["experiment", "bandwidth", "--mode", "swarm", "--actor", str(actor),
+               "--type-first", "0"])  # fmt: skip
+    assert rc == 2 and "not allowed with --mode swarm" in capsys.readouterr().err

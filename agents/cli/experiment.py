@@ -128,6 +128,14 @@ def _parser() -> argparse.ArgumentParser:
                 "as it is; "
                 "bandwidth: evaluated under each budget instead of training",
             )
+            p.add_argument(
+                "--type-first",
+                type=float,
+                default=None,
+                metavar="T",
+                help="decode every --actor at type-first temperature T instead of its shipped "
+                "decoding (0: the argmax; hamrl eval --type-first alike); not with --mode swarm",
+            )
         if name == "bandwidth":
             p.add_argument(
                 "--budgets",
@@ -161,6 +169,16 @@ def _config(args: argparse.Namespace) -> RunConfig:
             raise ConfigError(f"--actor {actor}: not a model folder (no actor.npz); see models/")
     if args.what == "bandwidth" and len(actors) > 1:
         raise ConfigError(f"bandwidth takes one --actor, got {len(actors)}")
+    type_first = getattr(args, "type_first", None)
+    if type_first is not None:
+        if not actors or not type_first >= 0:
+            raise ConfigError(
+                f"--type-first {type_first} is not allowed: expected a temperature >= 0 for the"
+                " --actor folders"
+            )
+        if getattr(args, "run_in", "inproc") == "swarm":
+            raise ConfigError("--type-first is not allowed with --mode swarm: the UAVs decode as"
+                              " the actor folder says")  # fmt: skip
     if args.config is None:
         args.config = str(actors[0] / "config.toml") if actors else DEFAULT_CONFIG
     cfg = config_from_args(args)

@@ -167,11 +167,22 @@ def reference_point(
     return rows, {}
 
 
-def load_actors(folders: Sequence[Path]) -> list[tuple[str, Any]]:
-    """Each shipped actor folder's name and actor, read here (a Ray task gets the arrays)."""
+def load_actors(folders: Sequence[Path], type_first: float | None = None) -> list[tuple[str, Any]]:
+    """Each shipped actor folder's name and actor, read here (a Ray task gets the arrays);
+    ``type_first``: its decoding's temperature instead of the shipped one (0: the argmax)."""
     from learner.runtime.policy import load_shipped
 
-    return [(folder.name, load_shipped(folder).actor) for folder in folders]
+    loaded = [(folder.name, load_shipped(folder).actor) for folder in folders]
+    if type_first is not None:
+        for _, actor in loaded:
+            actor.type_first = type_first
+    return loaded
+
+
+def decoding_part(type_first: float | None) -> tuple[Any, ...]:
+    """What a decoding override adds to a point's config hash (nothing without one, so the
+    points of earlier logs keep their hash)."""
+    return () if type_first is None else (("type_first", float(type_first)),)
 
 
 def best_learned(result: PointResult) -> tuple[str, float] | None:
@@ -195,8 +206,10 @@ def run_points(
     test_seed: int = TEST_SEED,
     ray: str | None = None,
     resume: bool = False,
+    type_first: float | None = None,
 ) -> tuple[Outcome, dict[str, Any]]:
-    """Train ``algos`` x ``seeds`` at every point; evaluate them, the references and ``actors``.
+    """Train ``algos`` x ``seeds`` at every point; evaluate them, the references and ``actors``
+    (decoded at ``type_first`` where given).
 
     Rows: one per (point, method, seed), all on the same test episodes from ``test_seed``;
     references and the shipped ``actors`` (method ``actor:<name>``, not retrained) have seed -1.
@@ -210,12 +223,13 @@ def run_points(
         if algos
         else ({}, {})
     )
-    loaded = load_actors(actors)
+    loaded = load_actors(actors, type_first)
     shipped = [(a.name, hashlib.sha256((a / "actor.npz").read_bytes()).hexdigest()) for a in actors]
+    decoding = decoding_part(type_first)
     tasks: list[Task] = []
     for label, c in points:
         c = replace(c, train={"eval_episodes": episodes})
-        key = config_hash(c, "references", episodes, test_seed, shipped)
+        key = config_hash(c, "references", episodes, test_seed, shipped, *decoding)
         args: tuple[Any, ...] = (c, label, episodes, test_seed, loaded)
         tasks.append(Task(config_hash=key, seed=-1, label=f"references@{label}",
                           fn=reference_point, args=args))  # fmt: skip

@@ -15,7 +15,6 @@ from agents.experiments.points import PointResult, run_sweep
 from configs.errors import ConfigError
 from configs.run import RunConfig, replace
 from learner.cluster import Task, config_hash
-from learner.runtime.policy import load_shipped
 
 FAST_TRAIN = {"hidden": 64}  # the shipped paper actors' width (models/paper-hamrl and the rest)
 GROUPS = (8, 10, 12, 14, 16)
@@ -78,6 +77,7 @@ def sweep(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
         args.test_seed,
         args.ray,
         args.resume,
+        getattr(args, "type_first", None),
     )
     rows = outcome.rows
     table = ex.add_ratios(ex.aggregate(rows))
@@ -179,14 +179,19 @@ def bandwidth(args: argparse.Namespace, cfg: RunConfig) -> dict[str, Any]:
     how = "train" if args.actor is None else "swarm" if args.run_in == "swarm" else "actor"
     folder = None if args.actor is None else args.actor[0].resolve()
     shipped = None if folder is None else hashlib.sha256((folder / "actor.npz").read_bytes())
-    actor = load_shipped(folder).actor if how == "actor" and folder else folder  # swarm: a path
+    actor = folder  # swarm: a path
+    if how == "actor" and folder:
+        actor = ex.load_actors([folder], args.type_first)[0][1]
+    decoding = ex.decoding_part(getattr(args, "type_first", None))
     seeds = 1 if args.actor is not None else args.seeds
     tasks = []
     for point in pts:
         at = replace(c, budget=point["budget"])
         if how == "swarm":
             at = replace(at, swarm={"episodes": args.episodes, "seed": args.test_seed})
-        key = config_hash(at, how, shipped and shipped.hexdigest(), steps["hamrl"], args.test_seed)
+        key = config_hash(
+            at, how, shipped and shipped.hexdigest(), steps["hamrl"], args.test_seed, *decoding
+        )
         for s in range(seeds):
             fn_args = (at, point, s, how, actor, steps["hamrl"], args.test_seed,
                        args.out / point["label"])  # fmt: skip
