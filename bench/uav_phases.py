@@ -2,17 +2,17 @@
 
 Runs ``bench/swarm_rate.py``'s swarm (``--checkpoint models/NAME``: every UAV runs that shipped
 actor in its own config; without it the NNTM rule on configs/ci.toml scaled) with a
-``sitecustomize`` on the children's ``PYTHONPATH`` that wraps the UAV's own methods with
-thread-CPU counters (``time.thread_time``; the product code is not changed): the observation's
-handling, the report's put, the wait for the mates' reports (the reports' decoding included),
-the row's assembly, the group messages' dequantisation, the leader's message, the wait for the
-other groups' messages, the decision and the action's put. At its stop every UAV writes its
-counters and the CPU of each of its threads (the main one, Zenoh's); the first episode (start-up)
-is left out. Prints microseconds of CPU per step per UAV (the mean over the UAVs), writes CSV
-and one JSON line. ``--no-messages`` and ``--relay`` measure bounds, not the product: the UAVs
-skip the group-message phase (no leader sends, no one waits for the others' messages); or the
-world gathers each step's group messages and sends them to every UAV as one bundle, which the
-UAV unpacks into the nine it would have received.
+``sitecustomize`` on the children's ``PYTHONPATH`` that wraps the UAV's own methods with thread-CPU
+counters (``time.thread_time``; the product code is not changed): the observation's handling, the
+report's put, the wait for the mates' reports (the reports' decoding included), the row's assembly,
+the group messages' dequantisation, the leader's message, the wait for the other groups' messages,
+the decision (for an actor reading values, its value inputs and their DP within it too) and the
+action's put. At its stop every UAV writes its counters and the CPU of each of its threads (the
+main one, Zenoh's); the first episode (start-up) is left out. Prints microseconds of CPU per step
+per UAV (the mean over the UAVs), writes CSV and one JSON line. ``--no-messages`` and ``--relay``
+measure bounds, not the product: the UAVs skip the group-message phase (no leader sends, no one
+waits for the others' messages); or the world gathers each step's group messages and sends them to
+every UAV as one bundle, which the UAV unpacks into the nine it would have received.
 
     .venv/bin/python bench/uav_phases.py --checkpoint models/paper-hamrl-values --episodes 4
 """
@@ -101,6 +101,14 @@ if OUT and "proc" in sys.argv and "uav" in sys.argv:  # a UAV process only
             if hasattr(policy, "logits"):
                 policy.logits = _timed(lambda a, k: "decision")(policy.logits)
             policy._timed = True
+            values = getattr(self.policy, "row_values", None)
+            if values is not None:  # the decision's value inputs, and their DP within them
+                from sim.values import row_values as _rv
+
+                kind = type(values)
+                kind.__call__ = _timed(lambda a, k: "decision: value inputs")(kind.__call__)
+                dp = _timed(lambda a, k: "decision: their DP")
+                _rv.shared_risk_values = dp(_rv.shared_risk_values)
         rows = type(self.rows)
         rows.assemble = _timed(lambda a, k: "assemble")(rows.assemble)
         t0 = {}
@@ -194,7 +202,8 @@ if OUT and os.environ.get("HAMRL_PHASES_RELAY") and "proc" in sys.argv and "worl
 # the order the table prints the phases in (a step's own order)
 ORDER = (
     "observation", "put report", "wait report", "assemble", "dequantise messages",
-    "leader's message", "wait msg", "decision", "put act",
+    "leader's message", "wait msg", "decision", "decision: value inputs", "decision: their DP",
+    "put act",
 )  # fmt: skip
 
 
