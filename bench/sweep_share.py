@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.append(str(ROOT))
 
-from agents.experiments.points import HASH, LOG, append_rows, read_log  # noqa: E402
+from agents.experiments.points import LOG, append_rows, read_log  # noqa: E402
 from configs.errors import ConfigError  # noqa: E402
 
 
@@ -38,7 +38,7 @@ def share(source: Path, target: Path) -> dict[str, int]:
         if h not in label or (h, seed) in dst:
             continue
         point = str(label[h])
-        append_rows(target / LOG, [{**r, "point": point, HASH: h} for r in rows])
+        append_rows(target / LOG, [{**r, "point": point} for r in rows])  # r holds its hash
         copied[point] = copied.get(point, 0) + len(rows)
     return copied
 

@@ -74,3 +74,7 @@ def test_eval_type_first_overrides_the_shipped_decoding(capsys) -> None:
     assert stop.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "--type-first -1.0 is not allowed" in err[-1]
+    with pytest.raises(SystemExit) as stop:  # not a temperature either
+        hamrl(["eval", "--checkpoint", "models/paper-hamrl", "--type-first", "nan"])
+    assert stop.value.code == 2
+    assert "--type-first nan is not allowed" in capsys.readouterr().err

@@ -138,7 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         make_policy(args.gap_to)
     ckpt = args.checkpoint
     shipped = ckpt.is_dir() or ckpt.suffix == ".npz"
-    if args.type_first is not None and (args.type_first < 0 or not shipped):
+    if args.type_first is not None and (not args.type_first >= 0 or not shipped):  # nan too
         parser.error(
             f"--type-first {args.type_first} is not allowed: expected a temperature >= 0"
             " (0 = the argmax), for a shipped actor (models/NAME or its actor.npz)"
